@@ -1,5 +1,29 @@
 """Skills: parameter vectors Θ → tool waypoints → per-step 6D tool displacements."""
 
+from celebi.skills.base import Skill
+from celebi.skills.config import (
+    ExcavateConfig,
+    LevelConfig,
+    MotionConfig,
+    ParamRange,
+    default_skill_config,
+    load_skill_config,
+)
+from celebi.skills.controls import ControlSequence, SkillPlan, Stage, controls_from_waypoints
+from celebi.skills.excavate import ExcavateSkill
+from celebi.skills.level import LevelSkill
 from celebi.skills.waypoints import ToolPose, Waypoint, WaypointPath
 
-__all__ = ["ToolPose", "Waypoint", "WaypointPath"]
+SKILLS: dict[str, type[Skill]] = {"excavate": ExcavateSkill, "level": LevelSkill}
+
+
+def make_skill(config) -> Skill:
+    """The skill object for a validated configuration (its ``skill`` field picks the class)."""
+    return SKILLS[config.skill](config)
+
+
+__all__ = [
+    "SKILLS", "ControlSequence", "ExcavateConfig", "ExcavateSkill", "LevelConfig", "LevelSkill",
+    "MotionConfig", "ParamRange", "Skill", "SkillPlan", "Stage", "ToolPose", "Waypoint", "WaypointPath",
+    "controls_from_waypoints", "default_skill_config", "load_skill_config", "make_skill",
+]
