@@ -54,7 +54,8 @@ def test_waypoints_end_where_controls_end(skill_cls):
 def test_every_skill_returns_to_neutral_orientation(skill_cls):
     skill = skill_cls()
     path = skill.waypoints(_theta(skill))
-    np.testing.assert_allclose(path.poses[-1].rotvec, path.poses[0].rotvec, atol=1e-12)
+    first, last = (Rotation.from_rotvec(p.rotvec) for p in (path.poses[0], path.poses[-1]))
+    assert (first.inv() * last).magnitude() < 1e-12
 
 
 def test_excavation_stages_follow_the_paper():
@@ -82,8 +83,12 @@ def test_level_stages_follow_the_paper():
     np.testing.assert_allclose(p[2] - p[1], [v["move"], 0, 0], atol=1e-15)
     np.testing.assert_allclose(p[3] - p[2], [0, 0, -v["descend"]], atol=1e-15)
     np.testing.assert_allclose(p[4] - p[3], [v["level"], 0, 0], atol=1e-15)
-    tilt = Rotation.from_rotvec(skill.waypoints(theta).poses[1].rotvec).as_rotvec()
-    np.testing.assert_allclose(tilt, [0, v["rot"], 0], atol=1e-15)
+    poses = skill.waypoints(theta).poses
+    R0, R1 = (Rotation.from_rotvec(p.rotvec) for p in poses[:2])
+    np.testing.assert_allclose((R0.inv() * R1).as_rotvec(), [0, v["rot"], 0], atol=1e-12)
+    # the tool starts turned to face -x, the direction of the levelling stroke
+    np.testing.assert_allclose(R0.as_matrix()[:, 0], [-1, 0, 0], atol=1e-12)
+    assert v["level"] < 0
 
 
 def test_step_counts_round_the_dominant_dimension():

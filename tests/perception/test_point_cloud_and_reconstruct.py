@@ -1,0 +1,106 @@
+"""Height maps from point clouds, reconstruction of particles below a surface, and the L1 loss."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from celebi.errors import ConfigError
+from celebi.perception import (
+    HeightMapGrid,
+    ParticleHeightMap,
+    default_grid,
+    height_map_from_points,
+    l1_loss,
+    particles_from_height_map,
+)
+
+
+def _surface_points(grid, height_fn, per_cell=20, seed=0):
+    rng = np.random.default_rng(seed)
+    n = grid.shape[0] * grid.shape[1] * per_cell
+    xy = rng.uniform([0, 0], grid.extent, (n, 2)) + np.asarray(grid.origin)
+    return np.column_stack([xy, height_fn(xy[:, 0], xy[:, 1])])
+
+
+def test_percentile_height_ignores_flying_pixels_and_crops():
+    grid = default_grid()
+    pts = _surface_points(grid, lambda x, y: 0.05 + 0.0 * x)
+    spikes = pts[::50].copy()
+    spikes[:, 2] = 0.5          # far above the z band: cropped
+    outside = np.array([[0.5, 0.05, 0.05], [-0.1, 0.05, 0.05]])
+    hm = height_map_from_points(np.vstack([pts, spikes, outside]), grid)
+    np.testing.assert_allclose(hm.heights, 0.05)
+    assert hm.filled_fraction == 0.0 and hm.counts.sum() == len(pts)
+
+
+def test_percentile_is_robust_within_the_band():
+    grid = HeightMapGrid((0.0, 0.0), 0.01, (2, 2))
+    z = np.concatenate([np.full(19, 0.05), [0.09]])          # one flying pixel out of 20 per cell
+    pts = np.column_stack([np.full(20, 0.005), np.full(20, 0.005), z])
+    assert height_map_from_points(pts, grid, percentile=95).heights[0, 0] == pytest.approx(0.05)
+    assert height_map_from_points(pts, grid, percentile=100).heights[0, 0] == pytest.approx(0.09)
+
+
+def test_empty_cells_are_filled_from_the_nearest_and_reported():
+    grid = HeightMapGrid((0.0, 0.0), 0.01, (10, 4))
+    pts = _surface_points(grid, lambda x, y: np.where(x < 0.05, 0.04, 0.06), per_cell=10)
+    hole = (pts[:, 0] > 0.07) & (pts[:, 0] < 0.09)       # cells ix = 7, 8 get no points (shadow)
+    hm = height_map_from_points(pts[~hole], grid)
+    assert hm.filled[7:9].all() and not hm.filled[:7].any() and not hm.filled[9:].any()
+    assert hm.filled_fraction == pytest.approx(0.2)
+    np.testing.assert_allclose(hm.heights[7:9], 0.06)
+    with pytest.raises(ConfigError, match="no point"):
+        height_map_from_points(np.array([[1.0, 1.0, 0.05]]), grid)
+
+
+def test_outlier_removal_with_open3d():
+    grid = HeightMapGrid((0.0, 0.0), 0.01, (6, 6))
+    pts = _surface_points(grid, lambda x, y: 0.05 + 0.0 * x, per_cell=30)
+    stray = np.array([[0.025, 0.025, 0.15]])
+    hm = height_map_from_points(np.vstack([pts, stray]), grid, percentile=100, outlier_neighbors=20)
+    np.testing.assert_allclose(hm.heights, 0.05)
+
+
+def test_reconstruction_round_trips_through_the_particle_height_map():
+    grid = default_grid()
+    xs, ys = grid.cell_centres()
+    pit = ((xs[:, None] > 0.08) & (xs[:, None] < 0.14)) & ((ys[None, :] > 0.03) & (ys[None, :] < 0.09))
+    target = 0.05 - 0.02 * pit
+    x = particles_from_height_map(target, grid, dx=0.01, particles_per_cell=8, jitter=0.0)
+    spacing = 0.005
+    # every particle is below the surface and the volume matches to within a cell layer
+    volume = len(x) * spacing**3
+    assert abs(volume - (target * grid.cell_size**2).sum()) < 0.5 * spacing * 0.24 * 0.12
+    h = ParticleHeightMap(grid, footprint_m=0.004, surface_offset_m=spacing / 2).heights(x)
+    np.testing.assert_allclose(h, target, atol=spacing / 2 + 1e-9)
+
+
+def test_reconstruction_is_deterministic_and_jittered():
+    grid = default_grid()
+    flat = np.full(grid.shape, 0.03)
+    a = particles_from_height_map(flat, grid, seed=1)
+    b = particles_from_height_map(flat, grid, seed=1)
+    c = particles_from_height_map(flat, grid, seed=2)
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == c.shape and not np.allclose(a, c)
+    with pytest.raises(ConfigError, match="NaN"):
+        particles_from_height_map(np.full(grid.shape, np.nan), grid)
+
+
+def test_l1_loss_value_and_gradient():
+    rng = np.random.default_rng(0)
+    h, t = rng.uniform(0, 0.1, (5, 4)), rng.uniform(0, 0.1, (5, 4))
+    loss, grad = l1_loss(h, t)
+    assert loss == pytest.approx(np.abs(h - t).mean())
+    eps = 1e-7
+    for idx in [(0, 0), (2, 3), (4, 1)]:
+        hp, hm_ = h.copy(), h.copy()
+        hp[idx] += eps
+        hm_[idx] -= eps
+        assert grad[idx] == pytest.approx((l1_loss(hp, t)[0] - l1_loss(hm_, t)[0]) / (2 * eps), rel=1e-6)
+    mask = np.zeros((5, 4), bool)
+    mask[0] = True
+    assert l1_loss(h, t, mask)[0] == pytest.approx(np.abs(h[0] - t[0]).mean())
+    with pytest.raises(ConfigError, match="does not match"):
+        l1_loss(h, t[:4])
