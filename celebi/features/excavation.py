@@ -43,8 +43,8 @@ def excavation_features(heights: np.ndarray, grid: HeightMapGrid, reference_m: f
         return ExcavationFeatures(depth_m=0.0, start_m=math.nan, length_m=0.0, found=False)
     largest = max(holes, key=lambda r: (r.area_m2, -r.start_m))
     return ExcavationFeatures(
-        depth_m=reference_m - largest.extreme_m,
-        start_m=largest.start_m,
-        length_m=largest.length_m,
+        depth_m=float(reference_m - largest.extreme_m),
+        start_m=float(largest.start_m),
+        length_m=float(largest.length_m),
         found=True,
     )

@@ -103,8 +103,8 @@ def regions(mask: np.ndarray, heights: np.ndarray, grid: HeightMapGrid, *, lowes
         ix = np.nonzero(cells.any(axis=1))[0]      # arrays are [ix, iy]: axis 0 is x
         values = heights[cells]
         out.append(Region(
-            start_m=grid.origin[0] + ix.min() * c,
-            end_m=grid.origin[0] + (ix.max() + 1) * c,
+            start_m=float(grid.origin[0] + ix.min() * c),
+            end_m=float(grid.origin[0] + (ix.max() + 1) * c),
             area_m2=area_cells * c * c,
             extreme_m=float(values.min() if lowest else values.max()),
             mask=cells,

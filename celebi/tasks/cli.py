@@ -1,0 +1,112 @@
+"""`celebi rollout` and `celebi tasks ...`: run a skill of a task and measure it; regenerate tasks."""
+
+from __future__ import annotations
+
+import json
+from datetime import datetime
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+
+from celebi.errors import CelebiError, ConfigError
+
+tasks_app = typer.Typer(help="The eight excavation and levelling tasks.", no_args_is_help=True)
+
+
+def parse_theta(text: str) -> np.ndarray:
+    """'0.1,-0.3,…' → array; a non-number is an error naming its position."""
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    values = []
+    for i, p in enumerate(parts):
+        try:
+            values.append(float(p))
+        except ValueError as e:
+            raise ConfigError(f"--theta entry {i} is not a number: {p!r}") from e
+    return np.array(values)
+
+
+def _default_out(task: str) -> Path:
+    base = Path.cwd() / f"rollout-{Path(task).stem}-{datetime.now():%Y%m%d-%H%M%S}"
+    out, n = base, 1
+    while out.exists():
+        out, n = Path(f"{base}-{n}"), n + 1
+    return out
+
+
+def write_rollout(result, task, out: Path) -> dict[str, Path]:
+    """Write heights (.npy, .png), features.json, summary.json, waypoints.json and particles.npy."""
+    from celebi.tasks.plots import save_height_map_png
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {k: out / v for k, v in {
+        "heights": "heights.npy", "png": "heights.png", "features": "features.json",
+        "summary": "summary.json", "waypoints": "waypoints.json", "particles": "particles.npy"}.items()}
+    np.save(paths["heights"], result.heights)
+    np.save(paths["particles"], result.particles.astype(np.float32))
+    save_height_map_png(paths["png"], result.heights, task.grid, target=task.target,
+                        title=f"{task.name}: loss {result.loss * 1e3:.2f} mm")
+    features = {"kind": task.kind, "reference_m": task.spec.reference_m, **result.features.to_dict(),
+                "target": task.target_features().to_dict()}
+    paths["features"].write_text(json.dumps(features, indent=2))
+    paths["summary"].write_text(json.dumps({**result.summary(), "scene": str(task.scene_path())}, indent=2))
+    result.waypoints.save(paths["waypoints"])
+    return paths
+
+
+def rollout_command(
+    task: Annotated[str, typer.Option("--task", help="Task name (excavate-1 … level-4) or task TOML path.")],
+    theta: Annotated[str, typer.Option("--theta", help="Comma-separated Θ in [-1, 1]: --theta=0.1,-0.3,0")],
+    out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: new rollout-* folder).")]
+    = None,
+    arch: Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")] = "auto",
+    deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
+) -> None:
+    """Run a skill of a task in the simulator; write its height map, features and loss."""
+    from celebi.tasks.rollout import make_simulator, rollout
+    from celebi.tasks.task import Task
+
+    try:
+        values = parse_theta(theta)
+        t = Task.load(task)
+        t.skill.plan(values)                      # validate Θ before building a simulator
+        result = rollout(t, values, sim=make_simulator(t, arch=arch, deterministic=deterministic))
+        paths = write_rollout(result, t, out if out is not None else _default_out(task))
+    except CelebiError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from e
+    typer.echo(f"{t.name}: loss {result.loss * 1e3:.3f} mm, features {result.features.to_dict()}")
+    typer.echo(f"wrote {paths['heights'].parent}")
+
+
+@tasks_app.command("generate")
+def generate_command(
+    out: Annotated[Path | None, typer.Option("--out", help="Folder for the task files (default: packaged).")]
+    = None,
+    scene: Annotated[str, typer.Option(help="Packaged scene name or scene TOML path.")] = "default",
+    only: Annotated[str | None, typer.Option(help="Comma-separated excavation tasks (default: all four).")]
+    = None,
+) -> None:
+    """Regenerate the task files deterministically (runs the simulator on the CPU, a few minutes)."""
+    from celebi.tasks.generate import generate_tasks
+    from celebi.tasks.task import DATA_DIR
+
+    try:
+        names = [n.strip() for n in only.split(",")] if only else None
+        written = generate_tasks(out if out is not None else DATA_DIR, scene=scene, names=names)
+    except CelebiError as e:
+        typer.echo(f"error: {e}", err=True)
+        raise typer.Exit(2) from e
+    for p in written:
+        typer.echo(f"wrote {p}")
+
+
+@tasks_app.command("list")
+def list_command() -> None:
+    """The packaged tasks and their target features."""
+    from celebi.tasks.task import Task, list_tasks
+
+    for name in list_tasks():
+        t = Task.load(name)
+        typer.echo(f"{name:12s} {t.spec.description}  target {t.target_features().to_dict()}")
