@@ -9,6 +9,7 @@ from __future__ import annotations
 import typer
 
 from celebi.sim.cli import bench_app, sim_app
+from celebi.tasks.cli import rollout_command, tasks_app
 
 app = typer.Typer(
     name="celebi",
@@ -19,6 +20,8 @@ app = typer.Typer(
 )
 app.add_typer(sim_app, name="sim")
 app.add_typer(bench_app, name="bench")
+app.add_typer(tasks_app, name="tasks")
+app.command("rollout")(rollout_command)
 
 
 def main() -> None:
