@@ -1,0 +1,147 @@
+"""UR5e kinematics through Pinocchio: model loading, FK, Jacobians and damped-least-squares IK.
+
+Free functions on ``(model, data)`` in Pinocchio's own style: build the model once with
+:func:`load_model`, make its workspace with ``model.createData()``, and pass both to every call.
+Frame names follow the Featherstone convention: ``oMdes`` is the desired pose of the tool in the
+base frame ``o``.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+from scipy.linalg import lapack
+
+from hw.config import IKConfig, Transform
+from hw.errors import SingularityError, UnreachableError
+from hw.ur5e_description import URDF_PATH
+
+logger = logging.getLogger(__name__)
+
+TOOL_FRAME = "tool"
+FLANGE_FRAME = "flange"
+DEFAULT_IK = IKConfig()
+
+
+def load_model(flange_T_tool: Transform | None = None, urdf_path: str | Path = URDF_PATH) -> pin.Model:
+    """Load the shipped UR5e URDF and add the shovel TCP as frame ``tool`` on the flange."""
+    model = pin.buildModelFromUrdf(str(urdf_path))
+    flange = model.frames[model.getFrameId(FLANGE_FRAME)]
+    fMt = (flange_T_tool or Transform()).se3()
+    model.addFrame(pin.Frame(TOOL_FRAME, flange.parentJoint, flange.placement * fMt, pin.FrameType.OP_FRAME))
+    return model
+
+
+def frame_id(model: pin.Model, name: str = TOOL_FRAME) -> int:
+    if not model.existFrame(name):
+        raise ValueError(f"model has no frame {name!r}; frames: {[f.name for f in model.frames]}")
+    return model.getFrameId(name)
+
+
+def forward_kinematics(model: pin.Model, data: pin.Data, q: np.ndarray, fid: int) -> pin.SE3:
+    """Pose ``oMf`` of frame ``fid`` in the base frame at configuration ``q`` (a copy)."""
+    pin.forwardKinematics(model, data, q)
+    return pin.updateFramePlacement(model, data, fid).copy()
+
+
+def frame_jacobian(
+    model: pin.Model,
+    data: pin.Data,
+    q: np.ndarray,
+    fid: int,
+    reference: pin.ReferenceFrame = pin.LOCAL_WORLD_ALIGNED,
+) -> np.ndarray:
+    """6×nv Jacobian (linear rows first) of frame ``fid``; default: at the frame, base-aligned axes."""
+    return pin.computeFrameJacobian(model, data, q, fid, reference)
+
+
+@dataclass
+class IKResult:
+    """Outcome of :func:`solve_ik`: the configuration and its final error (tool frame, log6)."""
+
+    q: np.ndarray
+    iterations: int
+    position_error_m: float
+    rotation_error_rad: float
+    min_singular_value: float  # inf when the singularity check was skipped
+
+
+def solve_ik(
+    model: pin.Model,
+    data: pin.Data,
+    q0: np.ndarray,
+    oMdes: pin.SE3,
+    fid: int,
+    cfg: IKConfig = DEFAULT_IK,
+    *,
+    check_singularity: bool = True,
+) -> IKResult:
+    """Damped least squares on the SE(3) error, warm-started at ``q0``, within the joint limits.
+
+    Each iteration takes a Newton step ``v = -Jᵀ (J Jᵀ + λ² I)⁻¹ e`` on ``e = log6(oMf⁻¹ oMdes)``
+    (the error in the tool frame), shortened to ``cfg.max_step_rad`` so a far seed does not jump
+    branches, then clips to the joint limits. Newton steps from a nearby seed stay on the seed's
+    branch: warm-starting from the previous solution is what keeps a path continuous.
+
+    Returns only converged solutions (both tolerances met); never a best effort.
+
+    Raises:
+        SingularityError: the smallest singular value of the tool Jacobian at the solution (or
+            where the iteration stalled) is below ``cfg.min_singular_value``. Checked on every
+            failure, and on success when ``check_singularity`` (path IK checks it per sample).
+        UnreachableError: tolerances not met after ``cfg.max_iterations`` (out of reach, or only
+            reachable outside the joint limits).
+    """
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    q = np.asarray(q0, dtype=float).clip(lo, hi)
+    # Converged when (|e_lin|/eps_p)² + (|e_rot|/eps_r)² < 1: both tolerances met (and a bit more).
+    w = np.array([cfg.eps_position_m**-2] * 3 + [cfg.eps_rotation_rad**-2] * 3)
+    max_step2 = cfg.max_step_rad**2
+    success = False
+    for iters in range(cfg.max_iterations + 1):  # noqa: B007 (iters is reported)
+        pin.forwardKinematics(model, data, q)
+        iMd = pin.updateFramePlacement(model, data, fid).actInv(oMdes)
+        err = pin.log6(iMd).vector  # in the tool frame: (linear, angular)
+        if (err * w).dot(err) < 1.0:
+            success = True
+            break
+        if iters == cfg.max_iterations:
+            break
+        # Jacobian of the error: A = Jlog6(iMd⁻¹)·J_tool; DLS step v = Aᵀ (A Aᵀ + λ² I)⁻¹ e.
+        A = pin.Jlog6(iMd.inverse()).dot(pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL))
+        AAt = A.dot(A.T)
+        AAt.flat[::7] += cfg.damping
+        v = A.T.dot(lapack.dposv(AAt, err)[1])
+        vv = v.dot(v)
+        if vv > max_step2:
+            v *= cfg.max_step_rad / np.sqrt(vv)
+        q = (q + v).clip(lo, hi)  # revolute joints: pin.integrate is plain addition
+    ep2, er2 = err[:3].dot(err[:3]), err[3:].dot(err[3:])
+    sigma = np.inf
+    if check_singularity or not success:
+        J = pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL)
+        sigma = float(np.linalg.svd(J, compute_uv=False)[-1])
+    if sigma < cfg.min_singular_value:
+        raise SingularityError(
+            f"IK target {_fmt_pose(oMdes)} is near a singularity: smallest Jacobian singular value "
+            f"{sigma:.2e} < min_singular_value {cfg.min_singular_value:.1e} at q={np.round(q, 4).tolist()}"
+        )
+    dp, dr = float(np.sqrt(ep2)), float(np.sqrt(er2))
+    if not success:
+        at_limit = [model.names[j + 1] for j in range(model.nq) if not lo[j] + 1e-9 < q[j] < hi[j] - 1e-9]
+        hint = f"; joint(s) {at_limit} at their limits" if at_limit else ""
+        raise UnreachableError(
+            f"IK target {_fmt_pose(oMdes)} not reached after {iters} iterations: position error "
+            f"{dp * 1e3:.3f} mm (tolerance {cfg.eps_position_m * 1e3:.1e} mm), rotation error "
+            f"{np.degrees(dr):.4f}° (tolerance {np.degrees(cfg.eps_rotation_rad):.1e}°){hint}"
+        )
+    return IKResult(q, iters, dp, dr, sigma)
+
+
+def _fmt_pose(M: pin.SE3) -> str:
+    xyz, rv = np.round(M.translation, 4).tolist(), np.round(pin.log3(M.rotation), 4).tolist()
+    return f"(xyz={xyz} m, rotvec={rv} rad)"

@@ -1,0 +1,141 @@
+"""Skill waypoints → a limit-checked joint trajectory at the controller rate, with a report.
+
+The pipeline of the hardware layer in one call, :func:`plan_skill`:
+
+1. Ruckig-time the straight segments between the waypoints (container frame, :mod:`hw.cartesian`);
+2. sample at ``CellConfig.control_rate_hz`` and map each tool pose to the robot base
+   (``base ← container`` from the cell config);
+3. solve IK per sample on one branch (:mod:`hw.path_ik`), seeded at the robot's configuration;
+4. check joint speed and acceleration limits on the result (:mod:`hw.trajectory`);
+5. report the executed duration next to the simulator's fixed-velocity duration, and the largest
+   deviation of the resulting tool motion (FK of the joint samples) from the straight segments.
+
+Safety checks (:mod:`hw.safety`) run separately, at execution, on whatever is about to be sent.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from scipy.spatial.transform import Rotation
+
+from celebi.skills.waypoints import WaypointPath
+from hw.cartesian import CartesianTrajectory, plan_waypoint_path, simulated_duration_s
+from hw.config import CellConfig
+from hw.kinematics import frame_id, load_model
+from hw.path_ik import solve_path_ik
+from hw.trajectory import JointTrajectory, check_limits, plan_joint_move
+
+
+@dataclass(frozen=True)
+class PlanReport:
+    skill: str
+    duration_s: float  # the skill's joint trajectory on the robot
+    simulated_duration_s: float  # the simulator's control sequence at its fixed velocities
+    approach_duration_s: float  # joint move from the current configuration to the skill's start
+    max_position_deviation_m: float  # tool position (FK of the joint samples) from the straight segments
+    max_rotation_deviation_rad: float  # tool orientation from the planned geodesic
+    max_joint_speed_ratio: float  # largest |q̇| / limit over joints and samples
+    max_joint_acceleration_ratio: float
+    max_tcp_speed_mps: float
+    n_samples: int
+    planning_time_s: float
+
+    def summary(self) -> str:
+        return (
+            f"{self.skill}: robot {self.duration_s:.3f} s vs simulator {self.simulated_duration_s:.3f} s "
+            f"(+approach {self.approach_duration_s:.3f} s), {self.n_samples} samples, deviation "
+            f"{self.max_position_deviation_m * 1e6:.3f} µm / "
+            f"{np.degrees(self.max_rotation_deviation_rad):.2e}°, "
+            f"joint speed {100 * self.max_joint_speed_ratio:.1f}% / accel "
+            f"{100 * self.max_joint_acceleration_ratio:.1f}% of limits, planned in "
+            f"{self.planning_time_s * 1e3:.1f} ms"
+        )
+
+
+@dataclass(frozen=True)
+class SkillPlan:
+    path: WaypointPath
+    cartesian: CartesianTrajectory
+    trajectory: JointTrajectory  # the skill itself, starting at the first waypoint
+    approach: JointTrajectory | None  # from the given current configuration to the start, if needed
+    report: PlanReport
+
+    def full_trajectory(self) -> JointTrajectory:
+        """Approach (if any) followed by the skill: what a robot at ``q_current`` executes."""
+        return self.trajectory if self.approach is None else self.approach.then(self.trajectory)
+
+
+def _segment_distance(p: np.ndarray, a: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Distance of points ``p`` (N, 3) from the segments ``a + s·d``, s ∈ [0, 1] (rows)."""
+    dd = np.einsum("ij,ij->i", d, d)
+    s = np.where(dd > 0, np.einsum("ij,ij->i", p - a, d) / np.where(dd > 0, dd, 1.0), 0.0)
+    return np.linalg.norm(p - (a + np.clip(s, 0, 1)[:, None] * d), axis=1)
+
+
+def plan_skill(
+    path: WaypointPath,
+    cell: CellConfig,
+    q_current: np.ndarray | None = None,
+    model: pin.Model | None = None,
+    data: pin.Data | None = None,
+) -> SkillPlan:
+    """Plan ``path`` for the cell; IK is seeded at ``q_current`` (default: ``cell.home_q_rad``).
+
+    Raises:
+        IKError: a sample is unreachable, singular, or would need a branch flip.
+        TrajectoryLimitError: the joint trajectory would exceed a joint speed or acceleration limit.
+    """
+    t_start = time.perf_counter()
+    model = model if model is not None else load_model(cell.tool.flange_T_tool)
+    data = data if data is not None else model.createData()
+    fid = frame_id(model)
+    dt = cell.dt_s
+
+    cart = plan_waypoint_path(path, cell.cartesian)
+    s = cart.sample(dt)
+    bMc = cell.container.base_T_container.se3()
+    oMdes = [bMc * pin.SE3(R, p) for R, p in zip(s.rotation, s.position_m, strict=True)]
+    q_seed = np.asarray(q_current if q_current is not None else cell.home_q_rad, dtype=float)
+    Q = solve_path_ik(model, data, oMdes, q_seed, fid, cell.ik, dt)
+    traj = JointTrajectory(Q, dt)
+    check_limits(traj, cell.joint_limits)
+
+    approach = None
+    if q_current is not None and np.max(np.abs(Q[0] - q_seed)) > 1e-9:
+        approach = plan_joint_move(q_seed, Q[0], cell.joint_limits, dt)
+
+    # What the robot will do: FK of the joint samples, back in the container frame.
+    P = np.empty((len(Q), 3))
+    Rm = np.empty((len(Q), 3, 3))
+    for k in range(len(Q)):
+        pin.forwardKinematics(model, data, Q[k])
+        oMt = pin.updateFramePlacement(model, data, fid)
+        P[k], Rm[k] = oMt.translation, oMt.rotation
+    cRb, cpb = bMc.rotation.T, -bMc.rotation.T @ bMc.translation
+    P = P @ cRb.T + cpb
+    Rm = np.einsum("ij,njk->nik", cRb, Rm)
+    rot_dev = float(np.max(Rotation.from_matrix(np.einsum("nji,njk->nik", s.rotation, Rm)).magnitude()))
+    seg = [cart.segments[i] for i in s.segment]
+    A = np.stack([g.p0 for g in seg])
+    D = np.stack([g.dp for g in seg])
+    pos_dev = float(np.max(_segment_distance(P, A, D)))
+    tcp_speed = np.linalg.norm(np.gradient(P, dt, axis=0), axis=1) if len(P) > 1 else np.zeros(1)
+    lim = cell.joint_limits
+    report = PlanReport(
+        skill=path.skill,
+        duration_s=traj.duration_s,
+        simulated_duration_s=simulated_duration_s(path),
+        approach_duration_s=0.0 if approach is None else approach.duration_s,
+        max_position_deviation_m=pos_dev,
+        max_rotation_deviation_rad=rot_dev,
+        max_joint_speed_ratio=float(np.max(np.abs(traj.qd) / np.asarray(lim.velocity_radps))),
+        max_joint_acceleration_ratio=float(np.max(np.abs(traj.qdd) / np.asarray(lim.acceleration_radps2))),
+        max_tcp_speed_mps=float(np.max(tcp_speed)),
+        n_samples=len(traj),
+        planning_time_s=time.perf_counter() - t_start,
+    )
+    return SkillPlan(path, cart, traj, approach, report)
