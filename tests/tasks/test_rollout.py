@@ -1,0 +1,72 @@
+"""Rollouts through the simulator on a tiny scene (1 particle per cell, ~1,400 particles).
+
+Task generation, the `celebi rollout` command and dL/dΘ end to end. Marked slow: each rollout
+of a full skill horizon takes ~10–20 s on a 2-core CPU.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from celebi.sim.config import DEFAULT_SCENE
+from celebi.tasks import Task, make_simulator, rollout, rollout_with_grad
+from celebi.tasks.cli import rollout_command
+from celebi.tasks.generate import generate_tasks
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def tiny_tasks(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tasks")
+    scene = root / "tiny.toml"
+    scene.write_text(DEFAULT_SCENE.read_text().replace("particles_per_cell = 4", "particles_per_cell = 1"))
+    generate_tasks(root, scene=str(scene), names=["excavate-1"])
+    return root
+
+
+def test_generation_is_deterministic(tiny_tasks, tmp_path):
+    scene = tiny_tasks / "tiny.toml"
+    generate_tasks(tmp_path, scene=str(scene), names=["excavate-1"])
+    for name in ["excavate-1_target.npy", "excavate-1_end_particles.npy", "level-1_target.npy"]:
+        np.testing.assert_array_equal(np.load(tmp_path / name), np.load(tiny_tasks / name))
+    assert (tmp_path / "excavate-1.toml").read_text() == (tiny_tasks / "excavate-1.toml").read_text()
+
+
+def test_demonstration_reproduces_its_target(tiny_tasks):
+    task = Task.load(tiny_tasks / "excavate-1.toml")
+    sim = make_simulator(task, arch="cpu", deterministic=True)
+    assert sim.n_particles < 2000
+    demo = rollout(task, task.spec.demonstration, sim=sim)
+    assert demo.loss == 0.0 and demo.features.found
+    other = rollout(task, [0.5, -0.9, 0.5, 0.5, 0.5], sim=sim)
+    assert other.loss > 1e-3
+
+
+def test_cli_writes_height_map_features_and_loss(tiny_tasks, tmp_path):
+    app = typer.Typer()
+    app.command()(rollout_command)
+    out = tmp_path / "run"
+    result = CliRunner().invoke(app, ["--task", str(tiny_tasks / "level-1.toml"), "--theta=0,-0.5,0.5,0",
+                                      "--out", str(out), "--arch", "cpu", "--deterministic"])
+    assert result.exit_code == 0, result.output
+    for name in ["heights.npy", "heights.png", "features.json", "summary.json", "waypoints.json"]:
+        assert (out / name).is_file(), name
+    summary = json.loads((out / "summary.json").read_text())
+    features = json.loads((out / "features.json").read_text())
+    assert summary["loss_m"] > 0 and summary["task"] == "level-1"
+    assert features["kind"] == "level" and "hole_area_m2" in features
+    assert np.load(out / "heights.npy").shape == (48, 24)
+
+
+def test_gradient_reaches_theta(tiny_tasks):
+    task = Task.load(tiny_tasks / "excavate-1.toml")
+    sim = make_simulator(task, arch="cpu", deterministic=True)
+    res = rollout_with_grad(task, [0.5, -0.9, 0.5, 0.5, 0.5], sim=sim)
+    assert res.grad_theta.shape == (5,)
+    assert np.all(np.isfinite(res.grad_theta)) and np.abs(res.grad_theta).max() > 0
