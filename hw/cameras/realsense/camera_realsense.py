@@ -1,0 +1,92 @@
+"""Intel RealSense depth camera through pyrealsense2: depth stream → point cloud in metres.
+
+librealsense does the deprojection (``rs.pointcloud().calculate(depth)``) with the device's own
+intrinsics and depth scale, so the points are metric in the depth camera's frame. Pixels without
+depth come back as (0, 0, 0) and are dropped.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+
+from hw.cameras.realsense.config_realsense import RealSenseCameraConfig
+from hw.errors import ConnectionLostError
+from hw.protocols import Camera, PointCloud, check_if_already_connected, check_if_not_connected
+from hw.vendor import import_vendor
+
+logger = logging.getLogger(__name__)
+
+
+class RealSenseCamera(Camera):
+    config_class = RealSenseCameraConfig
+
+    def __init__(self, config: RealSenseCameraConfig):
+        self.config = config
+        self.name = config.name
+        self._rs = None
+        self._pipeline = None
+        self._pointcloud = None
+
+    def __str__(self) -> str:
+        return f"RealSenseCamera({self.config.serial_number or 'first device'})"
+
+    @property
+    def is_connected(self) -> bool:
+        return self._pipeline is not None
+
+    @check_if_already_connected
+    def connect(self) -> None:
+        rs = import_vendor("pyrealsense2", driver="RealSense", package="pyrealsense2", extra="realsense")
+        c = self.config
+        pipeline, rs_config = rs.pipeline(), rs.config()
+        if c.serial_number:
+            rs_config.enable_device(c.serial_number)
+        rs_config.enable_stream(rs.stream.depth, c.width, c.height, rs.format.z16, c.fps)
+        try:
+            profile = pipeline.start(rs_config)
+        except RuntimeError as e:  # no device, wrong serial, unsupported stream mode
+            raise ConnectionError(
+                f"{self} cannot start a {c.width}x{c.height} z16 depth stream at {c.fps} fps: {e}"
+            ) from e
+        self._rs, self._pipeline, self._pointcloud = rs, pipeline, rs.pointcloud()
+        scale = profile.get_device().first_depth_sensor().get_depth_scale()
+        for _ in range(c.warmup_frames):
+            self._wait()
+        logger.info("%s connected (depth scale %.6f m/unit).", self, scale)
+
+    def _wait(self):
+        try:
+            return self._pipeline.wait_for_frames(self.config.timeout_ms)
+        except RuntimeError as e:  # librealsense: "Frame didn't arrive within N"
+            if "arrive" in str(e):
+                raise TimeoutError(f"{self}: no frame within timeout_ms={self.config.timeout_ms}") from e
+            raise ConnectionLostError(f"{self}: {e}") from e
+
+    @check_if_not_connected
+    def capture(self) -> PointCloud:
+        frames = self._wait()
+        host_time = time.time()
+        depth = frames.get_depth_frame()
+        if not depth:
+            raise TimeoutError(f"{self}: the frame set had no depth frame")
+        points = self._pointcloud.calculate(depth)
+        xyz = np.asanyarray(points.get_vertices()).view(np.float32).reshape(-1, 3)
+        xyz = xyz[np.any(xyz != 0, axis=1)]
+        return PointCloud(
+            points_m=xyz.copy(),
+            timestamp_s=host_time,
+            frame_id=self.config.frame_id,
+            pose=self.config.pose,
+            device_timestamp_s=depth.get_timestamp() / 1000.0,  # librealsense reports milliseconds
+        )
+
+    def close(self) -> None:
+        if self._pipeline is not None:
+            try:
+                self._pipeline.stop()
+            except RuntimeError as e:  # already stopped or unplugged
+                logger.warning("%s: pipeline.stop() failed: %s", self, e)
+        self._pipeline = self._pointcloud = self._rs = None
