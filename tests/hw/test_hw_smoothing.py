@@ -1,0 +1,141 @@
+"""Ruckig Cartesian smoothing and the whole planning pipeline: limits, straightness, timing."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from celebi.skills.waypoints import ToolPose, Waypoint, WaypointPath
+from hw.cartesian import plan_cartesian, plan_waypoint_path, simulated_duration_s
+from hw.config import CartesianConfig, CellConfig, ContainerConfig, Transform
+from hw.errors import IKError, TrajectoryLimitError
+from hw.example_paths import excavation_path, levelling_path
+from hw.planner import plan_skill
+from hw.trajectory import JointTrajectory, check_limits, limit_violations, plan_joint_move
+
+DT = 0.002
+LIM = CartesianConfig()
+
+
+def _straight(n_wp: int, length_m: float = 0.1) -> list[ToolPose]:
+    return [ToolPose((0.05 + length_m * k / (n_wp - 1), 0.06, 0.1)) for k in range(n_wp)]
+
+
+@pytest.mark.parametrize("path", [excavation_path(), levelling_path()], ids=lambda p: p.skill)
+def test_smoothed_path_respects_every_cartesian_limit(path):
+    s = plan_waypoint_path(path, LIM).sample(DT)
+    v = np.linalg.norm(s.linear_velocity_mps, axis=1)
+    assert v.max() <= path.translational_speed_mps * (1 + 1e-9)
+    assert s.angular_speed_radps.max() <= path.rotational_speed_radps * (1 + 1e-9)
+    a = np.linalg.norm(np.diff(s.linear_velocity_mps, axis=0), axis=1) / DT
+    assert a.max() <= LIM.max_acceleration_mps2 * 1.01
+    alpha = np.abs(np.diff(s.angular_speed_radps)) / DT
+    assert alpha.max() <= LIM.max_angular_acceleration_radps2 * 1.01
+    jerk = np.linalg.norm(np.diff(s.linear_velocity_mps, 2, axis=0), axis=1) / DT**2
+    assert jerk.max() <= LIM.max_jerk_mps3 * 1.05
+
+
+def test_segments_are_straight_and_reach_every_waypoint():
+    path = excavation_path()
+    traj = plan_waypoint_path(path, LIM)
+    s = traj.sample(DT)
+    for k, seg in enumerate(traj.segments):
+        on = s.segment == k
+        rel = s.position_m[on] - seg.p0
+        if np.linalg.norm(seg.dp) > 0:
+            perp = rel - np.outer(rel @ seg.dp / (seg.dp @ seg.dp), seg.dp)
+            assert np.abs(perp).max() < 1e-12
+    for t, wp in zip(traj.waypoint_times_s, path.waypoints, strict=True):
+        k = int(round(t / DT))
+        np.testing.assert_allclose(s.position_m[k], wp.pose.position, atol=1e-9)
+        assert np.linalg.norm(Rotation.from_matrix(s.rotation[k].T @ wp.pose.rotation).as_rotvec()) < 1e-9
+
+
+def test_tool_passes_through_collinear_waypoints_without_stopping():
+    one = plan_cartesian(_straight(2), LIM, 0.05, 0.5)
+    split = plan_cartesian(_straight(4), LIM, 0.05, 0.5)
+    assert split.duration_s == pytest.approx(one.duration_s, abs=1e-9)
+    s = split.sample(DT)
+    speed = np.linalg.norm(s.linear_velocity_mps, axis=1)
+    for t in split.waypoint_times_s[1:-1]:
+        assert speed[int(round(t / DT))] == pytest.approx(0.05, rel=1e-6)
+
+
+def test_tool_stops_at_a_corner():
+    poses = [ToolPose((0.05, 0.06, 0.1)), ToolPose((0.10, 0.06, 0.1)), ToolPose((0.10, 0.06, 0.05))]
+    traj = plan_cartesian(poses, LIM, 0.05, 0.5)
+    s = traj.sample(DT)
+    k = int(round(traj.waypoint_times_s[1] / DT))
+    assert np.linalg.norm(s.linear_velocity_mps[k]) < 1e-9
+
+
+def test_short_collinear_segments_slow_down_instead_of_overshooting():
+    poses = _straight(12, length_m=0.011)  # 1 mm segments: never long enough to reach 0.05 m/s
+    s = plan_cartesian(poses, LIM, 0.05, 0.5).sample(DT)
+    x = s.position_m[:, 0]
+    assert np.all(np.diff(x) >= -1e-12), "the tool must never move backwards along the line"
+    assert x[-1] == pytest.approx(poses[-1].position[0], abs=1e-12)
+
+
+def test_velocity_above_the_cap_is_rejected_not_clamped():
+    with pytest.raises(ValueError, match="velocity_mps must be in"):
+        plan_cartesian(_straight(2), LIM, LIM.max_velocity_mps * 2, 0.5)
+
+
+def test_simulated_duration_counts_fixed_velocity_steps():
+    path = WaypointPath("t", (Waypoint(ToolPose((0, 0, 0)), "a"), Waypoint(ToolPose((0.05, 0, 0), (0.2, 0, 0)), "b")),
+                        0.05, 0.5)
+    assert simulated_duration_s(path) == pytest.approx(1.0)  # max(100 steps, 40 steps) · 0.01 s
+
+
+@pytest.mark.parametrize("path", [excavation_path(), levelling_path()], ids=lambda p: p.skill)
+def test_plan_skill_joint_trajectory_within_limits_and_on_the_segments(path, model, cell):
+    plan = plan_skill(path, cell, model=model)
+    check_limits(plan.trajectory, cell.joint_limits)
+    r = plan.report
+    assert r.max_joint_speed_ratio <= 1 and r.max_joint_acceleration_ratio <= 1
+    assert r.max_position_deviation_m < 1e-6 and r.max_rotation_deviation_rad < 1e-6
+    assert r.simulated_duration_s <= r.duration_s <= 1.6 * r.simulated_duration_s
+    assert r.n_samples == len(plan.trajectory) and plan.trajectory.dt_s == cell.dt_s
+    assert "simulator" in r.summary()
+
+
+def test_plan_skill_adds_an_approach_from_the_current_configuration(model, cell):
+    q_now = np.array(cell.home_q_rad) + 0.2
+    plan = plan_skill(excavation_path(), cell, q_current=q_now, model=model)
+    full = plan.full_trajectory()
+    np.testing.assert_allclose(full.q[0], q_now)
+    np.testing.assert_allclose(full.q[-1], plan.trajectory.q[-1])
+    assert limit_violations(full, cell.joint_limits) == []
+
+
+def test_plan_skill_with_container_out_of_reach_raises_ik_error(model):
+    far = dataclasses.replace(CellConfig(), container=ContainerConfig(base_T_container=Transform((1.2, 0.0, 0.0))))
+    with pytest.raises(IKError, match="sample 0"):
+        plan_skill(excavation_path(), far, model=model)
+
+
+def test_plan_skill_reports_joint_limit_violations(model):
+    cell = CellConfig()
+    slow = dataclasses.replace(cell, joint_limits=dataclasses.replace(cell.joint_limits, velocity_radps=(0.05,) * 6))
+    with pytest.raises(TrajectoryLimitError, match="speed .* outside the allowed"):
+        plan_skill(excavation_path(), slow, model=model)
+
+
+def test_joint_move_is_rest_to_rest_and_within_limits(cell):
+    a = np.array(cell.home_q_rad)
+    traj = plan_joint_move(a, a + [0.5, -0.3, 0.2, 0.1, 0.0, -0.4], cell.joint_limits, DT)
+    assert limit_violations(traj, cell.joint_limits) == []
+    np.testing.assert_allclose(traj.qd[[0, -1]], 0.0, atol=1e-3)
+
+
+def test_joint_trajectory_validates_its_input():
+    with pytest.raises(ValueError, match="shape"):
+        JointTrajectory(np.zeros((5, 5)), DT)
+    with pytest.raises(ValueError, match="dt_s"):
+        JointTrajectory(np.zeros((5, 6)), 0.0)
+    with pytest.raises(ValueError, match="finite"):
+        JointTrajectory(np.full((5, 6), np.nan), DT)
