@@ -49,7 +49,9 @@ def test_unreachable_target_raises_with_errors_in_message(model):
     data, fid = model.createData(), frame_id(model)
     oMdes = pin.SE3(np.eye(3), np.array([1.5, 0.0, 0.3]))  # beyond the UR5e's ~0.85 m reach
     with pytest.raises((UnreachableError, SingularityError), match="(not reached|singular)"):
-        solve_ik(model, data, np.array([0.0, -1.5, -1.5, -1.0, 1.57, 0.0]), oMdes, fid, IKConfig(max_iterations=50))
+        solve_ik(
+            model, data, np.array([0.0, -1.5, -1.5, -1.0, 1.57, 0.0]), oMdes, fid, IKConfig(max_iterations=50)
+        )
 
 
 def test_unreachable_within_joint_limits_names_the_joint(model):

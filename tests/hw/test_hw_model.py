@@ -25,7 +25,9 @@ def dh_fk(q: np.ndarray) -> np.ndarray:
     T = np.eye(4)
     for th, d, a, al in zip(q, UR5E_D, UR5E_A, UR5E_ALPHA, strict=True):
         ct, st, ca, sa = np.cos(th), np.sin(th), np.cos(al), np.sin(al)
-        T = T @ np.array([[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1]])
+        T = T @ np.array(
+            [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1]]
+        )
     return T
 
 
@@ -36,7 +38,9 @@ def test_shipped_urdf_equals_generated():
 def test_urdf_limits_are_the_ur5e_manual_ones(model):
     assert model.nq == 6
     np.testing.assert_allclose(model.velocityLimit, np.pi)
-    np.testing.assert_allclose(model.upperPositionLimit, [2 * np.pi, 2 * np.pi, np.pi, 2 * np.pi, 2 * np.pi, 2 * np.pi])
+    np.testing.assert_allclose(
+        model.upperPositionLimit, [2 * np.pi, 2 * np.pi, np.pi, 2 * np.pi, 2 * np.pi, 2 * np.pi]
+    )
     np.testing.assert_allclose(model.lowerPositionLimit, -model.upperPositionLimit)
     np.testing.assert_allclose(model.effortLimit, [150, 150, 150, 28, 28, 28])
 
@@ -93,8 +97,9 @@ def test_frame_jacobian_matches_finite_differences(model, reference):
         if reference == pin.LOCAL:
             col = pin.log6(M0.actInv(M1)).vector / h
         else:
-            col = np.concatenate([(M1.translation - M0.translation) / h,
-                                  pin.log3(M1.rotation @ M0.rotation.T) / h])
+            col = np.concatenate(
+                [(M1.translation - M0.translation) / h, pin.log3(M1.rotation @ M0.rotation.T) / h]
+            )
         np.testing.assert_allclose(J[:, j], col, atol=1e-5)
 
 

@@ -86,8 +86,12 @@ def test_velocity_above_the_cap_is_rejected_not_clamped():
 
 
 def test_simulated_duration_counts_fixed_velocity_steps():
-    path = WaypointPath("t", (Waypoint(ToolPose((0, 0, 0)), "a"), Waypoint(ToolPose((0.05, 0, 0), (0.2, 0, 0)), "b")),
-                        0.05, 0.5)
+    path = WaypointPath(
+        "t",
+        (Waypoint(ToolPose((0, 0, 0)), "a"), Waypoint(ToolPose((0.05, 0, 0), (0.2, 0, 0)), "b")),
+        0.05,
+        0.5,
+    )
     assert simulated_duration_s(path) == pytest.approx(1.0)  # max(100 steps, 40 steps) · 0.01 s
 
 
@@ -113,14 +117,18 @@ def test_plan_skill_adds_an_approach_from_the_current_configuration(model, cell)
 
 
 def test_plan_skill_with_container_out_of_reach_raises_ik_error(model):
-    far = dataclasses.replace(CellConfig(), container=ContainerConfig(base_T_container=Transform((1.2, 0.0, 0.0))))
+    far = dataclasses.replace(
+        CellConfig(), container=ContainerConfig(base_T_container=Transform((1.2, 0.0, 0.0)))
+    )
     with pytest.raises(IKError, match="sample 0"):
         plan_skill(excavation_path(), far, model=model)
 
 
 def test_plan_skill_reports_joint_limit_violations(model):
     cell = CellConfig()
-    slow = dataclasses.replace(cell, joint_limits=dataclasses.replace(cell.joint_limits, velocity_radps=(0.05,) * 6))
+    slow = dataclasses.replace(
+        cell, joint_limits=dataclasses.replace(cell.joint_limits, velocity_radps=(0.05,) * 6)
+    )
     with pytest.raises(TrajectoryLimitError, match="speed .* outside the allowed"):
         plan_skill(excavation_path(), slow, model=model)
 

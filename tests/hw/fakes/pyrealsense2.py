@@ -90,7 +90,7 @@ def make_module(dev: FakeRealSenseDevice) -> types.ModuleType:
                 raise RuntimeError("No device connected")
             if cfg is not None and cfg.serial not in (None, dev.serial_number):
                 raise RuntimeError(f"Couldn't resolve requests: no device with serial {cfg.serial}")
-            (stype, w, h, fmt, fps), = cfg.streams
+            ((stype, w, h, fmt, fps),) = cfg.streams
             if (h, w) != dev.depth_mm.shape or fmt is not format.z16:
                 raise RuntimeError("Couldn't resolve requests")
             dev.started_with = {"width": w, "height": h, "fps": fps, "serial": cfg.serial}
@@ -129,7 +129,16 @@ def make_module(dev: FakeRealSenseDevice) -> types.ModuleType:
             xyz = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], axis=-1).reshape(-1, 3)
             return points(xyz.astype(np.float32))
 
-    for obj in (stream, format, config, pipeline, pipeline_profile, pointcloud, points, depth_frame,
-                composite_frame):
+    for obj in (
+        stream,
+        format,
+        config,
+        pipeline,
+        pipeline_profile,
+        pointcloud,
+        points,
+        depth_frame,
+        composite_frame,
+    ):
         setattr(rs, obj.__name__, obj)
     return rs

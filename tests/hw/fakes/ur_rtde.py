@@ -62,8 +62,14 @@ def make_modules(ctrl: FakeURController) -> dict[str, types.ModuleType]:
     """The three ur-rtde modules, bound to ``ctrl``."""
 
     class RTDEControlInterface:
-        def __init__(self, hostname: str, frequency: float = -1.0, flags: int = 1, ur_cap_port: int = 50002,
-                     rt_priority: int = 0):
+        def __init__(
+            self,
+            hostname: str,
+            frequency: float = -1.0,
+            flags: int = 1,
+            ur_cap_port: int = 50002,
+            rt_priority: int = 0,
+        ):
             ctrl.record("control.__init__")
             if not ctrl.reachable:
                 raise RuntimeError(f"Failed to connect to RTDE server {hostname}:30004: Connection timed out")
@@ -169,8 +175,15 @@ def make_modules(ctrl: FakeURController) -> dict[str, types.ModuleType]:
             self._connected = False
 
     class RTDEReceiveInterface:
-        def __init__(self, hostname: str, frequency: float = -1.0, variables: list | None = None,
-                     verbose: bool = False, use_upper_range_registers: bool = False, rt_priority: int = 0):
+        def __init__(
+            self,
+            hostname: str,
+            frequency: float = -1.0,
+            variables: list | None = None,
+            verbose: bool = False,
+            use_upper_range_registers: bool = False,
+            rt_priority: int = 0,
+        ):
             ctrl.record("receive.__init__")
             if not ctrl.reachable:
                 raise RuntimeError(f"Failed to connect to RTDE server {hostname}:30004: Connection timed out")
@@ -221,8 +234,10 @@ def make_modules(ctrl: FakeURController) -> dict[str, types.ModuleType]:
         def unlockProtectiveStop(self) -> None:  # noqa: N802
             ctrl.record("unlockProtectiveStop")
             if ctrl.protective_stop_time is not None and time.monotonic() - ctrl.protective_stop_time < 5.0:
-                raise RuntimeError("Cannot unlock protective stop until 5s after occurrence. Always inspect "
-                                   "cause of protective stop before unlocking")
+                raise RuntimeError(
+                    "Cannot unlock protective stop until 5s after occurrence. Always inspect "
+                    "cause of protective stop before unlocking"
+                )
             ctrl.protective_stop = False
 
         def disconnect(self) -> None:

@@ -65,7 +65,9 @@ def make_module(dev: FakeZividDevice) -> types.ModuleType:
 
         def capture_3d(self, settings) -> Frame:
             if not isinstance(settings, Settings):
-                raise TypeError(f"Unsupported type for argument settings. Got {type(settings)}, expected Settings.")
+                raise TypeError(
+                    f"Unsupported type for argument settings. Got {type(settings)}, expected Settings."
+                )
             if not self.connected:
                 raise RuntimeError("Camera is not connected")
             if dev.fail_capture:
