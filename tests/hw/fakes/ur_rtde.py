@@ -31,7 +31,8 @@ class FakeURController:
     # Fault injection: after this many accepted servoJ calls.
     protective_stop_after_servo: int | None = None
     disconnect_after_servo: int | None = None
-    move_path: list[list[float]] | None = None
+    move_path: list[list[float]] | None = None  # the running asynchronous moveJ path
+    last_move_path: list[list[float]] | None = None
     move_started: float | None = None
     move_duration_s: float = 0.05
 
@@ -136,7 +137,7 @@ def make_modules(ctrl: FakeURController) -> dict[str, types.ModuleType]:
             asynchronous = kwargs.get("asynchronous", args[1] if len(args) > 1 else False)
             if not (self.isConnected() and ctrl.program_running):
                 return False
-            ctrl.move_path, ctrl.move_started = path, time.monotonic()
+            ctrl.move_path, ctrl.last_move_path, ctrl.move_started = path, path, time.monotonic()
             if not asynchronous:
                 ctrl.q, ctrl.move_path = list(path[-1][:6]), None
             return True

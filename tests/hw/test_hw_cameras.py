@@ -1,0 +1,92 @@
+"""RealSense and Zivid drivers against faithful fakes of pyrealsense2 and zivid."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+
+from hw.cameras.realsense import RealSenseCamera, RealSenseCameraConfig
+from hw.cameras.zivid import ZividCamera, ZividCameraConfig
+from hw.errors import ConfigError, ConnectionLostError, DeviceNotConnectedError, MissingDriverError
+from hw.protocols import CameraPose
+
+
+def test_realsense_missing_sdk_message(monkeypatch):
+    monkeypatch.setitem(sys.modules, "pyrealsense2", None)
+    with pytest.raises(MissingDriverError, match=r"pyrealsense2.*pip install 'celebi\[realsense\]'"):
+        RealSenseCamera(RealSenseCameraConfig()).connect()
+
+
+def test_zivid_missing_sdk_message_says_the_native_sdk_is_needed(monkeypatch):
+    monkeypatch.setitem(sys.modules, "zivid", None)
+    with pytest.raises(MissingDriverError, match=r"celebi\[zivid\].*native SDK"):
+        ZividCamera(ZividCameraConfig()).connect()
+
+
+def test_realsense_capture_gives_metric_points_without_invalid_pixels(realsense_device):
+    pose = CameraPose("configured", "base", np.eye(4))
+    cfg = RealSenseCameraConfig(width=64, height=48, fps=15, warmup_frames=3, pose=pose)
+    with RealSenseCamera(cfg) as cam:
+        assert realsense_device.started_with == {"width": 64, "height": 48, "fps": 15, "serial": None}
+        assert realsense_device.frames_delivered == 3  # warm-up frames dropped
+        pc = cam.capture()
+    assert realsense_device.stopped and not cam.is_connected
+    assert len(pc) == 48 * 56  # the 8 columns without depth are dropped
+    np.testing.assert_allclose(pc.points_m[:, 2], 0.5)
+    assert pc.frame_id == "realsense_depth" and pc.pose.source == "configured"
+    assert pc.device_timestamp_s == pytest.approx((1000 + 4 * 1000 / 30) / 1000)
+    assert pc.timestamp_s > 1.7e9
+    np.testing.assert_allclose(pc.in_parent_frame(), pc.points_m, atol=1e-7)
+
+
+def test_realsense_timeout_is_a_timeout_error(realsense_device):
+    realsense_device.frames_until_timeout = 2
+    cam = RealSenseCamera(RealSenseCameraConfig(width=64, height=48, warmup_frames=2, timeout_ms=50))
+    cam.connect()
+    with pytest.raises(TimeoutError, match="timeout_ms=50"):
+        cam.capture()
+    cam.close()
+
+
+def test_realsense_without_device_is_a_connection_error(realsense_device):
+    realsense_device.present = False
+    with pytest.raises(ConnectionError, match="No device connected"):
+        RealSenseCamera(RealSenseCameraConfig(width=64, height=48)).connect()
+
+
+def test_realsense_config_validation():
+    with pytest.raises(ConfigError, match=r"fps must be an int in \[1, 300\]"):
+        RealSenseCameraConfig(fps=0)
+
+
+def test_zivid_capture_converts_mm_to_m_and_drops_nan(zivid_device):
+    with ZividCamera(ZividCameraConfig(serial_number="2020C0DE")) as cam:
+        pc = cam.capture()
+        with pytest.raises(ValueError, match="uncalibrated"):
+            pc.in_parent_frame()
+    assert len(pc) == 5 * 8  # first row NaN
+    np.testing.assert_allclose(pc.points_m[:, 2], 0.6)
+    np.testing.assert_allclose(pc.points_m[:, 0].max(), 0.014, rtol=1e-6)
+    assert pc.device_timestamp_s is not None
+    assert zivid_device.released == ["camera.disconnect", "camera.release", "application.release"]
+
+
+def test_zivid_wrong_serial_and_failed_capture(zivid_device):
+    with pytest.raises(ConnectionError, match="No camera found"):
+        ZividCamera(ZividCameraConfig(serial_number="nope")).connect()
+    assert "application.release" in zivid_device.released
+    cam = ZividCamera(ZividCameraConfig())
+    with pytest.raises(DeviceNotConnectedError):
+        cam.capture()
+    cam.connect()
+    zivid_device.fail_capture = True
+    with pytest.raises(ConnectionLostError, match="capture failed"):
+        cam.capture()
+    cam.close()
+
+
+def test_zivid_settings_file_must_exist(tmp_path):
+    with pytest.raises(ConfigError, match="settings_path"):
+        ZividCameraConfig(settings_path=tmp_path / "missing.yml")
