@@ -8,6 +8,7 @@ base frame ``o``.
 
 from __future__ import annotations
 
+import functools
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -68,6 +69,19 @@ class IKResult:
     position_error_m: float
     rotation_error_rad: float
     min_singular_value: float  # inf when the singularity check was skipped
+    # DLS gain Aᵀ(A Aᵀ + λ²I)⁻¹ of the last Newton iteration (None if none was needed); pass it
+    # as ``gain`` to the next, nearby solve to skip its first Jacobian.
+    gain: np.ndarray | None = None
+
+
+@functools.lru_cache(maxsize=8)
+def _constants(cfg: IKConfig) -> tuple[np.ndarray, np.ndarray, float]:
+    # Converged when (|e_lin|/eps_p)² + (|e_rot|/eps_r)² < 1: both tolerances met (and a bit more).
+    w = np.array([cfg.eps_position_m**-2] * 3 + [cfg.eps_rotation_rad**-2] * 3)
+    return w, cfg.damping * np.eye(6), cfg.max_step_rad**2
+
+
+_EYE6 = np.eye(6)
 
 
 def solve_ik(
@@ -79,6 +93,7 @@ def solve_ik(
     cfg: IKConfig = DEFAULT_IK,
     *,
     check_singularity: bool = True,
+    gain: np.ndarray | None = None,
 ) -> IKResult:
     """Damped least squares on the SE(3) error, warm-started at ``q0``, within the joint limits.
 
@@ -86,6 +101,10 @@ def solve_ik(
     (the error in the tool frame), shortened to ``cfg.max_step_rad`` so a far seed does not jump
     branches, then clips to the joint limits. Newton steps from a nearby seed stay on the seed's
     branch: warm-starting from the previous solution is what keeps a path continuous.
+
+    ``gain`` (the ``IKResult.gain`` of a solve at a nearby configuration) makes the first step a
+    chord step with that gain instead of a fresh Jacobian; if it does not converge, the next
+    iterations are ordinary Newton steps. The tolerances, and so the result, are the same.
 
     Returns only converged solutions (both tolerances met); never a best effort.
 
@@ -98,10 +117,9 @@ def solve_ik(
     """
     lo, hi = model.lowerPositionLimit, model.upperPositionLimit
     q = np.asarray(q0, dtype=float).clip(lo, hi)
-    # Converged when (|e_lin|/eps_p)² + (|e_rot|/eps_r)² < 1: both tolerances met (and a bit more).
-    w = np.array([cfg.eps_position_m**-2] * 3 + [cfg.eps_rotation_rad**-2] * 3)
-    max_step2 = cfg.max_step_rad**2
+    w, damp, max_step2 = _constants(cfg)
     success = False
+    new_gain = None
     for iters in range(cfg.max_iterations + 1):  # noqa: B007 (iters is reported)
         pin.forwardKinematics(model, data, q)
         iMd = pin.updateFramePlacement(model, data, fid).actInv(oMdes)
@@ -111,11 +129,11 @@ def solve_ik(
             break
         if iters == cfg.max_iterations:
             break
-        # Jacobian of the error: A = Jlog6(iMd⁻¹)·J_tool; DLS step v = Aᵀ (A Aᵀ + λ² I)⁻¹ e.
-        A = pin.Jlog6(iMd.inverse()).dot(pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL))
-        AAt = A.dot(A.T)
-        AAt.flat[::7] += cfg.damping
-        v = A.T.dot(lapack.dposv(AAt, err)[1])
+        if gain is None or iters > 0:
+            # Jacobian of the error: A = Jlog6(iMd⁻¹)·J_tool; DLS step v = Aᵀ (A Aᵀ + λ² I)⁻¹ e.
+            A = pin.Jlog6(iMd.inverse()).dot(pin.computeFrameJacobian(model, data, q, fid, pin.LOCAL))
+            new_gain = gain = A.T.dot(lapack.dposv(A.dot(A.T) + damp, _EYE6)[1])
+        v = gain.dot(err)
         vv = v.dot(v)
         if vv > max_step2:
             v *= cfg.max_step_rad / np.sqrt(vv)
@@ -139,7 +157,7 @@ def solve_ik(
             f"{dp * 1e3:.3f} mm (tolerance {cfg.eps_position_m * 1e3:.1e} mm), rotation error "
             f"{np.degrees(dr):.4f}° (tolerance {np.degrees(cfg.eps_rotation_rad):.1e}°){hint}"
         )
-    return IKResult(q, iters, dp, dr, sigma)
+    return IKResult(q, iters, dp, dr, sigma, new_gain)
 
 
 def _fmt_pose(M: pin.SE3) -> str:

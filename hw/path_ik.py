@@ -2,7 +2,9 @@
 
 Each sample is solved by :func:`hw.kinematics.solve_ik` warm-started from a linear
 extrapolation of the previous two solutions (at 500 Hz within about a micrometre, so a single
-Newton step converges). Continuity is then checked, not assumed: a joint jump larger than
+step converges), and that step reuses the DLS gain of an earlier sample (a chord step) until it
+no longer converges in one step; then a fresh Jacobian is computed. Every sample still meets the
+full IK tolerances. Continuity is then checked, not assumed: a joint jump larger than
 ``IKConfig.max_joint_step_rad`` between consecutive samples, or a change of the elbow or wrist
 sign, is a branch flip and raises :class:`~hw.errors.BranchFlipError` naming the sample.
 """
@@ -36,10 +38,13 @@ def solve_path_ik(
     fid: int,
     cfg: IKConfig = DEFAULT_IK,
     dt_s: float | None = None,
+    achieved: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Joint configurations (N, nq) for the tool poses ``oMdes``, the first seeded at ``q_seed``.
 
-    ``dt_s`` only labels errors with the sample's time.
+    ``dt_s`` only labels errors with the sample's time. If ``achieved = (P, R)`` arrays of shapes
+    (N, 3) and (N, 3, 3) are given, they receive the tool pose FK gives at each solution (the
+    solver's own last FK evaluation, which is at the returned configuration).
     """
     n = len(oMdes)
     Q = np.empty((n, model.nq))
@@ -48,18 +53,25 @@ def solve_path_ik(
     def where(k: int) -> str:
         return f"sample {k}" + (f" (t={k * dt_s:.3f} s)" if dt_s else "")
 
+    gain = None
     for k in range(n):
         # Linear extrapolation: within ~q̈·dt² (about a micrometre at 500 Hz) of the solution, so one
         # Newton step converges. Higher orders amplify the solver's residuals instead.
         guess = 2.0 * q1 - q2 if k > 1 else q1
         try:
-            q = solve_ik(
+            res = solve_ik(
                 model, data, guess, oMdes[k], fid, cfg,
                 check_singularity=(k % SINGULARITY_CHECK_EVERY == 0 or k == n - 1),
-            ).q
+                gain=gain,
+            )
         except IKError as e:
             raise type(e)(f"path IK failed at {where(k)} of {n}: {e}") from e
+        q = res.q
+        gain = res.gain if res.gain is not None else gain  # reused until a chord step falls short
         Q[k] = q
+        if achieved is not None:
+            oMt = data.oMf[fid]
+            achieved[0][k], achieved[1][k] = oMt.translation, oMt.rotation
         q1, q2 = q, (q1 if k > 0 else q)
 
     # Continuity, checked on the whole path at once: no large jump, no elbow/wrist sign change.

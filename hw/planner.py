@@ -42,7 +42,9 @@ class PlanReport:
     max_joint_acceleration_ratio: float
     max_tcp_speed_mps: float
     n_samples: int
-    planning_time_s: float
+    planning_time_s: float  # all of plan_skill, of which:
+    smoothing_time_s: float  # Ruckig timing and sampling of the Cartesian path
+    ik_time_s: float  # IK of every sample
 
     def summary(self) -> str:
         return (
@@ -97,10 +99,13 @@ def plan_skill(
 
     cart = plan_waypoint_path(path, cell.cartesian)
     s = cart.sample(dt)
+    t_smoothed = time.perf_counter()
     bMc = cell.container.base_T_container.se3()
     oMdes = [bMc * pin.SE3(R, p) for R, p in zip(s.rotation, s.position_m, strict=True)]
     q_seed = np.asarray(q_current if q_current is not None else cell.home_q_rad, dtype=float)
-    Q = solve_path_ik(model, data, oMdes, q_seed, fid, cell.ik, dt)
+    P, Rm = np.empty((len(oMdes), 3)), np.empty((len(oMdes), 3, 3))  # FK at each solution, base frame
+    Q = solve_path_ik(model, data, oMdes, q_seed, fid, cell.ik, dt, achieved=(P, Rm))
+    t_ik = time.perf_counter()
     traj = JointTrajectory(Q, dt)
     check_limits(traj, cell.joint_limits)
 
@@ -109,12 +114,6 @@ def plan_skill(
         approach = plan_joint_move(q_seed, Q[0], cell.joint_limits, dt)
 
     # What the robot will do: FK of the joint samples, back in the container frame.
-    P = np.empty((len(Q), 3))
-    Rm = np.empty((len(Q), 3, 3))
-    for k in range(len(Q)):
-        pin.forwardKinematics(model, data, Q[k])
-        oMt = pin.updateFramePlacement(model, data, fid)
-        P[k], Rm[k] = oMt.translation, oMt.rotation
     cRb, cpb = bMc.rotation.T, -bMc.rotation.T @ bMc.translation
     P = P @ cRb.T + cpb
     Rm = np.einsum("ij,njk->nik", cRb, Rm)
@@ -137,5 +136,7 @@ def plan_skill(
         max_tcp_speed_mps=float(np.max(tcp_speed)),
         n_samples=len(traj),
         planning_time_s=time.perf_counter() - t_start,
+        smoothing_time_s=t_smoothed - t_start,
+        ik_time_s=t_ik - t_smoothed,
     )
     return SkillPlan(path, cart, traj, approach, report)
