@@ -8,7 +8,6 @@ base frame ``o``.
 
 from __future__ import annotations
 
-import functools
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,11 +73,17 @@ class IKResult:
     gain: np.ndarray | None = None
 
 
-@functools.lru_cache(maxsize=8)
+_CONSTANTS: dict[int, tuple] = {}
+
+
 def _constants(cfg: IKConfig) -> tuple[np.ndarray, np.ndarray, float]:
-    # Converged when (|e_lin|/eps_p)² + (|e_rot|/eps_r)² < 1: both tolerances met (and a bit more).
-    w = np.array([cfg.eps_position_m**-2] * 3 + [cfg.eps_rotation_rad**-2] * 3)
-    return w, cfg.damping * np.eye(6), cfg.max_step_rad**2
+    """Per-config solver constants, cached by identity (hashing the config costs more than a solve step)."""
+    hit = _CONSTANTS.get(id(cfg))
+    if hit is None or hit[0] is not cfg:
+        # Converged when (|e_lin|/eps_p)² + (|e_rot|/eps_r)² < 1: both tolerances met (and a bit more).
+        w = np.array([cfg.eps_position_m**-2] * 3 + [cfg.eps_rotation_rad**-2] * 3)
+        hit = _CONSTANTS[id(cfg)] = (cfg, w, cfg.damping * np.eye(6), cfg.max_step_rad**2)
+    return hit[1:]
 
 
 _EYE6 = np.eye(6)

@@ -101,7 +101,9 @@ def plan_skill(
     s = cart.sample(dt)
     t_smoothed = time.perf_counter()
     bMc = cell.container.base_T_container.se3()
-    oMdes = [bMc * pin.SE3(R, p) for R, p in zip(s.rotation, s.position_m, strict=True)]
+    Rb = np.einsum("ij,njk->nik", bMc.rotation, s.rotation)  # tool poses in the robot base frame
+    pb = s.position_m @ bMc.rotation.T + bMc.translation
+    oMdes = [pin.SE3(R, p) for R, p in zip(Rb, pb, strict=True)]
     q_seed = np.asarray(q_current if q_current is not None else cell.home_q_rad, dtype=float)
     P, Rm = np.empty((len(oMdes), 3)), np.empty((len(oMdes), 3, 3))  # FK at each solution, base frame
     Q = solve_path_ik(model, data, oMdes, q_seed, fid, cell.ik, dt, achieved=(P, Rm))

@@ -107,3 +107,18 @@ def test_path_ik_refuses_crossing_the_wrist_singularity(model):
     poses = [forward_kinematics(model, data, q, fid) for q in qs]
     with pytest.raises((BranchFlipError, SingularityError)):
         solve_path_ik(model, data, poses, qs[0], fid)
+
+
+def test_chord_step_with_a_nearby_gain_meets_the_same_tolerances(model):
+    data, fid = model.createData(), frame_id(model)
+    q = np.array([0.3, -1.5, -2.2, -0.9, 1.57, -1.2])
+    first = solve_ik(model, data, q, forward_kinematics(model, data, q + 2e-3, fid), fid)
+    assert first.gain is not None
+    target = forward_kinematics(model, data, first.q + 1e-4, fid)
+    chord = solve_ik(model, data, first.q, target, fid, gain=first.gain)
+    fresh = solve_ik(model, data, first.q, target, fid)
+    np.testing.assert_allclose(chord.q, fresh.q, atol=1e-7)
+    assert chord.position_error_m < 1e-8 and chord.rotation_error_rad < 1e-8
+    # A useless gain must not produce a wrong answer, only more (fresh) iterations.
+    bad = solve_ik(model, data, first.q, target, fid, gain=np.zeros((6, 6)))
+    np.testing.assert_allclose(bad.q, fresh.q, atol=1e-7)

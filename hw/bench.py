@@ -1,0 +1,154 @@
+"""Benchmark of the hardware layer: IK rate, whole-skill planning time, robot vs simulator timing.
+
+    python -m hw.bench              # prints the figures and writes the "hw" section of docs/benchmarks.md
+    python -m hw.bench --no-doc     # prints only
+
+Each figure is the best of ``--repeats`` runs (the machine's other load only ever slows a run
+down); the median is shown next to it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from celebi.report import DEFAULT_BENCHMARKS_DOC, update_benchmarks_doc
+from hw.cartesian import plan_waypoint_path
+from hw.config import CellConfig
+from hw.example_paths import excavation_path, levelling_path
+from hw.kinematics import forward_kinematics, frame_id, load_model, solve_ik
+from hw.path_ik import solve_path_ik
+from hw.planner import PlanReport, plan_skill
+
+
+def _best_median(fn, repeats: int) -> tuple[float, float]:
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times), statistics.median(times)
+
+
+def bench_ik(cell: CellConfig, repeats: int) -> dict:
+    """Warm-started IK along an excavation path sampled at the controller rate."""
+    model = load_model(cell.tool.flange_T_tool)
+    data, fid = model.createData(), frame_id(model)
+    s = plan_waypoint_path(excavation_path(), cell.cartesian).sample(cell.dt_s)
+    bMc = cell.container.base_T_container.se3()
+    targets = [bMc * pin.SE3(R, p) for R, p in zip(s.rotation, s.position_m, strict=True)]
+    q_start = solve_ik(model, data, np.array(cell.home_q_rad), targets[0], fid, cell.ik).q
+    out: dict = {"n": len(targets)}
+
+    def previous_seed(check: bool):
+        q, iters = q_start, 0
+        for oM in targets:
+            r = solve_ik(model, data, q, oM, fid, cell.ik, check_singularity=check)
+            q, iters = r.q, iters + r.iterations
+        out["iterations"] = iters / len(targets)
+
+    for key, check in (("warm", False), ("warm_sing", True)):
+        best, med = _best_median(lambda check=check: previous_seed(check), repeats)
+        out[key] = (len(targets) / best, len(targets) / med)
+    Q = []
+    best, med = _best_median(
+        lambda: Q.append(solve_path_ik(model, data, targets, q_start, fid, cell.ik)), repeats
+    )
+    out["path"] = (len(targets) / best, len(targets) / med)
+    dp = dr = 0.0
+    for q, oM in zip(Q[-1], targets, strict=True):  # accuracy, by an independent FK call
+        M = forward_kinematics(model, data, q, fid)
+        dp = max(dp, float(np.linalg.norm(M.translation - oM.translation)))
+        dr = max(dr, float(np.linalg.norm(pin.log3(M.rotation.T @ oM.rotation))))
+    out["max_err"] = (dp, dr)
+    return out
+
+
+def bench_planning(cell: CellConfig, repeats: int) -> list[tuple[PlanReport, float, float]]:
+    model = load_model(cell.tool.flange_T_tool)
+    data = model.createData()
+    rows = []
+    for path in (excavation_path(), levelling_path()):
+        reports = [plan_skill(path, cell, model=model, data=data).report for _ in range(repeats)]
+        best = min(reports, key=lambda r: r.planning_time_s)
+        rows.append((best, best.planning_time_s, statistics.median(r.planning_time_s for r in reports)))
+    return rows
+
+
+def render(ik: dict, plans: list[tuple[PlanReport, float, float]], cell: CellConfig) -> str:
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    lines = [
+        "## Hardware layer (hw)",
+        "",
+        f"`python -m hw.bench` on {platform.machine()} {platform.processor() or ''} ({os.cpu_count()} CPUs, "
+        f"load average {load:.2f} at the start), Python {platform.python_version()}, "
+        f"Pinocchio {pin.__version__}. "
+        "Best of the runs, median in brackets.",
+        "",
+        f"**IK** (damped least squares, UR5e + shovel TCP) along the excavation path sampled at "
+        f"{cell.control_rate_hz:.0f} Hz ({ik['n']} poses):",
+        "",
+        "| seed | solves/s | target |",
+        "|---|---|---|",
+        f"| previous sample's solution, {ik['iterations']:.2f} Newton steps/solve | "
+        f"{ik['warm'][0]:,.0f} ({ik['warm'][1]:,.0f}) | ≥ 5,000 |",
+        f"| same, with the singularity check (SVD) on every solve | {ik['warm_sing'][0]:,.0f} "
+        f"({ik['warm_sing'][1]:,.0f}) | |",
+        f"| path IK: linear prediction + chord steps, branch checks | {ik['path'][0]:,.0f} "
+        f"({ik['path'][1]:,.0f}) | |",
+        "",
+        f"Largest IK error on the path: {ik['max_err'][0] * 1e9:.2f} nm, {np.degrees(ik['max_err'][1]):.1e}° "
+        "(required: < 0.1 mm, < 0.01°).",
+        "",
+        "**Whole skill**: waypoints → Ruckig smoothing → 500 Hz samples → IK → joint limit checks → report "
+        "(`hw.planner.plan_skill`):",
+        "",
+        "| skill | planning (target < 50 ms) | of which smoothing / IK | samples | robot duration | "
+        "simulator duration | max deviation from the segments | peak joint speed / accel. (of limits) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r, best, med in plans:
+        lines.append(
+            f"| {r.skill} | {best * 1e3:.1f} ms ({med * 1e3:.1f}) | {r.smoothing_time_s * 1e3:.1f} / "
+            f"{r.ik_time_s * 1e3:.1f} ms | {r.n_samples} | {r.duration_s:.2f} s | "
+            f"{r.simulated_duration_s:.2f} s | "
+            f"{r.max_position_deviation_m * 1e6:.3f} µm, {np.degrees(r.max_rotation_deviation_rad):.1e}° | "
+            f"{100 * r.max_joint_speed_ratio:.0f}% / {100 * r.max_joint_acceleration_ratio:.0f}% |"
+        )
+    lines += [
+        "",
+        "Robot vs simulator timing: the simulator moves at fixed velocities (0.05 m/s, 0.5 rad/s; "
+        "`round(displacement / (v·Δt))` steps of 0.01 s per stage); the robot follows the same straight "
+        f"segments at the same cruise speeds, jerk-limited ({cell.cartesian.max_acceleration_mps2} m/s², "
+        f"{cell.cartesian.max_jerk_mps3} m/s³; {cell.cartesian.max_angular_acceleration_radps2} rad/s², "
+        f"{cell.cartesian.max_angular_jerk_radps3} rad/s³), and stops at every corner to stay on them, so it "
+        "takes longer by the ramps. The paths are `hw.example_paths` (excavation- and levelling-like, "
+        "not optimised skills).",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--doc", type=Path, default=DEFAULT_BENCHMARKS_DOC, help="document to update")
+    parser.add_argument("--no-doc", action="store_true", help="print only")
+    args = parser.parse_args(argv)
+    cell = CellConfig()
+    ik = bench_ik(cell, args.repeats)
+    plans = bench_planning(cell, args.repeats)
+    md = render(ik, plans, cell)
+    print(md)
+    if not args.no_doc:
+        print(f"\nwrote the 'hw' section of {update_benchmarks_doc('hw', md, args.doc)}")
+
+
+if __name__ == "__main__":
+    main()
