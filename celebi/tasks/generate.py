@@ -16,7 +16,7 @@ import numpy as np
 from celebi.errors import ConfigError
 from celebi.features import FeatureConfig, mean_level
 from celebi.perception import ParticleHeightMap, default_grid
-from celebi.skills import default_skill_config, make_skill
+from celebi.skills import default_skill_config, load_skill_config, make_skill
 from celebi.tasks.task import DATA_DIR, GridSpec, HeightMapSpec, Task, TaskSpec
 
 logger = logging.getLogger(__name__)
@@ -62,10 +62,12 @@ def _write_task(spec: TaskSpec, out_dir: Path) -> Path:
 
 
 def generate_tasks(out_dir: str | Path = DATA_DIR, *, scene: str = "default", names: list[str] | None = None,
+                   excavate_config: str | Path | None = None, level_config: str | Path | None = None,
                    arch: str = "cpu", deterministic: bool = True) -> list[Path]:
     """Write ``excavate-k`` and ``level-k`` (TOML + .npy) into ``out_dir`` for the demonstrations ``names``.
 
-    ``scene`` is a packaged scene name or a scene TOML path (recorded as an absolute path then).
+    ``scene`` is a packaged scene name or a scene TOML path; ``excavate_config`` / ``level_config``
+    are skill TOML paths (default: the packaged skills). Paths are recorded absolute.
     ``deterministic`` (default) makes the files bit-reproducible on one machine.
     """
     from celebi.sim import Simulator, load_scene
@@ -92,7 +94,11 @@ def generate_tasks(out_dir: str | Path = DATA_DIR, *, scene: str = "default", na
     hm = ParticleHeightMap(grid, footprint_m=hm_spec.footprint_m, tau_m=hm_spec.tau_m,
                            surface_offset_m=hm_spec.surface_offset_m)
     reference = mean_level(hm.heights(x0))
-    skill = make_skill(default_skill_config("excavate"))
+    ex_ref = None if excavate_config is None else str(Path(excavate_config).resolve())
+    lv_ref = None if level_config is None else str(Path(level_config).resolve())
+    skill = make_skill(default_skill_config("excavate") if ex_ref is None else load_skill_config(ex_ref))
+    if skill.name != "excavate":
+        raise ConfigError(f"excavate_config {excavate_config} holds a '{skill.name}' skill")
     common = dict(scene=scene_ref, grid=GridSpec.of(grid), height_map=hm_spec, features=FeatureConfig(),
                   particle_volume_m3=volume)
     written = []
@@ -108,12 +114,12 @@ def generate_tasks(out_dir: str | Path = DATA_DIR, *, scene: str = "default", na
         np.save(out_dir / f"{name}_target.npy", heights)
         written.append(_write_task(TaskSpec(
             name=name, kind="excavate", description=description, demonstration=list(theta),
-            target=f"{name}_target.npy", reference_m=reference, **common), out_dir))
+            skill_config=ex_ref, target=f"{name}_target.npy", reference_m=reference, **common), out_dir))
         level_ref = mean_level(heights)
         np.save(out_dir / f"level-{k}_target.npy", np.full(grid.shape, level_ref))
         written.append(_write_task(TaskSpec(
             name=f"level-{k}", kind="level", description=f"flatten what {name} left ({description})",
-            initial_particles=f"{name}_end_particles.npy", source_task=name,
+            initial_particles=f"{name}_end_particles.npy", source_task=name, skill_config=lv_ref,
             target=f"level-{k}_target.npy", reference_m=level_ref, **common), out_dir))
         logger.info("%s: target features %s", name, Task.load(written[-2]).target_features())
     return written

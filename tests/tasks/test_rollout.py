@@ -1,7 +1,8 @@
-"""Rollouts through the simulator on a tiny scene (1 particle per cell, ~1,400 particles).
+"""Rollouts through the simulator on a tiny scene (1 particle per cell, ~1,400 particles) with
+skills 4× faster than the defaults (horizons of ~30–60 steps).
 
-Task generation, the `celebi rollout` command and dL/dΘ end to end. Marked slow: each rollout
-of a full skill horizon takes ~10–20 s on a 2-core CPU.
+Task generation, the `celebi rollout` command and dL/dΘ end to end. Marked slow (a few seconds
+per rollout on a 2-core CPU, one thread because the runs are deterministic).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import typer
 from typer.testing import CliRunner
 
 from celebi.sim.config import DEFAULT_SCENE
+from celebi.skills.config import DEFAULTS_DIR
 from celebi.tasks import Task, make_simulator, rollout, rollout_with_grad
 from celebi.tasks.cli import rollout_command
 from celebi.tasks.generate import generate_tasks
@@ -26,13 +28,22 @@ def tiny_tasks(tmp_path_factory):
     root = tmp_path_factory.mktemp("tasks")
     scene = root / "tiny.toml"
     scene.write_text(DEFAULT_SCENE.read_text().replace("particles_per_cell = 4", "particles_per_cell = 1"))
-    generate_tasks(root, scene=str(scene), names=["excavate-1"])
+    for skill in ("excavate", "level"):
+        text = (DEFAULTS_DIR / f"{skill}.toml").read_text()
+        text = text.replace("translational_speed_mps = 0.1", "translational_speed_mps = 0.4")
+        text = text.replace("rotational_speed_radps = 1.0", "rotational_speed_radps = 4.0")
+        (root / f"{skill}.toml").write_text(text)
+    _generate(root, root)
     return root
 
 
+def _generate(out, inputs):
+    return generate_tasks(out, scene=str(inputs / "tiny.toml"), names=["excavate-1"],
+                          excavate_config=inputs / "excavate.toml", level_config=inputs / "level.toml")
+
+
 def test_generation_is_deterministic(tiny_tasks, tmp_path):
-    scene = tiny_tasks / "tiny.toml"
-    generate_tasks(tmp_path, scene=str(scene), names=["excavate-1"])
+    _generate(tmp_path, tiny_tasks)
     for name in ["excavate-1_target.npy", "excavate-1_end_particles.npy", "level-1_target.npy"]:
         np.testing.assert_array_equal(np.load(tmp_path / name), np.load(tiny_tasks / name))
     assert (tmp_path / "excavate-1.toml").read_text() == (tiny_tasks / "excavate-1.toml").read_text()
