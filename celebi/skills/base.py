@@ -37,11 +37,12 @@ class Skill(ABC):
     def physical(self, theta) -> dict[str, float]:
         """Θ as physical values keyed by parameter name (metres / radians)."""
         theta = check_theta(theta, self.param_names, self.name)
-        return {n: self.param_range(n).value(t) for n, t in zip(self.param_names, theta, strict=True)}
+        return {n: float(self.param_range(n).value(t)) for n, t in zip(self.param_names, theta, strict=True)}
 
     def plan(self, theta) -> SkillPlan:
+        """The skill at Θ: start pose and stages (raises `ConfigError` naming a bad θ)."""
         theta = check_theta(theta, self.param_names, self.name)
-        values = {n: self.param_range(n).value(t) for n, t in zip(self.param_names, theta, strict=True)}
+        values = self.physical(theta)
         slopes = {n: self.param_range(n).slope for n in self.param_names}
         return SkillPlan(
             skill=self.name,
