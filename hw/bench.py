@@ -10,6 +10,7 @@ down); the median is shown next to it.
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import platform
 import statistics
@@ -20,12 +21,15 @@ import numpy as np
 import pinocchio as pin
 
 from celebi.report import DEFAULT_BENCHMARKS_DOC, update_benchmarks_doc
+from celebi.skills import default_skill_config, make_skill
+from celebi.skills.waypoints import WaypointPath
 from hw.cartesian import plan_waypoint_path
 from hw.config import CellConfig
 from hw.example_paths import excavation_path, levelling_path
 from hw.kinematics import forward_kinematics, frame_id, load_model, solve_ik
 from hw.path_ik import solve_path_ik
 from hw.planner import PlanReport, plan_skill
+from hw.safety import SafetyGuard
 
 
 def _best_median(fn, repeats: int) -> tuple[float, float]:
@@ -71,18 +75,66 @@ def bench_ik(cell: CellConfig, repeats: int) -> dict:
     return out
 
 
-def bench_planning(cell: CellConfig, repeats: int) -> list[tuple[PlanReport, float, float]]:
+def _skill_paths() -> list[tuple[str, WaypointPath]]:
+    paths = []
+    for name in ("excavate", "level"):
+        skill = make_skill(default_skill_config(name))
+        paths.append((f"{name} (celebi.skills, Θ = 0)", skill.waypoints(np.zeros(skill.n_params))))
+    paths += [
+        ("excavate (hw.example_paths)", excavation_path()),
+        ("level (hw.example_paths)", levelling_path()),
+    ]
+    return paths
+
+
+def bench_planning(cell: CellConfig, repeats: int) -> list[tuple[str, PlanReport, float, float]]:
     model = load_model(cell.tool.flange_T_tool)
     data = model.createData()
     rows = []
-    for path in (excavation_path(), levelling_path()):
+    for label, path in _skill_paths():
         reports = [plan_skill(path, cell, model=model, data=data).report for _ in range(repeats)]
         best = min(reports, key=lambda r: r.planning_time_s)
-        rows.append((best, best.planning_time_s, statistics.median(r.planning_time_s for r in reports)))
+        rows.append(
+            (label, best, best.planning_time_s, statistics.median(r.planning_time_s for r in reports))
+        )
     return rows
 
 
-def render(ik: dict, plans: list[tuple[PlanReport, float, float]], cell: CellConfig) -> str:
+def bench_sweep(cell: CellConfig) -> list[str]:
+    """Every Θ in {-1, 0, 1}ⁿ of both skills: planning time, timing ratio, retiming, safety."""
+    model = load_model(cell.tool.flange_T_tool)
+    guard = SafetyGuard(cell, model)
+    lines = [
+        "| skill | Θ | planning median / max | robot ÷ simulator duration, median (range) | "
+        "retimed | rejected by safety |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name in ("excavate", "level"):
+        skill = make_skill(default_skill_config(name))
+        times, ratios, retimed, rejected, reasons = [], [], 0, 0, set()
+        for theta in itertools.product((-1.0, 0.0, 1.0), repeat=skill.n_params):
+            plan = plan_skill(skill.waypoints(np.array(theta)), cell, model=model, data=guard.data)
+            r = plan.report
+            times.append(r.planning_time_s)
+            ratios.append(r.duration_s / r.simulated_duration_s)
+            retimed += r.acceleration_scale < 1
+            problems = guard.violations(plan.trajectory)
+            if problems:
+                rejected += 1
+                reasons.add(problems[0].split(" (")[0].split(" m ")[0][:40] + "…")
+        why = f" ({'; '.join(sorted(reasons))})" if reasons else ""
+        lines.append(
+            f"| {name} | all {len(times)} of {{-1, 0, 1}}^{skill.n_params} | "
+            f"{1e3 * statistics.median(times):.1f} / {1e3 * max(times):.1f} ms | "
+            f"{statistics.median(ratios):.2f} ({min(ratios):.2f}–{max(ratios):.2f}) | "
+            f"{retimed} | {rejected}{why} |"
+        )
+    return lines
+
+
+def render(
+    ik: dict, plans: list[tuple[str, PlanReport, float, float]], sweep: list[str], cell: CellConfig
+) -> str:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     lines = [
         "## Hardware layer (hw)",
@@ -114,9 +166,9 @@ def render(ik: dict, plans: list[tuple[PlanReport, float, float]], cell: CellCon
         "simulator duration | max deviation from the segments | peak joint speed / accel. (of limits) |",
         "|---|---|---|---|---|---|---|---|",
     ]
-    for r, best, med in plans:
+    for label, r, best, med in plans:
         lines.append(
-            f"| {r.skill} | {best * 1e3:.1f} ms ({med * 1e3:.1f}) | {r.smoothing_time_s * 1e3:.1f} / "
+            f"| {label} | {best * 1e3:.1f} ms ({med * 1e3:.1f}) | {r.smoothing_time_s * 1e3:.1f} / "
             f"{r.ik_time_s * 1e3:.1f} ms | {r.n_samples} | {r.duration_s:.2f} s | "
             f"{r.simulated_duration_s:.2f} s | "
             f"{r.max_position_deviation_m * 1e6:.3f} µm, {np.degrees(r.max_rotation_deviation_rad):.1e}° | "
@@ -124,14 +176,17 @@ def render(ik: dict, plans: list[tuple[PlanReport, float, float]], cell: CellCon
         )
     lines += [
         "",
-        "Robot vs simulator timing: the simulator moves at fixed velocities (0.05 m/s, 0.5 rad/s; "
-        "`round(displacement / (v·Δt))` steps of 0.01 s per stage); the robot follows the same straight "
+        "Robot vs simulator timing: the simulator moves at the path's fixed velocities (skills: 0.1 m/s, "
+        "1 rad/s; example paths: 0.05 m/s, 0.5 rad/s), `round(displacement / (v·Δt))` steps of 0.01 s per "
+        "stage, changing velocity instantly; the robot follows the same straight "
         f"segments at the same cruise speeds, jerk-limited ({cell.cartesian.max_acceleration_mps2} m/s², "
         f"{cell.cartesian.max_jerk_mps3} m/s³; {cell.cartesian.max_angular_acceleration_radps2} rad/s², "
         f"{cell.cartesian.max_angular_jerk_radps3} rad/s³), and stops at every corner to stay on them, so it "
-        "takes longer by the ramps. The paths are `hw.example_paths` (excavation- and levelling-like, "
-        "not optimised skills).",
+        "takes longer by the ramps (more so for the skills' short, fast stages). Where joint accelerations "
+        'would exceed their limits the planner slows the ramps ("retimed"), never the cruise speed.',
     ]
+    if sweep:
+        lines += ["", "**All corners and centres of Θ** (`--sweep`), default cell:", "", *sweep]
     return "\n".join(lines)
 
 
@@ -140,11 +195,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--doc", type=Path, default=DEFAULT_BENCHMARKS_DOC, help="document to update")
     parser.add_argument("--no-doc", action="store_true", help="print only")
+    parser.add_argument("--no-sweep", action="store_true", help="skip the Θ sweep (324 plans)")
     args = parser.parse_args(argv)
     cell = CellConfig()
     ik = bench_ik(cell, args.repeats)
     plans = bench_planning(cell, args.repeats)
-    md = render(ik, plans, cell)
+    sweep = [] if args.no_sweep else bench_sweep(cell)
+    md = render(ik, plans, sweep, cell)
     print(md)
     if not args.no_doc:
         print(f"\nwrote the 'hw' section of {update_benchmarks_doc('hw', md, args.doc)}")

@@ -136,6 +136,9 @@ class _SegmentLimits:
 
     def __init__(self, dp: np.ndarray, dr: np.ndarray, v: float, w: float, lim: CartesianConfig):
         self.lp, self.lr = float(np.linalg.norm(dp)), float(np.linalg.norm(dr))
+        if max(self.lp, self.lr) <= _TINY:  # a stage that does not move (e.g. a zero tilt): no limits
+            self.length, self.v, self.a, self.j = 0.0, math.inf, math.inf, math.inf
+            return
         # Path length measured in the unit of the dominant motion: metres if it translates.
         self.length = self.lp if self.lp > _TINY else self.lr
         scale_p = self.lp / self.length if self.lp > _TINY else 0.0  # m per path unit
@@ -254,16 +257,14 @@ def plan_waypoint_path(path: WaypointPath, limits: CartesianConfig) -> Cartesian
 def simulated_duration_s(path: WaypointPath, sim_dt_s: float = 0.01) -> float:
     """Duration of the simulator's control sequence for ``path`` (DESIGN §2).
 
-    Each stage takes ``round(displacement / (velocity · Δt))`` steps at the fixed velocities; a
-    stage that both moves and turns takes the larger of its two step counts.
+    Each stage takes ``round(displacement / (velocity · Δt))`` steps at the fixed velocities (at
+    least one); a stage that both moves and turns takes the larger of its two step counts.
     """
-    steps = 0
+    steps = 0  # as celebi.skills: n = max(1, round(max(|Δp| / (v Δt), |Δφ| / (ω Δt)))) per stage
     poses = path.poses
     for a, b in zip(poses[:-1], poses[1:], strict=True):
         d = float(np.linalg.norm(np.subtract(b.position, a.position)))
         phi = float(np.linalg.norm(Rotation.from_matrix(a.rotation.T @ b.rotation).as_rotvec()))
-        steps += max(
-            round(d / (path.translational_speed_mps * sim_dt_s)),
-            round(phi / (path.rotational_speed_radps * sim_dt_s)),
-        )
+        steps += max(1, round(max(d / (path.translational_speed_mps * sim_dt_s),
+                                  phi / (path.rotational_speed_radps * sim_dt_s))))
     return steps * sim_dt_s

@@ -75,9 +75,10 @@ class JointLimits:
     position_min_rad: tuple[float, ...] = tuple(-v for v in UR5E_POSITION_LIMIT_RAD)
     position_max_rad: tuple[float, ...] = UR5E_POSITION_LIMIT_RAD
     velocity_radps: tuple[float, ...] = UR5E_VELOCITY_LIMIT_RADPS
-    # UR does not publish acceleration limits; MoveIt's UR description uses 180°/s².
-    acceleration_radps2: tuple[float, ...] = (math.pi,) * 6
-    jerk_radps3: tuple[float, ...] = (10 * math.pi,) * 6
+    # UR does not publish acceleration limits (MoveIt's UR description uses 180°/s², ur-rtde caps
+    # commands at 40 rad/s²); 360°/s² lets the short skill stages keep pace with the simulator.
+    acceleration_radps2: tuple[float, ...] = (2 * math.pi,) * 6
+    jerk_radps3: tuple[float, ...] = (20 * math.pi,) * 6
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -134,11 +135,11 @@ class CartesianConfig:
     """
 
     max_velocity_mps: float = 0.25
-    max_acceleration_mps2: float = 0.25
-    max_jerk_mps3: float = 2.5
+    max_acceleration_mps2: float = 0.5
+    max_jerk_mps3: float = 5.0
     max_angular_velocity_radps: float = 1.5
-    max_angular_acceleration_radps2: float = 1.0
-    max_angular_jerk_radps3: float = 10.0
+    max_angular_acceleration_radps2: float = 2.0
+    max_angular_jerk_radps3: float = 20.0
 
     def __post_init__(self) -> None:
         _positive(self, *(f.name for f in dataclasses.fields(self)))

@@ -6,7 +6,9 @@ The pipeline of the hardware layer in one call, :func:`plan_skill`:
 2. sample at ``CellConfig.control_rate_hz`` and map each tool pose to the robot base
    (``base ← container`` from the cell config);
 3. solve IK per sample on one branch (:mod:`hw.path_ik`), seeded at the robot's configuration;
-4. check joint speed and acceleration limits on the result (:mod:`hw.trajectory`);
+4. check joint speed and acceleration limits on the result (:mod:`hw.trajectory`); if only the
+   accelerations are too high, re-plan with gentler Cartesian ramps (reported as
+   ``acceleration_scale``; the cruise speeds, and so the comparison with the simulator, stay);
 5. report the executed duration next to the simulator's fixed-velocity duration, and the largest
    deviation of the resulting tool motion (FK of the joint samples) from the straight segments.
 
@@ -15,6 +17,7 @@ Safety checks (:mod:`hw.safety`) run separately, at execution, on whatever is ab
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -24,10 +27,10 @@ from scipy.spatial.transform import Rotation
 
 from celebi.skills.waypoints import WaypointPath
 from hw.cartesian import CartesianTrajectory, plan_waypoint_path, simulated_duration_s
-from hw.config import CellConfig
+from hw.config import CartesianConfig, CellConfig
 from hw.kinematics import frame_id, load_model
 from hw.path_ik import solve_path_ik
-from hw.trajectory import JointTrajectory, check_limits, plan_joint_move
+from hw.trajectory import JointTrajectory, check_limits, limit_violations, plan_joint_move
 
 
 @dataclass(frozen=True)
@@ -42,18 +45,22 @@ class PlanReport:
     max_joint_acceleration_ratio: float
     max_tcp_speed_mps: float
     n_samples: int
+    acceleration_scale: float  # factor applied to the Cartesian acceleration and jerk limits (1: none)
     planning_time_s: float  # all of plan_skill, of which:
     smoothing_time_s: float  # Ruckig timing and sampling of the Cartesian path
     ik_time_s: float  # IK of every sample
 
     def summary(self) -> str:
+        scaled = ""
+        if self.acceleration_scale < 1:
+            scaled = f", Cartesian accel./jerk scaled ×{self.acceleration_scale:.2f}"
         return (
             f"{self.skill}: robot {self.duration_s:.3f} s vs simulator {self.simulated_duration_s:.3f} s "
             f"(+approach {self.approach_duration_s:.3f} s), {self.n_samples} samples, deviation "
             f"{self.max_position_deviation_m * 1e6:.3f} µm / "
             f"{np.degrees(self.max_rotation_deviation_rad):.2e}°, "
             f"joint speed {100 * self.max_joint_speed_ratio:.1f}% / accel "
-            f"{100 * self.max_joint_acceleration_ratio:.1f}% of limits, planned in "
+            f"{100 * self.max_joint_acceleration_ratio:.1f}% of limits{scaled}, planned in "
             f"{self.planning_time_s * 1e3:.1f} ms"
         )
 
@@ -69,6 +76,21 @@ class SkillPlan:
     def full_trajectory(self) -> JointTrajectory:
         """Approach (if any) followed by the skill: what a robot at ``q_current`` executes."""
         return self.trajectory if self.approach is None else self.approach.then(self.trajectory)
+
+
+MAX_RETIMING = 4  # re-plans with gentler Cartesian ramps when joint accelerations exceed their limits
+
+
+def _scaled(lim: CartesianConfig, scale: float) -> CartesianConfig:
+    if scale == 1.0:
+        return lim
+    return dataclasses.replace(
+        lim,
+        max_acceleration_mps2=lim.max_acceleration_mps2 * scale,
+        max_jerk_mps3=lim.max_jerk_mps3 * scale,
+        max_angular_acceleration_radps2=lim.max_angular_acceleration_radps2 * scale,
+        max_angular_jerk_radps3=lim.max_angular_jerk_radps3 * scale,
+    )
 
 
 def _segment_distance(p: np.ndarray, a: np.ndarray, d: np.ndarray) -> np.ndarray:
@@ -97,18 +119,28 @@ def plan_skill(
     fid = frame_id(model)
     dt = cell.dt_s
 
-    cart = plan_waypoint_path(path, cell.cartesian)
-    s = cart.sample(dt)
-    t_smoothed = time.perf_counter()
     bMc = cell.container.base_T_container.se3()
-    Rb = np.einsum("ij,njk->nik", bMc.rotation, s.rotation)  # tool poses in the robot base frame
-    pb = s.position_m @ bMc.rotation.T + bMc.translation
-    oMdes = [pin.SE3(R, p) for R, p in zip(Rb, pb, strict=True)]
     q_seed = np.asarray(q_current if q_current is not None else cell.home_q_rad, dtype=float)
-    P, Rm = np.empty((len(oMdes), 3)), np.empty((len(oMdes), 3, 3))  # FK at each solution, base frame
-    Q = solve_path_ik(model, data, oMdes, q_seed, fid, cell.ik, dt, achieved=(P, Rm))
-    t_ik = time.perf_counter()
-    traj = JointTrajectory(Q, dt)
+    amax = np.asarray(cell.joint_limits.acceleration_radps2)
+    scale, t_smooth, t_ik = 1.0, 0.0, 0.0
+    for attempt in range(MAX_RETIMING + 1):
+        t0 = time.perf_counter()
+        cart = plan_waypoint_path(path, _scaled(cell.cartesian, scale))
+        s = cart.sample(dt)
+        t1 = time.perf_counter()
+        Rb = np.einsum("ij,njk->nik", bMc.rotation, s.rotation)  # tool poses in the robot base frame
+        pb = s.position_m @ bMc.rotation.T + bMc.translation
+        oMdes = [pin.SE3(R, p) for R, p in zip(Rb, pb, strict=True)]
+        P, Rm = np.empty((len(oMdes), 3)), np.empty((len(oMdes), 3, 3))  # FK at each solution, base frame
+        Q = solve_path_ik(model, data, oMdes, q_seed, fid, cell.ik, dt, achieved=(P, Rm))
+        t_smooth, t_ik = t_smooth + t1 - t0, t_ik + time.perf_counter() - t1
+        traj = JointTrajectory(Q, dt)
+        problems = limit_violations(traj, cell.joint_limits)
+        if not problems or attempt == MAX_RETIMING or any(" acceleration " not in p for p in problems):
+            break
+        # Joint accelerations grow with the tool's (plus velocity terms that do not): slow the
+        # ramps, not the cruise speed, so the timing stays comparable with the simulator's.
+        scale *= 0.95 / float(np.max(np.abs(traj.qdd) / amax))
     check_limits(traj, cell.joint_limits)
 
     approach = None
@@ -137,8 +169,9 @@ def plan_skill(
         max_joint_acceleration_ratio=float(np.max(np.abs(traj.qdd) / np.asarray(lim.acceleration_radps2))),
         max_tcp_speed_mps=float(np.max(tcp_speed)),
         n_samples=len(traj),
+        acceleration_scale=scale,
         planning_time_s=time.perf_counter() - t_start,
-        smoothing_time_s=t_smoothed - t_start,
-        ik_time_s=t_ik - t_smoothed,
+        smoothing_time_s=t_smooth,
+        ik_time_s=t_ik,
     )
     return SkillPlan(path, cart, traj, approach, report)

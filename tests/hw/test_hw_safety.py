@@ -82,7 +82,7 @@ def _time_scaled(traj: JointTrajectory, factor: int) -> JointTrajectory:
 
 
 UNSAFE = {
-    "workspace box": (dict(workspace_max_m=(0.75, 0.35, 0.12)), None, "leaves the workspace box"),
+    "workspace box": (dict(workspace_max_m=(0.75, 0.35, 0.09)), None, "leaves the workspace box"),
     "TCP speed": (dict(max_tcp_speed_mps=0.03), None, "TCP speed .* exceeds max_tcp_speed_mps"),
     "duration": (dict(max_duration_s=1.0), None, "duration .* exceeds max_duration_s"),
     "wall clearance": (dict(wall_clearance_m=0.05), None, "closer than wall_clearance_m"),
