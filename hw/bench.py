@@ -100,6 +100,16 @@ def bench_planning(cell: CellConfig, repeats: int) -> list[tuple[str, PlanReport
     return rows
 
 
+_CHECKS = {
+    "wall_clearance_m": "blade within wall_clearance_m of a wall",
+    "workspace box": "TCP outside the workspace box",
+    "max_tcp_speed_mps": "TCP speed",
+    "floor_clearance_m": "blade below the floor",
+    "max_duration_s": "duration",
+    "position": "joint position margin",
+}
+
+
 def bench_sweep(cell: CellConfig) -> list[str]:
     """Every Θ in {-1, 0, 1}ⁿ of both skills: planning time, timing ratio, retiming, safety."""
     model = load_model(cell.tool.flange_T_tool)
@@ -121,7 +131,7 @@ def bench_sweep(cell: CellConfig) -> list[str]:
             problems = guard.violations(plan.trajectory)
             if problems:
                 rejected += 1
-                reasons.add(problems[0].split(" (")[0].split(" m ")[0][:40] + "…")
+                reasons.update(label for key, label in _CHECKS.items() if any(key in p for p in problems))
         why = f" ({'; '.join(sorted(reasons))})" if reasons else ""
         lines.append(
             f"| {name} | all {len(times)} of {{-1, 0, 1}}^{skill.n_params} | "
