@@ -203,12 +203,13 @@ class CellConfig:
     ik: IKConfig = field(default_factory=IKConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     control_rate_hz: float = 500.0
-    # A comfortable elbow-up, wrist-down configuration above the container; seeds IK when no
-    # current configuration is given.
-    home_q_rad: tuple[float, ...] = (0.0, -1.9, -1.7, -1.1, 1.5708, 0.0)
+    # Elbow up, wrist down, tool neutral 0.20 m above the container floor centre (default cell);
+    # seeds IK when no current configuration is given.
+    home_q_rad: tuple[float, ...] = (0.323, -1.38, -2.0199, -1.3125, 1.5708, -1.2478)
+    approach_height_m: float = 0.05  # approaches travel this far above the wall tops
 
     def __post_init__(self) -> None:
-        _positive(self, "control_rate_hz")
+        _positive(self, "control_rate_hz", "approach_height_m")
         object.__setattr__(self, "home_q_rad", _vector("CellConfig.home_q_rad", self.home_q_rad, 6))
 
     @property

@@ -25,10 +25,10 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
-from celebi.skills.waypoints import WaypointPath
-from hw.cartesian import CartesianTrajectory, plan_waypoint_path, simulated_duration_s
+from celebi.skills.waypoints import ToolPose, WaypointPath
+from hw.cartesian import CartesianTrajectory, plan_cartesian, plan_waypoint_path, simulated_duration_s
 from hw.config import CartesianConfig, CellConfig
-from hw.kinematics import frame_id, load_model
+from hw.kinematics import forward_kinematics, frame_id, load_model, solve_ik
 from hw.path_ik import solve_path_ik
 from hw.trajectory import JointTrajectory, check_limits, limit_violations, plan_joint_move
 
@@ -38,7 +38,7 @@ class PlanReport:
     skill: str
     duration_s: float  # the skill's joint trajectory on the robot
     simulated_duration_s: float  # the simulator's control sequence at its fixed velocities
-    approach_duration_s: float  # joint move from the current configuration to the skill's start
+    approach_duration_s: float  # from the current configuration to the skill's start (lift, move, descend)
     max_position_deviation_m: float  # tool position (FK of the joint samples) from the straight segments
     max_rotation_deviation_rad: float  # tool orientation from the planned geodesic
     max_joint_speed_ratio: float  # largest |q̇| / limit over joints and samples
@@ -100,6 +100,53 @@ def _segment_distance(p: np.ndarray, a: np.ndarray, d: np.ndarray) -> np.ndarray
     return np.linalg.norm(p - (a + np.clip(s, 0, 1)[:, None] * d), axis=1)
 
 
+def _straight_joint_path(
+    poses: list[ToolPose], path: WaypointPath, q_seed: np.ndarray, cell: CellConfig, model, data
+) -> JointTrajectory:
+    """A straight tool move (container frame) at the path's speeds, as a joint trajectory."""
+    cart = plan_cartesian(poses, cell.cartesian, path.translational_speed_mps, path.rotational_speed_radps)
+    s = cart.sample(cell.dt_s)
+    bMc = cell.container.base_T_container.se3()
+    oMdes = [bMc * pin.SE3(R, p) for R, p in zip(s.rotation, s.position_m, strict=True)]
+    Q = solve_path_ik(model, data, oMdes, q_seed, frame_id(model), cell.ik, cell.dt_s)
+    return JointTrajectory(Q, cell.dt_s)
+
+
+def plan_approach(
+    q_current: np.ndarray, start: ToolPose, path: WaypointPath, cell: CellConfig, model, data
+) -> JointTrajectory:
+    """From ``q_current`` to the tool at ``start`` without crossing a container wall.
+
+    Lift the tool straight up to ``approach_height_m`` above the wall tops (if it is lower), move in
+    joint space to above the start, then descend straight onto it. Starts at ``q_current`` exactly;
+    a single sample if the tool is already at ``start``.
+    """
+    fid = frame_id(model)
+    bMc = cell.container.base_T_container.se3()
+    z_safe = cell.container.size_m[2] + cell.approach_height_m
+    cMt = bMc.actInv(forward_kinematics(model, data, q_current, fid))
+    here = ToolPose.from_matrix(cMt.homogeneous)
+    target = start.matrix()
+    if np.allclose(cMt.homogeneous, target, atol=1e-6):  # already there (to well within IK accuracy)
+        return JointTrajectory(q_current[None, :], cell.dt_s)
+    legs = []
+    q = q_current
+    if here.position[2] < z_safe:
+        up = ToolPose((here.position[0], here.position[1], z_safe), here.rotvec)
+        legs.append(_straight_joint_path([here, up], path, q, cell, model, data))
+        q = legs[-1].q[-1]
+    above = ToolPose((start.position[0], start.position[1], max(z_safe, start.position[2])), start.rotvec)
+    oMabove = bMc * pin.SE3(above.rotation, np.asarray(above.position))
+    q_above = solve_ik(model, data, q, oMabove, fid, cell.ik).q
+    legs.append(plan_joint_move(q, q_above, cell.joint_limits, cell.dt_s))
+    if start.position[2] < above.position[2]:
+        legs.append(_straight_joint_path([above, start], path, q_above, cell, model, data))
+    out = legs[0]
+    for leg in legs[1:]:
+        out = out.then(leg)
+    return out
+
+
 def plan_skill(
     path: WaypointPath,
     cell: CellConfig,
@@ -107,7 +154,12 @@ def plan_skill(
     model: pin.Model | None = None,
     data: pin.Data | None = None,
 ) -> SkillPlan:
-    """Plan ``path`` for the cell; IK is seeded at ``q_current`` (default: ``cell.home_q_rad``).
+    """Plan ``path`` for the cell.
+
+    With ``q_current`` (the robot's configuration) the plan starts there: ``plan.approach`` lifts
+    the tool above the walls, moves over the start and descends onto it (:func:`plan_approach`),
+    and the skill's IK continues from the approach's last configuration. Without it, the skill's
+    IK is seeded at ``cell.home_q_rad`` and ``plan.approach`` is None.
 
     Raises:
         IKError: a sample is unreachable, singular, or would need a branch flip.
@@ -120,7 +172,12 @@ def plan_skill(
     dt = cell.dt_s
 
     bMc = cell.container.base_T_container.se3()
-    q_seed = np.asarray(q_current if q_current is not None else cell.home_q_rad, dtype=float)
+    approach = None
+    if q_current is not None:
+        approach = plan_approach(np.asarray(q_current, dtype=float), path.poses[0], path, cell, model, data)
+        q_seed = approach.q[-1]
+    else:
+        q_seed = np.asarray(cell.home_q_rad, dtype=float)
     amax = np.asarray(cell.joint_limits.acceleration_radps2)
     scale, t_smooth, t_ik = 1.0, 0.0, 0.0
     for attempt in range(MAX_RETIMING + 1):
@@ -143,10 +200,8 @@ def plan_skill(
         scale *= 0.95 / float(np.max(np.abs(traj.qdd) / amax))
     check_limits(traj, cell.joint_limits)
 
-    approach = None
-    if q_current is not None and np.max(np.abs(Q[0] - q_seed)) > 1e-9:
-        approach = plan_joint_move(q_seed, Q[0], cell.joint_limits, dt)
-
+    if approach is not None and len(approach) == 1:
+        approach = None  # already at the start
     # What the robot will do: FK of the joint samples, back in the container frame.
     cRb, cpb = bMc.rotation.T, -bMc.rotation.T @ bMc.translation
     P = P @ cRb.T + cpb

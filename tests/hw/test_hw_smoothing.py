@@ -13,7 +13,9 @@ from hw.cartesian import plan_cartesian, plan_waypoint_path, simulated_duration_
 from hw.config import CartesianConfig, CellConfig, ContainerConfig, Transform
 from hw.errors import IKError, TrajectoryLimitError
 from hw.example_paths import excavation_path, levelling_path
+from hw.kinematics import forward_kinematics, frame_id
 from hw.planner import plan_skill
+from hw.safety import SafetyGuard
 from hw.trajectory import JointTrajectory, check_limits, limit_violations, plan_joint_move
 
 DT = 0.002
@@ -107,13 +109,35 @@ def test_plan_skill_joint_trajectory_within_limits_and_on_the_segments(path, mod
     assert "simulator" in r.summary()
 
 
-def test_plan_skill_adds_an_approach_from_the_current_configuration(model, cell):
-    q_now = np.array(cell.home_q_rad) + 0.2
-    plan = plan_skill(excavation_path(), cell, q_current=q_now, model=model)
-    full = plan.full_trajectory()
+def test_approach_from_anywhere_goes_over_the_walls_and_passes_safety(model, cell):
+    guard = SafetyGuard(cell, model)
+    q_now = np.array(cell.home_q_rad) + [0.2, 0.1, -0.1, 0.1, 0.0, 0.3]
+    first = plan_skill(excavation_path(), cell, q_current=q_now, model=model)
+    full = first.full_trajectory()
     np.testing.assert_allclose(full.q[0], q_now)
-    np.testing.assert_allclose(full.q[-1], plan.trajectory.q[-1])
-    assert limit_violations(full, cell.joint_limits) == []
+    np.testing.assert_allclose(full.q[-1], first.trajectory.q[-1])
+    assert guard.violations(full) == []
+    # From the end of a skill (tool inside the container, below the wall tops) to the next one.
+    second = plan_skill(levelling_path(), cell, q_current=full.q[-1], model=model)
+    assert guard.violations(second.full_trajectory()) == []
+    fid = frame_id(model)
+    z = [
+        (
+            cell.container.base_T_container.se3().actInv(
+                forward_kinematics(model, model.createData(), q, fid)
+            )
+        ).translation[2]
+        for q in second.approach.q[::50]
+    ]
+    assert max(z) >= cell.container.size_m[2] + cell.approach_height_m - 1e-6
+    assert z[0] < cell.container.size_m[2], "the second approach starts inside the container"
+
+
+def test_plan_from_the_start_configuration_has_no_approach(model, cell):
+    plan = plan_skill(excavation_path(), cell, model=model)
+    again = plan_skill(excavation_path(), cell, q_current=plan.trajectory.q[0], model=model)
+    assert again.approach is None
+    np.testing.assert_allclose(again.trajectory.q, plan.trajectory.q, atol=1e-7)
 
 
 def test_plan_skill_with_container_out_of_reach_raises_ik_error(model):
