@@ -1,0 +1,472 @@
+"""MLS-MPM substep kernels and their storage, in the order of the paper's Algorithm 1.
+
+One substep reads particle frame ``a`` and writes frame ``b = 1 - a``:
+
+    compute_F_tmp(a)   F_tmp = (I + Δt C) F
+    svd()              F_tmp = U Σ Vᵀ                 (forward only; `svd_grad` is its hand-written adjoint)
+    clear_grid()
+    compute_stress(a)  return map → F', Jp', Kirchhoff stress τ → affine = −Δt V⁰ (4/Δx²) τ + m C
+    p2g(a)             scatter momentum and mass to the 3×3×3 nodes
+    grid_op(s)         momentum → velocity, gravity, tool contact at tool pose s+1, container walls
+    g2p_gather(a)      gather v and C from the grid
+    g2p(a, s)          particle–tool projection, container clamp, advect into frame b
+
+The stencil transfers `p2g` and `g2p_gather` have hand-written adjoints (`p2g_adjoint`,
+`g2p_gather_adjoint`): Taichi's derived adjoint of the unrolled 27-node stencil takes minutes to
+compile on a CPU, and with a non-unrolled loop Taichi 1.7 gets it wrong. Every other kernel is
+differentiated by Taichi.
+
+Only two particle frames carry gradients; the simulator replays substeps from checkpoints and
+a value-only substep buffer. Names follow the MLS-MPM equations (x, v, C, F, Jp; grid_mv, grid_m,
+grid_v; Xp, base, fx, w, dpos, weight, affine).
+"""
+
+# (no `from __future__ import annotations`: Taichi reads kernel annotations at definition time)
+
+import numpy as np
+import taichi as ti
+
+from celebi.sim.config import SceneConfig
+from celebi.sim.materials import hencky_kirchhoff_stress, sand_projection
+from celebi.sim.shovel import ShovelGeometry
+
+GRID_PAD = 3  # cells of grid beyond each container wall: room for the B-spline stencil
+MASS_EPS = 1e-12  # (kg) grid nodes lighter than this are empty
+STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
+
+
+@ti.data_oriented
+class MPMKernels:
+    """Fields and kernels of one scene with ``n_particles`` particles (fixed at construction)."""
+
+    def __init__(self, scene: SceneConfig, n_particles: int, dtype):
+        self.scene = scene
+        self.N = int(n_particles)
+        self.dtype = dtype
+        self.n_sub = scene.time.substeps
+        self.dx = scene.grid.dx
+        self.inv_dx = 1.0 / self.dx
+        self.dt = scene.time.dt_sub
+        self.size = tuple(float(s) for s in scene.container.size)
+        self.grid_shape = tuple(int(np.ceil(s / self.dx - 1e-9)) + 2 * GRID_PAD + 1 for s in self.size)
+        self.origin = -GRID_PAD * self.dx
+        self.geometry = ShovelGeometry.from_config(scene.tool)
+        self.sdf = self.geometry.make_sdf()
+        self.gravity = scene.time.gravity
+        self.tool_mu = scene.tool.friction
+        self.skin = scene.tool.contact_skin * self.dx
+        self.wall_mu = scene.container.friction
+        self.boundary = scene.container.boundary
+        self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
+
+        f, N, n_sub = dtype, self.N, self.n_sub
+        self.x = ti.Vector.field(3, f, needs_grad=True)  # position
+        self.v = ti.Vector.field(3, f, needs_grad=True)  # velocity
+        self.C = ti.Matrix.field(3, 3, f, needs_grad=True)  # APIC affine velocity
+        self.F = ti.Matrix.field(3, 3, f, needs_grad=True)  # elastic deformation gradient
+        self.Jp = ti.field(f, needs_grad=True)  # log-volume gained in tension (volume correction)
+        self.F_tmp = ti.Matrix.field(3, 3, f, needs_grad=True)  # trial deformation gradient
+        self.U = ti.Matrix.field(3, 3, f, needs_grad=True)
+        self.V = ti.Matrix.field(3, 3, f, needs_grad=True)
+        self.sig = ti.Vector.field(3, f, needs_grad=True)  # singular values of F_tmp
+        self.affine = ti.Matrix.field(3, 3, f, needs_grad=True)  # -Δt V⁰ (4/Δx²) τ + m C, scattered by p2g
+        self.v_pic = ti.Vector.field(3, f, needs_grad=True)  # velocity gathered from the grid
+        self.C_pic = ti.Matrix.field(3, 3, f, needs_grad=True)  # affine velocity gathered from the grid
+        self.grid_mv = ti.Vector.field(3, f, needs_grad=True)  # grid momentum
+        self.grid_m = ti.field(f, needs_grad=True)  # grid mass
+        self.grid_v = ti.Vector.field(3, f, needs_grad=True)  # grid velocity after contact
+        self.tool_p = ti.Vector.field(3, f, needs_grad=True)  # tool position at substeps 0..n_sub of a step
+        self.tool_R = ti.Matrix.field(3, 3, f, needs_grad=True)  # tool rotation (columns: tool axes)
+        self.E = ti.field(f, needs_grad=True)
+        self.nu = ti.field(f, needs_grad=True)
+        self.phi = ti.field(f, needs_grad=True)  # friction angle (rad)
+        self.cohesion = ti.field(f, needs_grad=True)
+        self.rho = ti.field(f, needs_grad=True)
+        self.p_vol = ti.field(f)
+        self.buf = ti.field(f)  # value-only substep states of one step, for the backward replay
+        self.max_speed2 = ti.field(f)
+        self.min_dist = ti.field(f)
+
+        fb = ti.FieldsBuilder()
+        fb.dense(ti.ij, (2, N)).place(self.x, self.v, self.C, self.F, self.Jp)
+        fb.dense(ti.i, N).place(self.F_tmp, self.U, self.V, self.sig, self.affine, self.v_pic, self.C_pic)
+        fb.dense(ti.ijk, self.grid_shape).place(self.grid_mv, self.grid_m, self.grid_v)
+        fb.dense(ti.i, n_sub + 1).place(self.tool_p, self.tool_R)
+        fb.place(self.E, self.nu, self.phi, self.cohesion, self.rho, self.p_vol, self.max_speed2, self.min_dist)
+        fb.lazy_grad()
+        fb.dense(ti.ijk, (n_sub, N, STATE_WIDTH)).place(self.buf)
+        self._tree = fb.finalize()
+
+    def destroy(self) -> None:
+        self._tree.destroy()
+
+    @property
+    def field_bytes(self) -> int:
+        """Bytes held by these fields (values and gradients)."""
+        per = 8 if self.dtype == ti.f64 else 4
+        grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 9 + 3 + 9 + 3 + 9)
+        grid = int(np.prod(self.grid_shape)) * 7
+        tool = (self.n_sub + 1) * 12
+        return per * (2 * (grad_particle + grid + tool) + self.n_sub * self.N * STATE_WIDTH)
+
+    # ------------------------------------------------------------------ helpers (ti.func)
+
+    @ti.func
+    def stencil(self, xp):
+        """Lower corner ``base`` of the particle's 3×3×3 node block and its offset ``fx`` (cells) from it."""
+        Xp = (xp - self.origin) * self.inv_dx
+        base = ti.cast(ti.floor(Xp - 0.5), ti.i32)
+        return base, Xp - base
+
+    @ti.func
+    def weight(self, fx, offset):
+        """Quadratic B-spline weight of node ``base + offset`` and its gradient with respect to fx."""
+        d = fx - offset
+        r = ti.abs(d)
+        q = 1.5 - r  # products, not `**`: Taichi differentiates pow through log(base), NaN at base 0
+        inner = r < 0.5
+        w = ti.select(inner, 0.75 - r * r, 0.5 * q * q)
+        dw = ti.select(inner, -2.0 * d, -q * ti.select(d >= 0.0, 1.0, -1.0))
+        grad = ti.Vector([dw[0] * w[1] * w[2], w[0] * dw[1] * w[2], w[0] * w[1] * dw[2]])
+        return w[0] * w[1] * w[2], grad
+
+    @ti.func
+    def tool_velocity(self, xw, s):
+        """Velocity (m/s) of the tool's material point at world point xw over substep s → s+1."""
+        p0, R0, p1, R1 = self.tool_p[s], self.tool_R[s], self.tool_p[s + 1], self.tool_R[s + 1]
+        return (R1 @ (R0.transpose() @ (xw - p0)) + p1 - xw) / self.dt
+
+    @ti.func
+    def tool_distance(self, xw, s):
+        """Signed distance (m) and outward unit normal (world frame) of world point xw to the tool at pose s."""
+        R = self.tool_R[s]
+        d, n_local = self.sdf(R.transpose() @ (xw - self.tool_p[s]))
+        return d, R @ n_local
+
+    @ti.func
+    def coulomb(self, v_rel, n, mu):
+        """Remove the approaching normal component of v_rel; shrink the tangential one by μ|v_n|."""
+        vn = v_rel.dot(n)
+        vt = v_rel - vn * n
+        vt_norm = ti.sqrt(vt.dot(vt) + 1e-20)
+        scale = ti.max(0.0, 1.0 + mu * vn / vt_norm)
+        return ti.select(vn < 0.0, scale * vt, v_rel)
+
+    @ti.func
+    def container_bc(self, xi, v):
+        for a in ti.static(range(3)):
+            lo = xi[a] <= 0.0 and v[a] < 0.0
+            hi = xi[a] >= self.size[a] and v[a] > 0.0
+            if ti.static(self.boundary == "sticky"):
+                v = ti.select(xi[a] <= 0.0 or xi[a] >= self.size[a], ti.Vector.zero(self.dtype, 3), v)
+            elif ti.static(self.boundary == "slip"):
+                v[a] = ti.select(lo or hi, 0.0, v[a])
+            else:
+                vn = ti.abs(v[a])
+                vt = v
+                vt[a] = 0.0
+                vt_norm = ti.sqrt(vt.dot(vt) + 1e-20)
+                vt = vt * ti.max(0.0, 1.0 - self.wall_mu * vn / vt_norm)
+                v = ti.select(lo or hi, vt, v)
+        return v
+
+    # ------------------------------------------------------------------ substep kernels
+
+    @ti.kernel
+    def compute_F_tmp(self, a: ti.i32):
+        for p in range(self.N):
+            self.F_tmp[p] = (ti.Matrix.identity(self.dtype, 3) + self.dt * self.C[a, p]) @ self.F[a, p]
+
+    @ti.kernel
+    def svd(self):
+        for p in range(self.N):
+            U, S, V = ti.svd(self.F_tmp[p], self.dtype)
+            self.U[p] = U
+            self.V[p] = V
+            self.sig[p] = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
+
+    @ti.kernel
+    def svd_grad(self):
+        """Adjoint of `svd`: (dL/dU, dL/dΣ, dL/dV) → dL/dF_tmp.
+
+        The classic formula U[diag(ḡΣ) + (K∘A_U)Σ + Σ(K∘A_V)]Vᵀ with K_ij = 1/(σ_j² − σ_i²) is
+        rearranged per off-diagonal entry into K_ij σ_j (A_U + A_V)_ij − (A_V)_ij / (σ_i + σ_j):
+        the first numerator vanishes with σ_i − σ_j for the isotropic functions used here, and the
+        second part has no singular denominator, so resting sand (σ_i ≈ σ_j) gets clean gradients.
+        """
+        for p in range(self.N):
+            U, V, s = self.U[p], self.V[p], self.sig[p]
+            gU, gV, gs = self.U.grad[p], self.V.grad[p], self.sig.grad[p]
+            A_U = U.transpose() @ gU - gU.transpose() @ U
+            A_V = V.transpose() @ gV - gV.transpose() @ V
+            M = ti.Matrix.zero(self.dtype, 3, 3)
+            for i, j in ti.static(ti.ndrange(3, 3)):
+                if ti.static(i == j):
+                    M[i, j] = gs[i]
+                else:
+                    ds = s[j] * s[j] - s[i] * s[i]
+                    ds = ti.select(ds >= 0.0, ti.max(ds, self.svd_eps), ti.min(ds, -self.svd_eps))
+                    ss = s[i] + s[j]
+                    ss = ti.select(ss >= 0.0, ti.max(ss, 1e-6), ti.min(ss, -1e-6))
+                    M[i, j] = s[j] * (A_U[i, j] + A_V[i, j]) / ds - A_V[i, j] / ss
+            self.F_tmp.grad[p] += U @ M @ V.transpose()
+
+    @ti.kernel
+    def clear_grid(self):
+        for I in ti.grouped(self.grid_m):
+            self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
+            self.grid_m[I] = 0.0
+            self.grid_v[I] = ti.Vector.zero(self.dtype, 3)
+
+    @ti.kernel
+    def compute_stress(self, a: ti.i32):
+        """Return map and stress: F' and Jp' into frame b, the APIC/stress matrix ``affine`` per particle."""
+        for p in range(self.N):
+            b = 1 - a
+            E, nu = self.E[None], self.nu[None]
+            mu = E / (2.0 * (1.0 + nu))
+            lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+            U, V = self.U[p], self.V[p]
+            eps_new, jp_new = sand_projection(self.sig[p], self.Jp[a, p], mu, lam, self.phi[None],
+                                              self.cohesion[None])
+            sig_new = ti.exp(eps_new)
+            S_new = ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]])
+            self.F[b, p] = U @ S_new @ V.transpose()
+            self.Jp[b, p] = jp_new
+            tau = hencky_kirchhoff_stress(U, eps_new, mu, lam)
+            p_mass = self.rho[None] * self.p_vol[None]
+            self.affine[p] = (-self.dt * self.p_vol[None] * 4.0 * self.inv_dx * self.inv_dx * tau
+                              + p_mass * self.C[a, p])
+
+    @ti.kernel
+    def p2g(self, a: ti.i32):
+        for p in range(self.N):
+            p_mass = self.rho[None] * self.p_vol[None]
+            base, fx = self.stencil(self.x[a, p])
+            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+                dpos = (offset - fx) * self.dx
+                weight, _ = self.weight(fx, offset)
+                self.grid_mv[base + offset] += weight * (p_mass * self.v[a, p] + self.affine[p] @ dpos)
+                self.grid_m[base + offset] += weight * p_mass
+
+    @ti.kernel
+    def p2g_adjoint(self, a: ti.i32):
+        """Hand-written adjoint of `p2g` (Taichi 1.7 mis-differentiates scatters in non-unrolled loops,
+        and differentiating the unrolled scatter takes minutes to compile)."""
+        for p in range(self.N):
+            p_vol = self.p_vol[None]
+            p_mass = self.rho[None] * p_vol
+            xp, vp, A = self.x[a, p], self.v[a, p], self.affine[p]
+            base, fx = self.stencil(xp)
+            g_x = ti.Vector.zero(self.dtype, 3)
+            g_v = ti.Vector.zero(self.dtype, 3)
+            g_A = ti.Matrix.zero(self.dtype, 3, 3)
+            g_mass = 0.0
+            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+                dpos = (offset - fx) * self.dx
+                weight, dweight = self.weight(fx, offset)
+                g_mv = self.grid_mv.grad[base + offset]
+                g_m = self.grid_m.grad[base + offset]
+                momentum = p_mass * vp + A @ dpos
+                g_x += dweight * self.inv_dx * (momentum.dot(g_mv) + p_mass * g_m) - weight * (A.transpose() @ g_mv)
+                g_v += weight * p_mass * g_mv
+                g_A += weight * g_mv.outer_product(dpos)
+                g_mass += weight * (vp.dot(g_mv) + g_m)
+            self.x.grad[a, p] += g_x
+            self.v.grad[a, p] += g_v
+            self.affine.grad[p] += g_A
+            self.rho.grad[None] += g_mass * p_vol
+
+    @ti.kernel
+    def grid_op(self, s: ti.i32):
+        for I in ti.grouped(self.grid_m):
+            m = self.grid_m[I]
+            v = self.grid_mv[I] / ti.max(m, MASS_EPS)
+            v[2] -= self.dt * self.gravity
+            xi = self.origin + I * self.dx
+            d, n = self.tool_distance(xi, s + 1)
+            vc = self.tool_velocity(xi, s)
+            v = ti.select(d < self.skin, vc + self.coulomb(v - vc, n, self.tool_mu), v)
+            v = self.container_bc(xi, v)
+            self.grid_v[I] = ti.select(m > MASS_EPS, v, ti.Vector.zero(self.dtype, 3))
+
+    @ti.kernel
+    def g2p_gather(self, a: ti.i32):
+        for p in range(self.N):
+            base, fx = self.stencil(self.x[a, p])
+            new_v = ti.Vector.zero(self.dtype, 3)
+            new_C = ti.Matrix.zero(self.dtype, 3, 3)
+            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+                dpos = (offset - fx) * self.dx
+                weight, _ = self.weight(fx, offset)
+                g_v = self.grid_v[base + offset]
+                new_v += weight * g_v
+                new_C += 4.0 * self.inv_dx * self.inv_dx * weight * g_v.outer_product(dpos)
+            self.v_pic[p] = new_v
+            self.C_pic[p] = new_C
+
+    @ti.kernel
+    def g2p_gather_adjoint(self, a: ti.i32):
+        """Hand-written adjoint of `g2p_gather` (see `p2g_adjoint`)."""
+        for p in range(self.N):
+            base, fx = self.stencil(self.x[a, p])
+            gv_pic, gC_pic = self.v_pic.grad[p], self.C_pic.grad[p]
+            k = 4.0 * self.inv_dx * self.inv_dx
+            g_x = ti.Vector.zero(self.dtype, 3)
+            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+                dpos = (offset - fx) * self.dx
+                weight, dweight = self.weight(fx, offset)
+                g_v = self.grid_v[base + offset]
+                self.grid_v.grad[base + offset] += weight * (gv_pic + k * (gC_pic @ dpos))
+                g_x += dweight * self.inv_dx * (g_v.dot(gv_pic) + k * g_v.dot(gC_pic @ dpos))
+                g_x -= k * weight * (gC_pic.transpose() @ g_v)
+            self.x.grad[a, p] += g_x
+
+    @ti.kernel
+    def g2p(self, a: ti.i32, s: ti.i32):
+        for p in range(self.N):
+            b = 1 - a
+            xp = self.x[a, p]
+            new_v = self.v_pic[p]
+            new_C = self.C_pic[p]
+            # particle-level tool collision: Coulomb on the relative velocity, then push out of the solid
+            x_pred = xp + self.dt * new_v
+            d, n = self.tool_distance(x_pred, s + 1)
+            vc = self.tool_velocity(x_pred, s)
+            new_v = ti.select(d < 0.0, vc + self.coulomb(new_v - vc, n, self.tool_mu), new_v)
+            d2, n2 = self.tool_distance(xp + self.dt * new_v, s + 1)
+            new_v += ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * n2
+            x_new = xp + self.dt * new_v
+            # keep particles inside the container box
+            for k in ti.static(range(3)):
+                outside = x_new[k] < 0.0 or x_new[k] > self.size[k]
+                new_v[k] = ti.select(outside, 0.0, new_v[k])
+                x_new[k] = ti.min(ti.max(x_new[k], 0.0), self.size[k])
+            self.x[b, p] = x_new
+            self.v[b, p] = new_v
+            self.C[b, p] = new_C
+
+    def _to_particles(self, a: int, s: int) -> None:
+        """Everything of a substep up to the gathered particle velocities (v_pic, C_pic)."""
+        self.compute_F_tmp(a)
+        self.svd()
+        self.clear_grid()
+        self.compute_stress(a)
+        self.p2g(a)
+        self.grid_op(s)
+        self.g2p_gather(a)
+
+    def substep(self, a: int, s: int) -> None:
+        self._to_particles(a, s)
+        self.g2p(a, s)
+
+    def substep_grad(self, a: int, s: int) -> None:
+        """Adjoint of `substep`: frame ``a``'s values must hold the substep's input state.
+
+        Recomputes the grid and the SVD (single-frame, not stored), then runs the adjoint
+        kernels in reverse order. Gradients of frame ``a`` must be zero on entry.
+        """
+        self._to_particles(a, s)
+        self.clear_temp_grads()
+        self.g2p.grad(a, s)
+        self.g2p_gather_adjoint(a)
+        self.grid_op.grad(s)
+        self.p2g_adjoint(a)
+        self.compute_stress.grad(a)
+        self.svd_grad()
+        self.compute_F_tmp.grad(a)
+
+    # ------------------------------------------------------------------ state movement
+
+    @ti.kernel
+    def clear_temp_grads(self):
+        for I in ti.grouped(self.grid_m):
+            self.grid_mv.grad[I] = ti.Vector.zero(self.dtype, 3)
+            self.grid_m.grad[I] = 0.0
+            self.grid_v.grad[I] = ti.Vector.zero(self.dtype, 3)
+        for p in range(self.N):
+            self.F_tmp.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+            self.U.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+            self.V.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+            self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
+            self.affine.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+            self.v_pic.grad[p] = ti.Vector.zero(self.dtype, 3)
+            self.C_pic.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+
+    @ti.func
+    def pack(self, a, p, out: ti.template(), i):
+        for k in ti.static(range(3)):
+            out[i, p, k] = self.x[a, p][k]
+            out[i, p, 3 + k] = self.v[a, p][k]
+        for k, l in ti.static(ti.ndrange(3, 3)):
+            out[i, p, 6 + 3 * k + l] = self.C[a, p][k, l]
+            out[i, p, 15 + 3 * k + l] = self.F[a, p][k, l]
+        out[i, p, 24] = self.Jp[a, p]
+
+    @ti.func
+    def unpack(self, a, p, src: ti.template(), i):
+        for k in ti.static(range(3)):
+            self.x[a, p][k] = src[i, p, k]
+            self.v[a, p][k] = src[i, p, 3 + k]
+        for k, l in ti.static(ti.ndrange(3, 3)):
+            self.C[a, p][k, l] = src[i, p, 6 + 3 * k + l]
+            self.F[a, p][k, l] = src[i, p, 15 + 3 * k + l]
+        self.Jp[a, p] = src[i, p, 24]
+
+    @ti.kernel
+    def save_to_buffer(self, a: ti.i32, s: ti.i32):
+        for p in range(self.N):
+            self.pack(a, p, self.buf, s)
+
+    @ti.kernel
+    def load_from_buffer_zero_grad(self, a: ti.i32, s: ti.i32):
+        for p in range(self.N):
+            self.unpack(a, p, self.buf, s)
+            self.zero_frame_grad(a, p)
+
+    @ti.kernel
+    def save_checkpoint(self, a: ti.i32, store: ti.types.ndarray(), i: ti.i32):
+        for p in range(self.N):
+            self.pack(a, p, store, i)
+
+    @ti.kernel
+    def load_checkpoint(self, a: ti.i32, store: ti.types.ndarray(), i: ti.i32):
+        for p in range(self.N):
+            self.unpack(a, p, store, i)
+
+    @ti.func
+    def zero_frame_grad(self, a, p):
+        self.x.grad[a, p] = ti.Vector.zero(self.dtype, 3)
+        self.v.grad[a, p] = ti.Vector.zero(self.dtype, 3)
+        self.C.grad[a, p] = ti.Matrix.zero(self.dtype, 3, 3)
+        self.F.grad[a, p] = ti.Matrix.zero(self.dtype, 3, 3)
+        self.Jp.grad[a, p] = 0.0
+
+    @ti.kernel
+    def copy_frame(self, src: ti.i32, dst: ti.i32):
+        for p in range(self.N):
+            self.x[dst, p] = self.x[src, p]
+            self.v[dst, p] = self.v[src, p]
+            self.C[dst, p] = self.C[src, p]
+            self.F[dst, p] = self.F[src, p]
+            self.Jp[dst, p] = self.Jp[src, p]
+
+    @ti.kernel
+    def move_grad(self, src: ti.i32, dst: ti.i32):
+        """Adjoint of `copy_frame(dst, src)`: gradients move from frame src to frame dst; src's are zeroed."""
+        for p in range(self.N):
+            self.x.grad[dst, p] = self.x.grad[src, p]
+            self.v.grad[dst, p] = self.v.grad[src, p]
+            self.C.grad[dst, p] = self.C.grad[src, p]
+            self.F.grad[dst, p] = self.F.grad[src, p]
+            self.Jp.grad[dst, p] = self.Jp.grad[src, p]
+            self.zero_frame_grad(src, p)
+
+    @ti.kernel
+    def probe(self, a: ti.i32):
+        """Largest squared particle speed and smallest particle–tool distance (tool pose 0 of the step)."""
+        for p in range(self.N):
+            v = self.v[a, p]
+            ti.atomic_max(self.max_speed2[None], v.dot(v))
+            d, _ = self.tool_distance(self.x[a, p], 0)
+            ti.atomic_min(self.min_dist[None], d)

@@ -1,0 +1,371 @@
+"""`Simulator`: run a scene forward and back-propagate through it with bounded memory.
+
+Memory strategy: during a recorded run only the particle state at the start of each simulated
+control step is kept (a checkpoint, 25 numbers per particle). `backward` walks the steps in
+reverse; for each it reloads the checkpoint, replays the step's substeps into a value-only
+buffer, and runs the substep adjoints with two gradient-carrying frames. Peak memory is the
+checkpoints plus one step's substep buffer, so it grows with the horizon but not with the grid
+or with gradients per substep. Steps that the tool spends in free air above resting soil are
+not simulated at all: their Jacobian is the identity and they need no checkpoint.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import taichi as ti
+from scipy.spatial.transform import Rotation
+from tqdm.auto import tqdm
+
+from celebi.errors import ConfigError, SimulationError
+from celebi.sim.config import MaterialConfig, SceneConfig, load_scene, with_overrides
+from celebi.sim.kernels import STATE_WIDTH, MPMKernels
+from celebi.sim.kinematics import pose_vjp, substep_poses
+from celebi.sim.runtime import Arch, Precision, current_runtime, ensure_runtime
+from celebi.sim.sampling import sample_box
+from celebi.skills.waypoints import ToolPose
+
+logger = logging.getLogger(__name__)
+
+CHECKPOINT_CHUNK = 16  # steps per checkpoint allocation: memory follows the steps actually simulated
+MATERIAL_FIELDS = ("youngs_modulus", "poisson_ratio", "friction_angle_deg", "cohesion", "density")
+
+
+@dataclass(frozen=True)
+class SimState:
+    """Particle positions ``x`` and velocities ``v`` (N×3, m and m/s, container frame) and the tool pose."""
+
+    x: np.ndarray
+    v: np.ndarray
+    tool_pose: ToolPose
+
+
+@dataclass(frozen=True)
+class SimGradients:
+    """Gradients of a loss of the final state with respect to the inputs of the last recorded run.
+
+    ``controls`` (T×6, per control row), ``initial_pose`` (6: position then rotation vector),
+    ``material`` (per unit of each `MaterialConfig` field, e.g. per degree of friction angle),
+    ``initial_x`` / ``initial_v`` (N×3, the particle state at the start of the run).
+    """
+
+    controls: np.ndarray
+    initial_pose: np.ndarray
+    material: dict[str, float]
+    initial_x: np.ndarray
+    initial_v: np.ndarray
+
+
+@dataclass
+class RunStats:
+    """What the last `run` did: steps simulated and skipped (free air), wall time, checkpoint bytes."""
+
+    steps: int = 0
+    simulated_steps: int = 0
+    skipped_steps: int = 0
+    wall_s: float = 0.0
+    checkpoint_bytes: int = 0
+
+
+@dataclass
+class _Tape:
+    controls: np.ndarray
+    position0: np.ndarray
+    rotvec0: np.ndarray
+    R: np.ndarray
+    skipped: list[bool] = field(default_factory=list)
+    chunks: list = field(default_factory=list)
+    n_saved: int = 0
+    final: object = None  # the state at the end of the run, restored after each backward
+
+
+class Simulator:
+    """MLS-MPM sand in a container, moved by a kinematic shovel.
+
+    Example::
+
+        sim = Simulator(load_scene(), precision="f64")
+        sim.run(controls, requires_grad=True)        # controls: (T, 6), see celebi.sim.kinematics
+        grads = sim.backward(grad_x=dloss_dx)        # dloss_dx: (N, 3) for a loss of the final positions
+    """
+
+    def __init__(
+        self,
+        scene: SceneConfig | None = None,
+        *,
+        particles: np.ndarray | None = None,
+        particle_volume: float | None = None,
+        arch: Arch = "auto",
+        precision: Precision = "f32",
+        deterministic: bool = False,
+    ):
+        self.scene = scene if scene is not None else load_scene()
+        self.runtime = ensure_runtime(arch, precision, deterministic)
+        self._np_dtype = np.float64 if precision == "f64" else np.float32
+        self._initial_particles, self._particle_volume = self._initial_state(particles, particle_volume)
+        self.n_particles = len(self._initial_particles)
+        self.k = MPMKernels(self.scene, self.n_particles, self.runtime.dtype)
+        self.stats = RunStats()
+        self._tape: _Tape | None = None
+        self._closed = False
+        self.set_material(self.scene.material)
+        self.reset()
+
+    # ------------------------------------------------------------------ set-up
+
+    def _initial_state(self, particles, particle_volume) -> tuple[np.ndarray, float]:
+        if particles is None:
+            soil = self.scene.soil
+            return sample_box(soil.box_min, soil.box_max, self.scene.lattice_spacing, soil.jitter, soil.seed)
+        x = self._check_particles(particles)
+        vol = self.scene.particle_volume if particle_volume is None else float(particle_volume)
+        if not (math.isfinite(vol) and vol > 0):
+            raise ConfigError(f"particle_volume must be > 0 m³, got {particle_volume}")
+        return x, vol
+
+    def _check_particles(self, particles) -> np.ndarray:
+        x = np.asarray(particles, dtype=float)
+        if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
+            raise ConfigError(f"particles must have shape (N, 3) with N >= 1, got {x.shape}")
+        if not np.all(np.isfinite(x)):
+            raise ConfigError("particles must be finite")
+        size = np.array(self.scene.container.size)
+        if np.any(x < 0) or np.any(x > size):
+            raise ConfigError(f"particles must lie inside the container [0, {list(size)}] m")
+        return x
+
+    def _live(self) -> MPMKernels:
+        if self._closed:
+            raise SimulationError("this simulator was closed")
+        live = current_runtime()
+        if live is None or live.generation != self.runtime.generation:
+            raise SimulationError(
+                "the Taichi runtime was re-initialised (another simulator asked for different arch/precision); "
+                "create this simulator again"
+            )
+        return self.k
+
+    def set_material(self, material: MaterialConfig | dict) -> None:
+        """Change material parameters (validated with the rest of the scene, incl. time-step stability)."""
+        values = material.model_dump() if isinstance(material, MaterialConfig) else dict(material)
+        self.scene = with_overrides(self.scene, material=values)
+        k, m = self._live(), self.scene.material
+        k.E[None] = m.youngs_modulus
+        k.nu[None] = m.poisson_ratio
+        k.phi[None] = math.radians(m.friction_angle_deg)
+        k.cohesion[None] = m.cohesion
+        k.rho[None] = m.density
+        k.p_vol[None] = self._particle_volume
+        self._tape = None
+
+    def reset(self, particles: np.ndarray | None = None, tool_pose: ToolPose | None = None) -> None:
+        """Put the soil at rest at ``particles`` (default: this simulator's initial particles) and the tool at ``tool_pose``."""
+        k = self._live()
+        x = self._initial_particles if particles is None else self._check_particles(particles)
+        if len(x) != self.n_particles:
+            raise ConfigError(
+                f"particles has {len(x)} rows but this simulator was built for {self.n_particles}; "
+                "build a new Simulator for a different particle count"
+            )
+        frames = np.zeros((2, self.n_particles, 3), dtype=self._np_dtype)
+        frames[0] = x
+        k.x.from_numpy(frames)
+        k.v.fill(0.0)
+        k.C.fill(0.0)
+        eye = np.broadcast_to(np.eye(3, dtype=self._np_dtype), (2, self.n_particles, 3, 3)).copy()
+        k.F.from_numpy(eye)
+        k.Jp.fill(0.0)
+        pose = tool_pose if tool_pose is not None else ToolPose(self.scene.tool.position, self.scene.tool.rotvec)
+        self._position = np.array(pose.position, dtype=float)
+        self._rotation = pose.rotation
+        self._tape = None
+
+    # ------------------------------------------------------------------ state
+
+    @property
+    def tool_pose(self) -> ToolPose:
+        return ToolPose(tuple(self._position), tuple(Rotation.from_matrix(self._rotation).as_rotvec()))
+
+    def particles(self) -> np.ndarray:
+        """Current particle positions (N×3, metres, container frame)."""
+        return self._live().x.to_numpy()[0].astype(float)
+
+    def state(self) -> SimState:
+        k = self._live()
+        return SimState(x=k.x.to_numpy()[0].astype(float), v=k.v.to_numpy()[0].astype(float),
+                        tool_pose=self.tool_pose)
+
+    # ------------------------------------------------------------------ forward
+
+    def _set_tool_poses(self, P: np.ndarray, R: np.ndarray) -> None:
+        self.k.tool_p.from_numpy(P.astype(self._np_dtype))
+        self.k.tool_R.from_numpy(R.astype(self._np_dtype))
+
+    def _free_air(self, step: int, control: np.ndarray) -> bool:
+        """Probe the soil; True when this step can leave it untouched. Raises on divergence."""
+        k, solver = self.k, self.scene.solver
+        k.max_speed2[None] = 0.0
+        k.min_dist[None] = np.inf
+        k.probe(0)
+        speed = math.sqrt(max(float(k.max_speed2[None]), 0.0))
+        if not math.isfinite(speed) or speed > solver.max_speed:
+            raise SimulationError(
+                f"simulation diverged before step {step}: particle speed {speed} m/s exceeds "
+                f"solver.max_speed = {solver.max_speed} m/s (time step too large for the material?)"
+            )
+        if not solver.free_air_skip:
+            return False
+        sweep = float(np.linalg.norm(control[:3]) + np.linalg.norm(control[3:]) * self.k.geometry.bounding_radius)
+        margin = solver.free_air_margin_cells * self.scene.grid.dx
+        return float(k.min_dist[None]) > margin + sweep and speed < solver.rest_speed
+
+    def _save_checkpoint(self, tape: _Tape) -> None:
+        chunk, slot = divmod(tape.n_saved, CHECKPOINT_CHUNK)
+        if chunk == len(tape.chunks):
+            tape.chunks.append(ti.ndarray(self.runtime.dtype, shape=(CHECKPOINT_CHUNK, self.n_particles, STATE_WIDTH)))
+        self.k.save_checkpoint(0, tape.chunks[chunk], slot)
+        tape.n_saved += 1
+
+    def _replay_step(self) -> None:
+        k, n = self.k, self.k.n_sub
+        for s in range(n):
+            k.substep(s % 2, s)
+        if n % 2:
+            k.copy_frame(1, 0)
+
+    def run(self, controls: np.ndarray, requires_grad: bool = False, progress: bool = False) -> SimState:
+        """Advance one control step per row of ``controls`` (T×6) from the current state.
+
+        With ``requires_grad`` the run is recorded for one following `backward`.
+        """
+        k = self._live()
+        controls = np.asarray(controls, dtype=float)
+        if controls.ndim != 2 or controls.shape[1] != 6:
+            raise ConfigError(f"controls must have shape (T, 6), got {controls.shape}")
+        n = k.n_sub
+        P, R = substep_poses(self._position, Rotation.from_matrix(self._rotation).as_rotvec(), controls, n)
+        tape = None
+        if requires_grad:
+            tape = _Tape(controls.copy(), self._position.copy(), Rotation.from_matrix(self._rotation).as_rotvec(), R)
+        self._tape = None
+        stats = RunStats(steps=len(controls))
+        t0 = time.perf_counter()
+        for step in tqdm(range(len(controls)), desc="simulating", unit="step", disable=not progress, leave=False):
+            self._set_tool_poses(P[step * n : step * n + n + 1], R[step * n : step * n + n + 1])
+            skipped = self._free_air(step, controls[step])
+            if not skipped:
+                if tape is not None:
+                    self._save_checkpoint(tape)
+                self._replay_step()
+            if tape is not None:
+                tape.skipped.append(skipped)
+            stats.skipped_steps += int(skipped)
+        ti.sync()
+        stats.simulated_steps = stats.steps - stats.skipped_steps
+        stats.wall_s = time.perf_counter() - t0
+        if tape is not None:
+            tape.final = ti.ndarray(self.runtime.dtype, shape=(1, self.n_particles, STATE_WIDTH))
+            k.save_checkpoint(0, tape.final, 0)
+            stats.checkpoint_bytes = (len(tape.chunks) * CHECKPOINT_CHUNK + 1) * self.n_particles * STATE_WIDTH * (
+                8 if self.runtime.precision == "f64" else 4)
+        self.stats = stats
+        self._position, self._rotation = P[-1].copy(), R[-1].copy()
+        self._tape = tape
+        state = self.state()
+        if not np.all(np.isfinite(state.x)):
+            raise SimulationError("simulation produced non-finite particle positions")
+        return state
+
+    # ------------------------------------------------------------------ backward
+
+    def backward(self, grad_x: np.ndarray, grad_v: np.ndarray | None = None, progress: bool = False) -> SimGradients:
+        """Gradients of a loss L(x_T, v_T) of the final state, given dL/dx_T (and optionally dL/dv_T)."""
+        k = self._live()
+        tape = self._tape
+        if tape is None:
+            raise SimulationError("backward() needs a preceding run(..., requires_grad=True) on this state")
+        seeds = []
+        for name, g in (("grad_x", grad_x), ("grad_v", grad_v)):
+            g = np.zeros((self.n_particles, 3)) if g is None else np.asarray(g, dtype=float)
+            if g.shape != (self.n_particles, 3) or not np.all(np.isfinite(g)):
+                raise ConfigError(f"{name} must be a finite array of shape ({self.n_particles}, 3), got {g.shape}")
+            seeds.append(g)
+        # Restore the final state into frame 0: the replay below overwrites values, not gradients.
+        for fld in (k.x, k.v, k.C, k.F, k.Jp, k.E, k.nu, k.phi, k.cohesion, k.rho, k.tool_p, k.tool_R):
+            fld.grad.fill(0.0)
+        for fld, g in ((k.x, seeds[0]), (k.v, seeds[1])):
+            frames = np.zeros((2, self.n_particles, 3), dtype=self._np_dtype)
+            frames[0] = g
+            fld.grad.from_numpy(frames)
+
+        n, T = k.n_sub, len(tape.controls)
+        P, _ = substep_poses(tape.position0, tape.rotvec0, tape.controls, n)
+        grad_P = np.zeros((T * n + 1, 3))
+        grad_R = np.zeros((T * n + 1, 3, 3))
+        slot = tape.n_saved
+        for step in tqdm(range(T - 1, -1, -1), desc="back-propagating", unit="step", disable=not progress,
+                         leave=False):
+            if tape.skipped[step]:
+                continue
+            slot -= 1
+            lo = step * n
+            self._set_tool_poses(P[lo : lo + n + 1], tape.R[lo : lo + n + 1])
+            k.tool_p.grad.fill(0.0)
+            k.tool_R.grad.fill(0.0)
+            k.load_checkpoint(0, tape.chunks[slot // CHECKPOINT_CHUNK], slot % CHECKPOINT_CHUNK)
+            for s in range(n):
+                k.save_to_buffer(s % 2, s)
+                if s < n - 1:
+                    k.substep(s % 2, s)
+            if n % 2:
+                k.move_grad(0, 1)
+            for s in range(n - 1, -1, -1):
+                k.load_from_buffer_zero_grad(s % 2, s)
+                k.substep_grad(s % 2, s)
+            grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
+            grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
+        initial_x = k.x.grad.to_numpy()[0].astype(float)
+        initial_v = k.v.grad.to_numpy()[0].astype(float)
+        k.load_checkpoint(0, tape.final, 0)  # the replay overwrote the final state; put it back
+        g_controls, g_pose = pose_vjp(tape.rotvec0, tape.controls, n, tape.R, grad_P, grad_R)
+        material = {
+            "youngs_modulus": float(k.E.grad[None]),
+            "poisson_ratio": float(k.nu.grad[None]),
+            "friction_angle_deg": float(k.phi.grad[None]) * math.pi / 180.0,
+            "cohesion": float(k.cohesion.grad[None]),
+            "density": float(k.rho.grad[None]),
+        }
+        grads = SimGradients(
+            controls=g_controls,
+            initial_pose=g_pose,
+            material=material,
+            initial_x=initial_x,
+            initial_v=initial_v,
+        )
+        for name, value in [("controls", g_controls), ("initial_pose", g_pose), ("initial_x", grads.initial_x)]:
+            if not np.all(np.isfinite(value)):
+                raise SimulationError(f"backward produced non-finite gradients for {name}")
+        return grads
+
+    # ------------------------------------------------------------------ resources
+
+    def memory_bytes(self) -> dict[str, int]:
+        """Bytes of simulator storage: fields (values and gradients) and checkpoints of the last run."""
+        return {"fields": self.k.field_bytes, "checkpoints": self.stats.checkpoint_bytes}
+
+    def close(self) -> None:
+        """Free the fields of this simulator (the Taichi runtime stays up for others)."""
+        if not self._closed:
+            self._tape = None
+            self.k.destroy()
+            self._closed = True
+
+    def __enter__(self) -> Simulator:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
