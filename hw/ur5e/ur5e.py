@@ -54,6 +54,8 @@ class UR5e(Robot):
         self._dashboard = None
         self._stop_requested = threading.Event()
         self._executing = False
+        self._idle = threading.Event()  # cleared while execute() runs, so close() can wait for it
+        self._idle.set()
         self._protective_stop_since: float | None = None
 
     def __str__(self) -> str:
@@ -91,8 +93,10 @@ class UR5e(Robot):
         logger.info("%s connected.", self)
 
     def close(self) -> None:
-        if self._executing:
+        if self._executing:  # called from another thread: stop the stream, let it end, then release
             self.stop()
+            if not self._idle.wait(timeout=2.0):
+                logger.error("%s: the motion did not stop within 2 s; disconnecting anyway", self)
         for attr in ("_control", "_receive", "_dashboard"):
             iface = getattr(self, attr)
             if iface is None:
@@ -165,12 +169,14 @@ class UR5e(Robot):
                 f"= {cfg.dt_s} s; resample it at {cfg.frequency_hz} Hz"
             )
         self._stop_requested.clear()
+        self._idle.clear()
         self._executing = True
         try:
             run = self._servo if cfg.motion == "servoj" else self._move_path
             return run(trajectory, progress, abort)
         finally:
             self._executing = False
+            self._idle.set()
 
     def _aborted(self, abort: threading.Event | None) -> bool:
         return self._stop_requested.is_set() or (abort is not None and abort.is_set())

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import sys
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -106,6 +107,22 @@ def test_stop_from_another_thread_ends_the_stream(robot, ur_controller):
     result = robot.execute(traj)
     timer.join()
     assert result.status is ExecutionStatus.ABORTED and result.samples_sent < 500
+
+
+def test_close_from_another_thread_stops_the_stream_before_disconnecting(robot, ur_controller):
+    traj = _ramp(ur_controller.q, n=2000)
+    done = {}
+    worker = threading.Thread(target=lambda: done.setdefault("result", robot.execute(traj)))
+    worker.start()
+    deadline = time.monotonic() + 2.0
+    while len(ur_controller.servo_q) < 20 and time.monotonic() < deadline:
+        time.sleep(0.001)
+    robot.close()
+    worker.join(timeout=2.0)
+    assert done["result"].status is ExecutionStatus.ABORTED
+    names = ur_controller.names()
+    assert names.index("servoStop") < names.index("control.disconnect")
+    assert "servoJ" not in names[names.index("control.disconnect") :]
 
 
 def test_protective_stop_mid_stream_stops_sending_and_raises(robot, ur_controller):
