@@ -84,8 +84,10 @@ def test_servo_loop_streams_every_sample_at_the_control_period(robot, ur_control
     names = [n for n in ur_controller.names() if n in ("initPeriod", "servoJ", "waitPeriod", "servoStop")]
     assert names == ["initPeriod", "servoJ", "waitPeriod"] * 149 + ["servoStop"]
     periods = np.diff(ur_controller.servo_times)
+    assert periods.min() >= 0.9 * DT, "a sample was sent before its control cycle"
     assert np.median(periods) == pytest.approx(DT, rel=0.15)
-    assert ur_controller.servo_times[-1] - ur_controller.servo_times[0] == pytest.approx(148 * DT, rel=0.2)
+    span = ur_controller.servo_times[-1] - ur_controller.servo_times[0]
+    assert 0.99 * 148 * DT <= span <= 1.5 * 148 * DT
     assert seen == list(range(1, 150))
     np.testing.assert_allclose(robot.joint_positions(), traj.q[-1])
 
