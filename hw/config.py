@@ -3,7 +3,7 @@
 Everything the hardware layer needs that a user may want to change lives here, with units in
 the field names. Each dataclass validates itself in ``__post_init__`` and raises
 :class:`~celebi.errors.ConfigError` naming the field and the allowed range; nothing is clamped
-silently. ``load_cell_config()`` reads ``hw/config/cell.toml`` (the shipped defaults) or a user
+silently. ``load_cell_config()`` reads ``hw/defaults/cell.toml`` (the shipped defaults) or a user
 file; unknown keys are rejected so a typo cannot fall back to a default unnoticed.
 """
 
@@ -22,7 +22,7 @@ from scipy.spatial.transform import Rotation
 from celebi.errors import ConfigError
 from hw.ur5e_description import UR5E_POSITION_LIMIT_RAD, UR5E_VELOCITY_LIMIT_RADPS
 
-DEFAULT_CELL_CONFIG = Path(__file__).with_name("config") / "cell.toml"
+DEFAULT_CELL_CONFIG = Path(__file__).with_name("defaults") / "cell.toml"
 
 
 def _vector(name: str, values: Any, n: int) -> tuple[float, ...]:
@@ -241,7 +241,7 @@ _NESTED = {c.__name__: c for c in (Transform, JointLimits, ToolConfig, Container
 
 
 def load_cell_config(path: str | Path | None = None) -> CellConfig:
-    """Read a cell configuration from TOML (default: the shipped ``hw/config/cell.toml``)."""
+    """Read a cell configuration from TOML (default: the shipped ``hw/defaults/cell.toml``)."""
     try:
         import tomllib
     except ModuleNotFoundError as e:  # Python 3.10

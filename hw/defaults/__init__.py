@@ -1,0 +1,1 @@
+"""Shipped default configuration files of the hardware layer (package data)."""
