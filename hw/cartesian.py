@@ -155,6 +155,14 @@ class _SegmentLimits:
         self.j = cap(lim.max_jerk_mps3, lim.max_angular_jerk_radps3)
 
 
+def _moves_backwards(traj: Trajectory, n: int = 32) -> bool:
+    """Whether ``s`` leaves [0, 1] or runs backwards anywhere (an overshoot and return)."""
+    ext = traj.position_extrema[0]
+    if ext.min < -1e-9 or ext.max > 1 + 1e-9:
+        return True
+    return any(traj.at_time(t)[1][0] < -1e-9 for t in np.linspace(0.0, traj.duration, n))
+
+
 def _direction(dp: np.ndarray, dr: np.ndarray, metre_per_rad: float) -> np.ndarray:
     d = np.concatenate([dp, dr * metre_per_rad])
     n = np.linalg.norm(d)
@@ -231,10 +239,9 @@ def plan_cartesian(
                 res = otg.calculate(inp, traj)
                 if res not in (Result.Working, Result.Finished):
                     raise RuntimeError(f"Ruckig failed on segment {i} ({stages[i]}): {res}")
-                ext = traj.position_extrema[0]
-                if ext.min < -1e-9 or ext.max > 1 + 1e-9:  # passing speed too high: it would overshoot
-                    overshoot = True
-                    u[i] *= 0.8 if i > 0 else 1.0
+                if (u[i] > 0 or u[i + 1] > 0) and _moves_backwards(traj):
+                    overshoot = True  # passing speeds too high for this segment: slow both ends
+                    u[i] *= 0.8
                     u[i + 1] *= 0.8
             segments.append(Segment(P[i], R[i], dps[i], drs[i], t0, traj, stages[i]))
             t0 += 0.0 if traj is None else traj.duration
