@@ -24,3 +24,17 @@ def test_default_skills_plan_within_limits_and_pass_safety(skill_name, model, ce
         r = plan.report
         assert r.max_position_deviation_m < 1e-6
         assert r.simulated_duration_s <= r.duration_s <= 3.0 * r.simulated_duration_s, theta
+
+
+@pytest.mark.parametrize("skill_name", ["excavate", "level"])
+def test_simulated_duration_matches_the_skills_control_sequence(skill_name):
+    from celebi.skills import controls_from_waypoints
+    from hw.cartesian import simulated_duration_s
+
+    skill = make_skill(default_skill_config(skill_name))
+    rng = np.random.default_rng(5)
+    for theta in [np.zeros(skill.n_params), -np.ones(skill.n_params)] + [rng.uniform(-1, 1, skill.n_params)]:
+        path = skill.waypoints(theta)
+        assert simulated_duration_s(path, 0.01) == pytest.approx(
+            controls_from_waypoints(path, 0.01).horizon * 0.01
+        )
