@@ -128,6 +128,7 @@ class ExecutionResult:
     n_samples: int
     duration_s: float
     final_q_rad: np.ndarray = field(repr=False)
+    late_cycles: int = 0  # control cycles whose work overran the period (a sample sent late)
 
 
 ProgressCallback = Callable[[ExecutionProgress], None]

@@ -181,18 +181,23 @@ class UR5e(Robot):
     def _aborted(self, abort: threading.Event | None) -> bool:
         return self._stop_requested.is_set() or (abort is not None and abort.is_set())
 
-    def _result(self, status: ExecutionStatus, sent: int, traj: JointTrajectory, t0: float):
+    def _result(self, status: ExecutionStatus, sent: int, traj: JointTrajectory, t0: float, late: int = 0):
         q = self.joint_positions() if self.is_connected else traj.q[sent]
-        return ExecutionResult(status, sent, len(traj), time.perf_counter() - t0, q)
+        if late:
+            logger.warning("%s: %d of %d control cycles overran %.1f ms (slow progress callback or a "
+                           "loaded PC); the controller interpolated over them", self, late, sent,
+                           traj.dt_s * 1e3)
+        return ExecutionResult(status, sent, len(traj), time.perf_counter() - t0, q, late)
 
     def _servo(self, traj: JointTrajectory, progress, abort) -> ExecutionResult:
         cfg, ctl = self.config, self._control
-        n, t_start, sent = len(traj), time.perf_counter(), 0
+        n, t_start, sent, late = len(traj), time.perf_counter(), 0, 0
         for k in range(1, n):
             if self._aborted(abort):
                 ctl.servoStop(cfg.stop_deceleration_radps2)
                 logger.info("%s: servo stream aborted at sample %d/%d", self, k, n)
-                return self._result(ExecutionStatus.ABORTED, sent, traj, t_start)
+                return self._result(ExecutionStatus.ABORTED, sent, traj, t_start, late)
+            t_work = time.perf_counter()
             t_cycle = ctl.initPeriod()
             # speed and acceleration are unused by servoJ; time = one cycle
             ok = ctl.servoJ(traj.q[k].tolist(), 0.0, 0.0, traj.dt_s, cfg.servo_lookahead_time_s,
@@ -204,9 +209,10 @@ class UR5e(Robot):
             sent = k
             if progress is not None:
                 progress(ExecutionProgress(k, n, time.perf_counter() - t_start))
+            late += time.perf_counter() - t_work > traj.dt_s
             ctl.waitPeriod(t_cycle)
         ctl.servoStop(cfg.stop_deceleration_radps2)
-        return self._result(ExecutionStatus.COMPLETED, sent, traj, t_start)
+        return self._result(ExecutionStatus.COMPLETED, sent, traj, t_start, late)
 
     def _move_path(self, traj: JointTrajectory, progress, abort) -> ExecutionResult:
         cfg, ctl = self.config, self._control

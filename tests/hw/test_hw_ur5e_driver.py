@@ -92,6 +92,15 @@ def test_servo_loop_streams_every_sample_at_the_control_period(robot, ur_control
     np.testing.assert_allclose(robot.joint_positions(), traj.q[-1])
 
 
+def test_overrunning_cycles_are_counted(robot, ur_controller):
+    slow = {10, 11, 40}
+    result = robot.execute(
+        _ramp(ur_controller.q, n=60), progress=lambda p: time.sleep(0.004) if p.sample_index in slow else None
+    )
+    assert result.status is ExecutionStatus.COMPLETED
+    assert len(slow) <= result.late_cycles <= len(slow) + 10  # a loaded CI machine may add a few
+
+
 def test_abort_decelerates_with_servo_stop(robot, ur_controller):
     abort = threading.Event()
     traj = _ramp(ur_controller.q, n=200)
