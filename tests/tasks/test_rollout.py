@@ -14,6 +14,8 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
+from celebi.features import excavation_features
+from celebi.perception import ParticleHeightMap, particles_from_height_map
 from celebi.sim.config import DEFAULT_SCENE
 from celebi.skills.config import DEFAULTS_DIR
 from celebi.tasks import Task, make_simulator, rollout, rollout_with_grad
@@ -73,6 +75,21 @@ def test_cli_writes_height_map_features_and_loss(tiny_tasks, tmp_path):
     assert summary["loss_m"] > 0 and summary["task"] == "level-1"
     assert features["kind"] == "level" and "hole_area_m2" in features
     assert np.load(out / "heights.npy").shape == (48, 24)
+
+
+def test_simulation_starts_from_a_reconstructed_surface(tiny_tasks):
+    from celebi.sim import Simulator, load_scene
+
+    task = Task.load(tiny_tasks / "excavate-1.toml")
+    scene = load_scene(tiny_tasks / "tiny.toml")
+    x = particles_from_height_map(task.target, task.grid, dx=scene.grid.dx,
+                                  particles_per_cell=scene.soil.particles_per_cell, seed=0)
+    sim = Simulator(scene, particles=x, arch="cpu", deterministic=True)
+    state = sim.run(np.zeros((5, 6)))          # the soil settles, the tool stays in the air
+    heights = ParticleHeightMap(task.grid, footprint_m=0.0125, surface_offset_m=0.005).heights(state.x)
+    assert excavation_features(heights, task.grid, task.spec.reference_m).found
+    # a lattice of spacing s reproduces a surface to within about s/2 on average
+    assert np.abs(heights - task.target).mean() < 0.5 * scene.lattice_spacing
 
 
 def test_gradient_reaches_theta(tiny_tasks):
