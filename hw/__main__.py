@@ -6,7 +6,8 @@
     python -m hw urdf [OUT] [--tcp X Y Z RX RY RZ]   # write the UR5e URDF (see hw.ur5e_description)
     python -m hw bench [--no-sweep] [--no-doc]       # the benchmark (see hw.bench)
 
-``plan`` exits with status 1 when planning fails or a safety check rejects the trajectory.
+``plan`` exits with status 1 when planning fails or a safety check rejects the trajectory, and 2
+when the path or cell file cannot be read.
 """
 
 from __future__ import annotations
@@ -26,8 +27,12 @@ def _plan(args: argparse.Namespace) -> int:
     from hw.planner import plan_skill
     from hw.safety import SafetyGuard
 
-    cell = load_cell_config(args.cell)
-    path = WaypointPath.load(args.path)
+    try:
+        cell = load_cell_config(args.cell)
+        path = WaypointPath.load(args.path)
+    except (OSError, ValueError) as e:  # ConfigError and json errors are ValueErrors
+        print(f"cannot read the inputs: {e}")
+        return 2
     guard = SafetyGuard(cell)
     try:
         plan = plan_skill(path, cell, q_current=args.q_current, model=guard.model)

@@ -28,6 +28,13 @@ def test_plan_cli_rejects_an_unsafe_cell_with_status_1(tmp_path, capsys):
     assert "REJECTED: duration" in capsys.readouterr().out
 
 
+def test_plan_cli_reports_unreadable_input_with_status_2(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    assert main(["plan", str(bad)]) == 2
+    assert "cannot read the inputs" in capsys.readouterr().out
+
+
 def test_urdf_subcommand_writes_the_model(tmp_path):
     out = tmp_path / "ur5e.urdf"
     assert main(["urdf", str(out)]) == 0
