@@ -123,3 +123,27 @@ def generate_tasks(out_dir: str | Path = DATA_DIR, *, scene: str = "default", na
             target=f"level-{k}_target.npy", reference_m=level_ref, **common), out_dir))
         logger.info("%s: target features %s", name, Task.load(written[-2]).target_features())
     return written
+
+
+def task_from_measured_target(name: str, heights: np.ndarray, grid, out_dir: str | Path, *,
+                              reference_m: float, description: str, scene: str = "default",
+                              initial_particles: np.ndarray | None = None) -> Path:
+    """An excavation task whose demonstration is a measured height map (e.g. a person's dig, seen
+    by the camera) rather than a Θ*: ``heights`` on ``grid`` becomes the target as is.
+
+    ``reference_m`` is the level of the flat surface the dig started from; ``initial_particles``
+    (e.g. a reconstruction of that surface) replaces the scene's soil box when given.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    heights = grid.check(heights, f"{name} target")
+    if not np.all(np.isfinite(heights)):
+        raise ConfigError(f"measured target of {name} has NaN cells; fill them first")
+    np.save(out_dir / f"{name}_target.npy", heights)
+    start = None
+    if initial_particles is not None:
+        start = f"{name}_initial_particles.npy"
+        np.save(out_dir / start, np.asarray(initial_particles, dtype=np.float32))
+    spec = TaskSpec(name=name, kind="excavate", description=description, scene=scene, initial_particles=start,
+                    target=f"{name}_target.npy", reference_m=float(reference_m), grid=GridSpec.of(grid))
+    return _write_task(spec, out_dir)

@@ -104,3 +104,20 @@ def test_height_map_png_has_a_colour_bar(tmp_path):
     task = Task.load("excavate-1")
     path = save_height_map_png(tmp_path / "h.png", task.target, task.grid, target=task.target)
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_a_measured_height_map_can_be_the_demonstration(tmp_path):
+    from celebi.perception import default_grid
+    from celebi.tasks.generate import task_from_measured_target
+
+    grid = default_grid()
+    measured = np.full(grid.shape, 0.05)
+    measured[10:20, 6:18] = 0.03
+    path = task_from_measured_target("dig-1", measured, grid, tmp_path, reference_m=0.05,
+                                     description="a hand-dug pit")
+    task = Task.load(path)
+    assert task.spec.demonstration is None and task.kind == "excavate"
+    np.testing.assert_array_equal(task.target, measured)
+    f = task.target_features()
+    assert f.depth_m == pytest.approx(0.02)
+    assert f.start_m == pytest.approx(0.05) and f.length_m == pytest.approx(0.05)
