@@ -185,7 +185,7 @@ class UR5e(Robot):
         q = self.joint_positions() if self.is_connected else traj.q[sent]
         if late:
             logger.warning("%s: %d of %d control cycles overran %.1f ms (slow progress callback or a "
-                           "loaded PC); the controller interpolated over them", self, late, sent,
+                           "loaded PC): those samples reached the controller late", self, late, sent,
                            traj.dt_s * 1e3)
         return ExecutionResult(status, sent, len(traj), time.perf_counter() - t0, q, late)
 
