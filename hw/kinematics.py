@@ -165,6 +165,29 @@ def solve_ik(
     return IKResult(q, iters, dp, dr, sigma, new_gain)
 
 
+def try_chord_step(
+    model: pin.Model, data: pin.Data, q: np.ndarray, oMdes: pin.SE3, fid: int, cfg: IKConfig, gain: np.ndarray
+) -> np.ndarray | None:
+    """``q`` (clipped to the limits), or one DLS step from it with a precomputed ``gain``, if that
+    meets the tolerances of ``cfg``; None otherwise, and the caller runs :func:`solve_ik`.
+
+    The fast path of dense path IK, where the prediction is within micrometres: it costs one or
+    two FK evaluations and no Jacobian, and accepts nothing :func:`solve_ik` would not.
+    """
+    w = _constants(cfg)[0]
+    lo, hi = model.lowerPositionLimit, model.upperPositionLimit
+    q = q.clip(lo, hi)
+    for final in (False, True):
+        pin.forwardKinematics(model, data, q)
+        err = pin.log6(pin.updateFramePlacement(model, data, fid).actInv(oMdes)).vector
+        if (err * w).dot(err) < 1.0:
+            return q
+        if final:
+            return None
+        q = (q + gain.dot(err)).clip(lo, hi)
+    return None  # pragma: no cover (the loop always returns)
+
+
 def _fmt_pose(M: pin.SE3) -> str:
     xyz, rv = np.round(M.translation, 4).tolist(), np.round(pin.log3(M.rotation), 4).tolist()
     return f"(xyz={xyz} m, rotvec={rv} rad)"

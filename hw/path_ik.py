@@ -16,7 +16,7 @@ import pinocchio as pin
 
 from hw.config import IKConfig
 from hw.errors import BranchFlipError, IKError
-from hw.kinematics import DEFAULT_IK, solve_ik
+from hw.kinematics import DEFAULT_IK, solve_ik, try_chord_step
 
 SINGULARITY_CHECK_EVERY = 10  # samples; σ_min changes slowly (≤ 0.06 rad of joint motion per 10 samples)
 
@@ -58,16 +58,15 @@ def solve_path_ik(
         # Linear extrapolation: within ~q̈·dt² (about a micrometre at 500 Hz) of the solution, so one
         # Newton step converges. Higher orders amplify the solver's residuals instead.
         guess = 2.0 * q1 - q2 if k > 1 else q1
-        try:
-            res = solve_ik(
-                model, data, guess, oMdes[k], fid, cfg,
-                check_singularity=(k % SINGULARITY_CHECK_EVERY == 0 or k == n - 1),
-                gain=gain,
-            )
-        except IKError as e:
-            raise type(e)(f"path IK failed at {where(k)} of {n}: {e}") from e
-        q = res.q
-        gain = res.gain if res.gain is not None else gain  # reused until a chord step falls short
+        check = k % SINGULARITY_CHECK_EVERY == 0 or k == n - 1
+        q = None if check or gain is None else try_chord_step(model, data, guess, oMdes[k], fid, cfg, gain)
+        if q is None:
+            try:
+                res = solve_ik(model, data, guess, oMdes[k], fid, cfg, check_singularity=check, gain=gain)
+            except IKError as e:
+                raise type(e)(f"path IK failed at {where(k)} of {n}: {e}") from e
+            q = res.q
+            gain = res.gain if res.gain is not None else gain  # reused until a chord step falls short
         Q[k] = q
         if achieved is not None:
             oMt = data.oMf[fid]

@@ -122,3 +122,24 @@ def test_chord_step_with_a_nearby_gain_meets_the_same_tolerances(model):
     # A useless gain must not produce a wrong answer, only more (fresh) iterations.
     bad = solve_ik(model, data, first.q, target, fid, gain=np.zeros((6, 6)))
     np.testing.assert_allclose(bad.q, fresh.q, atol=1e-7)
+
+
+def test_try_chord_step_accepts_only_what_meets_the_tolerances(model):
+    from hw.kinematics import try_chord_step
+
+    data, fid = model.createData(), frame_id(model)
+    q = np.array([0.3, -1.5, -2.2, -0.9, 1.57, -1.2])
+    gain = solve_ik(model, data, q, forward_kinematics(model, data, q + 1e-3, fid), fid).gain
+    target = forward_kinematics(model, data, q + 2e-6, fid)
+    q_ok = try_chord_step(model, data, q, target, fid, IKConfig(), gain)
+    assert q_ok is not None
+    oM = forward_kinematics(model, data, q_ok, fid)
+    assert np.linalg.norm(oM.translation - target.translation) < 1e-8
+    assert try_chord_step(model, data, q, target, fid, IKConfig(), np.zeros((6, 6))) is None
+    far = forward_kinematics(model, data, q + 0.2, fid)
+    assert try_chord_step(model, data, q, far, fid, IKConfig(), gain) is None
+    # A guess beyond a joint limit is clipped, never returned as is.
+    tight = model.copy()
+    tight.upperPositionLimit = np.array([np.pi, np.pi, np.pi, np.pi, np.pi, -1.25])
+    out = try_chord_step(tight, tight.createData(), q, target, fid, IKConfig(), gain)
+    assert out is None or out[5] <= -1.25
