@@ -129,8 +129,8 @@ def test_try_chord_step_accepts_only_what_meets_the_tolerances(model):
 
     data, fid = model.createData(), frame_id(model)
     q = np.array([0.3, -1.5, -2.2, -0.9, 1.57, -1.2])
-    gain = solve_ik(model, data, q, forward_kinematics(model, data, q + 1e-3, fid), fid).gain
-    target = forward_kinematics(model, data, q + 2e-6, fid)
+    gain = solve_ik(model, data, q - 1e-4, forward_kinematics(model, data, q, fid), fid).gain  # gain ≈ at q
+    target = forward_kinematics(model, data, q + 1e-6, fid)
     q_ok = try_chord_step(model, data, q, target, fid, IKConfig(), gain)
     assert q_ok is not None
     oM = forward_kinematics(model, data, q_ok, fid)

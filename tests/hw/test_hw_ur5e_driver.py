@@ -83,9 +83,9 @@ def test_servo_loop_streams_every_sample_at_the_control_period(robot, ur_control
     # One cycle per sample: ur-rtde's initPeriod / servoJ / waitPeriod pattern, then servoStop.
     names = [n for n in ur_controller.names() if n in ("initPeriod", "servoJ", "waitPeriod", "servoStop")]
     assert names == ["initPeriod", "servoJ", "waitPeriod"] * 149 + ["servoStop"]
-    periods = np.diff(ur_controller.servo_times)
-    assert periods.min() >= 0.9 * DT, "a sample was sent before its control cycle"
-    assert np.median(periods) == pytest.approx(DT, rel=0.15)
+    cycle_starts = np.array([t for name, t in ur_controller.calls if name == "initPeriod"])
+    assert np.diff(cycle_starts).min() >= DT * (1 - 1e-6), "a cycle started before the previous one ended"
+    assert np.median(np.diff(ur_controller.servo_times)) == pytest.approx(DT, rel=0.15)
     span = ur_controller.servo_times[-1] - ur_controller.servo_times[0]
     assert 0.99 * 148 * DT <= span <= 1.5 * 148 * DT
     assert seen == list(range(1, 150))
