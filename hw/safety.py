@@ -4,7 +4,7 @@
 what is about to be sent — the joint samples themselves, through FK — not the plan that produced
 them, so a bug upstream cannot slip past it:
 
-- duration at most ``max_duration_s``;
+- sampled at the cell's control rate; duration at most ``max_duration_s``;
 - joint positions inside the limits minus ``joint_margin_rad``; joint speeds and accelerations
   within the joint limits;
 - the TCP inside the workspace box (robot base frame);
@@ -62,6 +62,9 @@ class SafetyGuard:
     def violations(self, traj: JointTrajectory) -> list[str]:
         """Every safety check ``traj`` fails, as messages naming the quantity, value, limit and time."""
         s, out = self.cell.safety, []
+        if abs(traj.dt_s - self.cell.dt_s) > 1e-12:
+            out.append(f"trajectory dt_s {traj.dt_s} s is not the control period {self.cell.dt_s} s "
+                       f"(control_rate_hz {self.cell.control_rate_hz})")
         if traj.duration_s > s.max_duration_s:
             out.append(f"duration {traj.duration_s:.3f} s exceeds max_duration_s {s.max_duration_s} s")
         out += limit_violations(traj, self.cell.joint_limits, margin_rad=s.joint_margin_rad)

@@ -107,6 +107,14 @@ def test_unsafe_request_is_rejected_before_any_driver_call(model, safe_plan, cas
     assert info.value.violations, "the rejection must list its reasons"
 
 
+def test_wrong_sample_period_is_rejected_before_any_driver_call(model, safe_plan):
+    traj = JointTrajectory(safe_plan.trajectory.q, 0.008)
+    robot = SpyRobot(traj.q[0])
+    with pytest.raises(SafetyViolation, match="not the control period"):
+        _guard(model).execute(robot, traj)
+    assert robot.calls == []
+
+
 def test_every_failed_check_is_reported(model, safe_plan):
     guard = _guard(model, max_duration_s=1.0, max_tcp_speed_mps=0.01)
     problems = guard.violations(safe_plan.trajectory)
