@@ -148,7 +148,7 @@ class SolverConfig(_Strict):
 
     free_air_skip: bool = True
     free_air_margin_cells: Annotated[float, Field(ge=1.0)] = 3.0
-    rest_speed: NonNegFloat = 2e-3
+    rest_speed: NonNegFloat = 1e-2
     max_cfl: Annotated[float, Field(gt=0.0, le=1.0)] = 0.6
     max_speed: PositiveFloat = 50.0
 

@@ -62,7 +62,7 @@ def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", determinis
     kwargs = dict(
         default_fp=ti.f64 if precision == "f64" else ti.f32,
         random_seed=0,
-        log_level=os.environ.get("TI_LOG_LEVEL", "warn"),
+        log_level=os.environ.get("TI_LOG_LEVEL", "error"),  # Taichi's AD compiler warns loudly and harmlessly
     )
     if deterministic:
         kwargs["cpu_max_num_threads"] = 1

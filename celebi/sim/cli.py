@@ -1,0 +1,88 @@
+"""`celebi sim ...` and `celebi bench sim`: run a scene from the command line, benchmark the simulator."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import numpy as np
+import typer
+from rich.console import Console
+
+from celebi.errors import CelebiError
+
+sim_app = typer.Typer(help="Differentiable soil simulation.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks (figures are printed and written to docs/benchmarks.md).",
+                        no_args_is_help=True)
+console = Console()
+
+ArchOpt = Annotated[str, typer.Option(help="Taichi backend: auto (CUDA if present, else CPU), cpu or cuda.")]
+PrecisionOpt = Annotated[str, typer.Option(help="Floating point precision: f32 or f64.")]
+
+
+def load_controls(path: Path) -> np.ndarray:
+    """Controls (T×6) from .npy, or from .csv/.txt with one row per step."""
+    if not path.is_file():
+        raise CelebiError(f"controls file not found: {path}")
+    controls = np.load(path) if path.suffix == ".npy" else np.loadtxt(path, delimiter=",", ndmin=2)
+    controls = np.asarray(controls, dtype=float)
+    if controls.ndim != 2 or controls.shape[1] != 6:
+        raise CelebiError(f"controls in {path} must have shape (T, 6), got {controls.shape}")
+    return controls
+
+
+@sim_app.command("run")
+def run_command(
+    out: Annotated[Path, typer.Option(help="Output .npz: particle positions x (N×3, m), velocities v (N×3, m/s).")],
+    scene: Annotated[Path | None, typer.Option(help="Scene TOML (default: the packaged default scene).")] = None,
+    steps: Annotated[int | None, typer.Option(min=1, help="Control steps (default: all rows of --controls).")] = None,
+    controls: Annotated[Path | None, typer.Option(
+        help="Tool controls, T×6 (.npy or .csv): dx dy dz (m, container frame), rx ry rz (rad, tool axes). "
+             "Without it the tool rests where the scene parks it.")] = None,
+    arch: ArchOpt = "auto",
+    precision: PrecisionOpt = "f32",
+    deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-identical results.")] = False,
+) -> None:
+    """Run a scene and save the final particle state."""
+    from celebi.sim import Simulator, load_scene
+
+    try:
+        cfg = load_scene(scene)
+        if controls is not None:
+            u = load_controls(controls)
+            if steps is not None and steps > len(u):
+                raise CelebiError(f"--steps {steps} exceeds the {len(u)} rows of {controls}")
+            u = u[:steps] if steps is not None else u
+        else:
+            if steps is None:
+                raise CelebiError("give --steps (or --controls)")
+            u = np.zeros((steps, 6))
+        with Simulator(cfg, arch=arch, precision=precision, deterministic=deterministic) as sim:
+            state = sim.run(u, progress=True)
+            stats = sim.stats
+            out.parent.mkdir(parents=True, exist_ok=True)
+            np.savez_compressed(
+                out, x=state.x, v=state.v,
+                tool_position=np.array(state.tool_pose.position), tool_rotvec=np.array(state.tool_pose.rotvec),
+                scene=json.dumps(cfg.model_dump()), steps=len(u),
+            )
+    except CelebiError as e:
+        console.print(f"[red]error:[/red] {e}")
+        raise typer.Exit(2) from None
+    console.print(
+        f"{sim.n_particles} particles, {stats.steps} steps ({stats.skipped_steps} in free air) in "
+        f"{stats.wall_s:.1f} s on {sim.runtime.arch}/{sim.runtime.precision} → {out}"
+    )
+
+
+@bench_app.command("sim")
+def bench_sim_command(
+    arch: ArchOpt = "auto",
+    doc: Annotated[Path, typer.Option(help="Markdown file that receives the figures.")] = Path("docs/benchmarks.md"),
+    paper_scale: Annotated[bool, typer.Option(help="Also measure the paper-scale gradient (slow on a CPU).")] = True,
+) -> None:
+    """Throughput against Taichi's mpm3d example, gradient cost, memory, free-air saving, paper scale."""
+    from celebi.sim.bench import run_benchmarks
+
+    run_benchmarks(arch=arch, doc=doc, paper_scale=paper_scale, console=console)

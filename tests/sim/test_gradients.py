@@ -1,0 +1,103 @@
+"""Reverse-mode gradients against central finite differences (float64, tiny scene, tool in the soil).
+
+Run one: pytest tests/sim/test_gradients.py -k friction
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from celebi.skills import ToolPose
+
+from .conftest import make_sim, tiny_scene
+
+REL_TOL = 0.01
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """A 4-step push-and-tilt with the blade 1 cm deep, its gradient, and the loss function."""
+    sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}))
+    c = np.random.default_rng(0).normal(size=(sim.n_particles, 3))  # L = Σ c·x_T, a generic linear readout
+    u = np.zeros((4, 6))
+    u[:, 0] = 0.0008  # 8 cm/s along x
+    u[:, 4] = 0.01  # tilting about the blade's width axis
+
+    def loss(controls=u, pose=None) -> float:
+        sim.reset(tool_pose=pose)
+        return float((c * sim.run(controls).x).sum())
+
+    sim.reset()
+    sim.run(u, requires_grad=True)
+    grads = sim.backward(grad_x=c)
+    yield sim, u, loss, grads
+    sim.close()
+
+
+def assert_close(fd: float, ad: float, what: str) -> None:
+    assert abs(fd - ad) <= REL_TOL * abs(fd), f"{what}: finite difference {fd:.6g} vs reverse mode {ad:.6g}"
+
+
+@pytest.mark.parametrize("step,component", [(1, 0), (2, 2), (0, 4)], ids=["dx", "dz", "ry"])
+def test_control_gradient_matches_finite_difference(recorded, step, component):
+    _, u, loss, grads = recorded
+    h = 1e-6
+    up, um = u.copy(), u.copy()
+    up[step, component] += h
+    um[step, component] -= h
+    fd = (loss(up) - loss(um)) / (2 * h)
+    assert_close(fd, grads.controls[step, component], f"dL/du[{step},{component}]")
+
+
+@pytest.mark.parametrize("component", [0, 2, 4], ids=["x", "z", "ry"])
+def test_initial_pose_gradient_matches_finite_difference(recorded, component):
+    sim, u, loss, grads = recorded
+    p0, r0 = np.array(sim.scene.tool.position), np.array(sim.scene.tool.rotvec)
+    e = np.zeros(6)
+    e[component] = 1e-6
+    fd = (loss(u, ToolPose(p0 + e[:3], r0 + e[3:])) - loss(u, ToolPose(p0 - e[:3], r0 - e[3:]))) / 2e-6
+    assert_close(fd, grads.initial_pose[component], f"dL/dpose[{component}]")
+
+
+@pytest.mark.parametrize(
+    "name,h", [("friction_angle_deg", 1e-4), ("youngs_modulus", 1.0), ("poisson_ratio", 1e-5), ("density", 1e-2)]
+)
+def test_material_gradient_matches_finite_difference(recorded, name, h):
+    sim, u, loss, grads = recorded
+    value = getattr(sim.scene.material, name)
+    try:
+        sim.set_material({name: value + h})
+        lp = loss()
+        sim.set_material({name: value - h})
+        lm = loss()
+    finally:
+        sim.set_material({name: value})
+    assert_close((lp - lm) / (2 * h), grads.material[name], f"dL/d{name}")
+
+
+def test_backward_leaves_the_final_state_in_place(recorded):
+    sim, u, loss, _ = recorded
+    sim.reset()
+    final = sim.run(u, requires_grad=True).x
+    sim.backward(grad_x=np.ones_like(final))
+    np.testing.assert_array_equal(sim.particles(), final)
+
+
+def test_backward_without_recorded_run_is_an_error(recorded):
+    from celebi.errors import SimulationError
+
+    sim = recorded[0]
+    sim.reset()
+    with pytest.raises(SimulationError, match="requires_grad=True"):
+        sim.backward(grad_x=np.zeros((sim.n_particles, 3)))
+
+
+def test_seed_with_wrong_shape_names_the_argument(recorded):
+    from celebi.errors import ConfigError
+
+    sim, u = recorded[0], recorded[1]
+    sim.reset()
+    sim.run(u[:1], requires_grad=True)
+    with pytest.raises(ConfigError, match="grad_x"):
+        sim.backward(grad_x=np.zeros((3, 3)))

@@ -1,0 +1,81 @@
+"""Physical facts of the sand model: conservation, rest, containment, heaps, reproducibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from celebi.sim import scene_from_dict
+
+from .conftest import make_sim, surface_heights, tiny_scene
+
+
+def test_grid_receives_exactly_the_particle_mass(tiny_sim):
+    tiny_sim.reset()
+    tiny_sim.run(np.zeros((3, 6)))
+    k = tiny_sim.k
+    k.compute_F_tmp(0)
+    k.svd()
+    k.clear_grid()
+    k.compute_stress(0)
+    k.p2g(0)
+    total = k.grid_m.to_numpy().sum()
+    expected = tiny_sim.n_particles * k.rho[None] * k.p_vol[None]
+    assert total == pytest.approx(expected, rel=1e-12), "P2G must conserve mass (B-spline partition of unity)"
+
+
+def test_sand_at_rest_stays_at_rest(tiny_sim):
+    tiny_sim.reset()
+    x0 = tiny_sim.particles()
+    state = tiny_sim.run(np.zeros((50, 6)))  # 0.5 s, the tool parked above the soil
+    dx = tiny_sim.scene.grid.dx
+    assert np.abs(state.x - x0).max() < 0.1 * dx, "resting soil must not flow"
+    assert np.linalg.norm(state.v, axis=1).max() < 0.01, "resting soil must stay (nearly) still"
+
+
+def test_same_seed_same_result_and_a_new_seed_changes_it(tiny_sim):
+    controls = np.zeros((5, 6))
+    tiny_sim.reset()
+    a = tiny_sim.run(controls).x
+    tiny_sim.reset()
+    b = tiny_sim.run(controls).x
+    np.testing.assert_array_equal(a, b)
+    other = make_sim(tiny_scene(soil={"seed": 1}))
+    try:
+        assert not np.array_equal(other.particles(), tiny_sim._initial_particles)
+    finally:
+        other.close()
+
+
+def _repose_angle_deg(x: np.ndarray, length: float, width: float, cell: float) -> float:
+    """Slope of the heap's flank between 20 % and 80 % of its height, from the column-averaged surface."""
+    h = np.nan_to_num(np.fmax.reduce(surface_heights(x, (length, width), cell), axis=1))
+    xs = (np.arange(len(h)) + 0.5) * cell
+    flank = (h > 0.2 * h.max()) & (h < 0.8 * h.max())
+    return float(np.degrees(np.arctan(-np.polyfit(xs[flank], h[flank], 1)[0])))
+
+
+@pytest.mark.slow  # ~30 s: three 0.6 s collapses of ~1,800 particles
+def test_column_collapse_heap_slope_follows_friction_angle():
+    scene = scene_from_dict({
+        "container": {"size": [0.20, 0.02, 0.08]},
+        "soil": {"box_min": [0.0, 0.0, 0.0], "box_max": [0.05, 0.02, 0.06], "particles_per_cell": 4},
+        "grid": {"dx": 0.005},
+        "material": {"youngs_modulus": 2e4},
+        "tool": {"position": [0.17, 0.01, 0.07], "blade_width": 0.01, "blade_length": 0.02, "wall_height": 0.0},
+        "solver": {"free_air_skip": False},
+    })
+    sim = make_sim(scene)
+    angles = {}
+    try:
+        for phi in (20.0, 30.0, 40.0):
+            sim.set_material({"friction_angle_deg": phi})
+            sim.reset()
+            state = sim.run(np.zeros((60, 6)))
+            assert np.linalg.norm(state.v, axis=1).max() < 0.01, f"heap at φ={phi}° has not come to rest"
+            angles[phi] = _repose_angle_deg(state.x, 0.20, 0.02, 0.005)
+    finally:
+        sim.close()
+    assert angles[20.0] + 3 < angles[30.0] < angles[40.0] - 3, f"slope must grow with friction angle: {angles}"
+    for phi, angle in angles.items():
+        assert phi - 5 <= angle <= phi + 10, f"heap slope {angle:.1f}° implausible for φ = {phi}° (all: {angles})"
