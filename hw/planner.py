@@ -144,6 +144,7 @@ def plan_approach(
     out = legs[0]
     for leg in legs[1:]:
         out = out.then(leg)
+    check_limits(out, cell.joint_limits)
     return out
 
 
