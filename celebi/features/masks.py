@@ -43,19 +43,16 @@ class Region:
     """One connected region of a hole or peak map.
 
     ``start_m``/``end_m``: x of its leading and trailing cell edges (the region spans
-    [start, end) along x); ``area_m2``; ``extreme_m``: the lowest height in a hole, the highest in
-    a peak; ``mask``: its cells.
+    [start, end) along x); ``length_m``: cells along x × cell size; ``area_m2``;
+    ``extreme_m``: the lowest height in a hole, the highest in a peak; ``mask``: its cells.
     """
 
     start_m: float
     end_m: float
+    length_m: float
     area_m2: float
     extreme_m: float
     mask: np.ndarray
-
-    @property
-    def length_m(self) -> float:
-        return self.end_m - self.start_m
 
 
 def _clean(mask: np.ndarray, config: FeatureConfig) -> np.ndarray:
@@ -105,6 +102,7 @@ def regions(mask: np.ndarray, heights: np.ndarray, grid: HeightMapGrid, *, lowes
         out.append(Region(
             start_m=float(grid.origin[0] + ix.min() * c),
             end_m=float(grid.origin[0] + (ix.max() + 1) * c),
+            length_m=float((ix.max() + 1 - ix.min()) * c),
             area_m2=area_cells * c * c,
             extreme_m=float(values.min() if lowest else values.max()),
             mask=cells,
