@@ -1,0 +1,1 @@
+"""Packaged default skill configurations (TOML); a package so wheels ship them."""
