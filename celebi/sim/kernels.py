@@ -52,6 +52,7 @@ class MPMKernels:
         self.origin = -GRID_PAD * self.dx
         self.geometry = ShovelGeometry.from_config(scene.tool)
         self.sdf = self.geometry.make_sdf()
+        self.tool_radius = self.geometry.bounding_radius
         self.gravity = scene.time.gravity
         self.tool_mu = scene.tool.friction
         self.skin = scene.tool.contact_skin * self.dx
@@ -84,6 +85,12 @@ class MPMKernels:
         self.rho = ti.field(f, needs_grad=True)
         self.p_vol = ti.field(f)
         self.buf = ti.field(f)  # value-only substep states of one step, for the backward replay
+        self.buf_U = ti.Matrix.field(3, 3, f)  # SVD of each replayed substep, so its adjoint need not redo it
+        self.buf_V = ti.Matrix.field(3, 3, f)
+        self.buf_sig = ti.Vector.field(3, f)
+        self.buf_grid_mv = ti.Vector.field(3, f)  # grid of each replayed substep
+        self.buf_grid_m = ti.field(f)
+        self.buf_grid_v = ti.Vector.field(3, f)
         self.max_speed2 = ti.field(f)
         self.min_dist = ti.field(f)
 
@@ -95,6 +102,8 @@ class MPMKernels:
         fb.place(self.E, self.nu, self.phi, self.cohesion, self.rho, self.p_vol, self.max_speed2, self.min_dist)
         fb.lazy_grad()
         fb.dense(ti.ijk, (n_sub, N, STATE_WIDTH)).place(self.buf)
+        fb.dense(ti.ij, (n_sub, N)).place(self.buf_U, self.buf_V, self.buf_sig)
+        fb.dense(ti.axes(0, 1, 2, 3), (n_sub, *self.grid_shape)).place(self.buf_grid_mv, self.buf_grid_m, self.buf_grid_v)
         self._tree = fb.finalize()
 
     def destroy(self) -> None:
@@ -107,7 +116,8 @@ class MPMKernels:
         grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 9 + 3 + 9 + 3 + 9)
         grid = int(np.prod(self.grid_shape)) * 7
         tool = (self.n_sub + 1) * 12
-        return per * (2 * (grad_particle + grid + tool) + self.n_sub * self.N * STATE_WIDTH)
+        replay = self.n_sub * (self.N * (STATE_WIDTH + 21) + grid)
+        return per * (2 * (grad_particle + grid + tool) + replay)
 
     # ------------------------------------------------------------------ helpers (ti.func)
 
@@ -142,6 +152,12 @@ class MPMKernels:
         R = self.tool_R[s]
         d, n_local = self.sdf(R.transpose() @ (xw - self.tool_p[s]))
         return d, R @ n_local
+
+    @ti.func
+    def near_tool(self, xw, s, margin):
+        """Cheap bounding-sphere test: only points this close need the tool's SDF (saves most of the grid)."""
+        r = self.tool_radius + margin
+        return (xw - self.tool_p[s]).norm_sqr() < r * r
 
     @ti.func
     def coulomb(self, v_rel, n, mu):
@@ -284,9 +300,10 @@ class MPMKernels:
             v = self.grid_mv[I] / ti.max(m, MASS_EPS)
             v[2] -= self.dt * self.gravity
             xi = self.origin + I * self.dx
-            d, n = self.tool_distance(xi, s + 1)
-            vc = self.tool_velocity(xi, s)
-            v = ti.select(d < self.skin, vc + self.coulomb(v - vc, n, self.tool_mu), v)
+            if self.near_tool(xi, s + 1, self.skin):
+                d, n = self.tool_distance(xi, s + 1)
+                vc = self.tool_velocity(xi, s)
+                v = ti.select(d < self.skin, vc + self.coulomb(v - vc, n, self.tool_mu), v)
             v = self.container_bc(xi, v)
             self.grid_v[I] = ti.select(m > MASS_EPS, v, ti.Vector.zero(self.dtype, 3))
 
@@ -331,11 +348,12 @@ class MPMKernels:
             new_C = self.C_pic[p]
             # particle-level tool collision: Coulomb on the relative velocity, then push out of the solid
             x_pred = xp + self.dt * new_v
-            d, n = self.tool_distance(x_pred, s + 1)
-            vc = self.tool_velocity(x_pred, s)
-            new_v = ti.select(d < 0.0, vc + self.coulomb(new_v - vc, n, self.tool_mu), new_v)
-            d2, n2 = self.tool_distance(xp + self.dt * new_v, s + 1)
-            new_v += ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * n2
+            if self.near_tool(x_pred, s + 1, self.dx):
+                d, n = self.tool_distance(x_pred, s + 1)
+                vc = self.tool_velocity(x_pred, s)
+                new_v = ti.select(d < 0.0, vc + self.coulomb(new_v - vc, n, self.tool_mu), new_v)
+                d2, n2 = self.tool_distance(xp + self.dt * new_v, s + 1)
+                new_v += ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * n2
             x_new = xp + self.dt * new_v
             # keep particles inside the container box
             for k in ti.static(range(3)):
@@ -346,8 +364,8 @@ class MPMKernels:
             self.v[b, p] = new_v
             self.C[b, p] = new_C
 
-    def _to_particles(self, a: int, s: int) -> None:
-        """Everything of a substep up to the gathered particle velocities (v_pic, C_pic)."""
+    def substep(self, a: int, s: int, cache: bool = False) -> None:
+        """One substep from frame a to frame b; ``cache`` keeps its SVD and grid for `substep_grad`."""
         self.compute_F_tmp(a)
         self.svd()
         self.clear_grid()
@@ -355,18 +373,20 @@ class MPMKernels:
         self.p2g(a)
         self.grid_op(s)
         self.g2p_gather(a)
-
-    def substep(self, a: int, s: int) -> None:
-        self._to_particles(a, s)
         self.g2p(a, s)
+        if cache:
+            self.save_substep_cache(s)
 
     def substep_grad(self, a: int, s: int) -> None:
-        """Adjoint of `substep`: frame ``a``'s values must hold the substep's input state.
+        """Adjoint of `substep`: frame ``a`` must hold the substep's input state (gradients zero) and
+        the substep must have been run with ``cache=True`` since.
 
-        Recomputes the grid and the SVD (single-frame, not stored), then runs the adjoint
-        kernels in reverse order. Gradients of frame ``a`` must be zero on entry.
+        Restores the cached SVD and grid, recomputes the cheap per-particle intermediates, then
+        runs the adjoint kernels in reverse order.
         """
-        self._to_particles(a, s)
+        self.load_substep_cache(s)
+        self.compute_stress(a)
+        self.g2p_gather(a)
         self.clear_temp_grads()
         self.g2p.grad(a, s)
         self.g2p_gather_adjoint(a)
@@ -375,6 +395,28 @@ class MPMKernels:
         self.compute_stress.grad(a)
         self.svd_grad()
         self.compute_F_tmp.grad(a)
+
+    @ti.kernel
+    def save_substep_cache(self, s: ti.i32):
+        for p in range(self.N):
+            self.buf_U[s, p] = self.U[p]
+            self.buf_V[s, p] = self.V[p]
+            self.buf_sig[s, p] = self.sig[p]
+        for I in ti.grouped(self.grid_m):
+            self.buf_grid_mv[s, I[0], I[1], I[2]] = self.grid_mv[I]
+            self.buf_grid_m[s, I[0], I[1], I[2]] = self.grid_m[I]
+            self.buf_grid_v[s, I[0], I[1], I[2]] = self.grid_v[I]
+
+    @ti.kernel
+    def load_substep_cache(self, s: ti.i32):
+        for p in range(self.N):
+            self.U[p] = self.buf_U[s, p]
+            self.V[p] = self.buf_V[s, p]
+            self.sig[p] = self.buf_sig[s, p]
+        for I in ti.grouped(self.grid_m):
+            self.grid_mv[I] = self.buf_grid_mv[s, I[0], I[1], I[2]]
+            self.grid_m[I] = self.buf_grid_m[s, I[0], I[1], I[2]]
+            self.grid_v[I] = self.buf_grid_v[s, I[0], I[1], I[2]]
 
     # ------------------------------------------------------------------ state movement
 

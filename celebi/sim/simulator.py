@@ -6,7 +6,9 @@ reverse; for each it reloads the checkpoint, replays the step's substeps into a 
 buffer, and runs the substep adjoints with two gradient-carrying frames. Peak memory is the
 checkpoints plus one step's substep buffer, so it grows with the horizon but not with the grid
 or with gradients per substep. Steps that the tool spends in free air above resting soil are
-not simulated at all: their Jacobian is the identity and they need no checkpoint.
+not simulated at all: their Jacobian is the identity and they need no checkpoint. The replay
+also keeps each substep's SVD and grid, so the adjoint of a substep recomputes only the cheap
+per-particle stress and gather.
 """
 
 from __future__ import annotations
@@ -319,8 +321,7 @@ class Simulator:
             k.load_checkpoint(0, tape.chunks[slot // CHECKPOINT_CHUNK], slot % CHECKPOINT_CHUNK)
             for s in range(n):
                 k.save_to_buffer(s % 2, s)
-                if s < n - 1:
-                    k.substep(s % 2, s)
+                k.substep(s % 2, s, cache=True)
             if n % 2:
                 k.move_grad(0, 1)
             for s in range(n - 1, -1, -1):
