@@ -46,7 +46,7 @@ def write_rollout(result, task, out: Path) -> dict[str, Path]:
     np.save(paths["heights"], result.heights)
     np.save(paths["particles"], result.particles.astype(np.float32))
     save_height_map_png(paths["png"], result.heights, task.grid, target=task.target,
-                        title=f"{task.name}: loss {result.loss * 1e3:.2f} mm")
+                        waypoints=result.waypoints, title=f"{task.name}: loss {result.loss * 1e3:.2f} mm")
     features = {"kind": task.kind, "reference_m": task.spec.reference_m, **result.features.to_dict(),
                 "target": task.target_features().to_dict()}
     paths["features"].write_text(json.dumps(features, indent=2))

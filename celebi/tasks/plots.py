@@ -11,6 +11,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (the backend must be chosen first
 import numpy as np  # noqa: E402
 
 from celebi.perception.grid import HeightMapGrid  # noqa: E402
+from celebi.skills.waypoints import WaypointPath  # noqa: E402
 
 
 def _panel(ax, data, grid: HeightMapGrid, title: str, label: str, cmap: str, vmin=None, vmax=None):
@@ -26,8 +27,10 @@ def _panel(ax, data, grid: HeightMapGrid, title: str, label: str, cmap: str, vmi
 
 
 def save_height_map_png(path: str | Path, heights: np.ndarray, grid: HeightMapGrid, *,
-                        title: str = "height map", target: np.ndarray | None = None) -> Path:
-    """Write the height map (mm, colour bar); with ``target``, add the target and the difference."""
+                        title: str = "height map", target: np.ndarray | None = None,
+                        waypoints: WaypointPath | None = None) -> Path:
+    """Write the height map (mm, colour bar); with ``target``, add the target and the difference;
+    with ``waypoints``, draw the tool tip's track (x, y) over the height map."""
     path = Path(path)
     panels = 1 if target is None else 3
     fig, axes = plt.subplots(panels, 1, figsize=(6.4, 3.2 * panels), squeeze=False)
@@ -35,6 +38,10 @@ def save_height_map_png(path: str | Path, heights: np.ndarray, grid: HeightMapGr
     lo = float(min(heights.min(), target.min() if target is not None else heights.min())) * 1e3
     hi = float(max(heights.max(), target.max() if target is not None else heights.max())) * 1e3
     _panel(axes[0], heights, grid, title, "height (mm)", "viridis", lo, hi)
+    if waypoints is not None:
+        tip = np.array([p.position for p in waypoints.poses])
+        axes[0].plot(tip[:, 0], tip[:, 1], "w--o", ms=3, lw=1, label="tool tip")
+        axes[0].legend(loc="upper right", fontsize=7)
     if target is not None:
         _panel(axes[1], target, grid, "target", "height (mm)", "viridis", lo, hi)
         diff = heights - target

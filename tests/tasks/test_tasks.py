@@ -102,7 +102,8 @@ def test_rollout_rejects_bad_theta_before_simulating(theta, message, tmp_path):
 
 def test_height_map_png_has_a_colour_bar(tmp_path):
     task = Task.load("excavate-1")
-    path = save_height_map_png(tmp_path / "h.png", task.target, task.grid, target=task.target)
+    path = save_height_map_png(tmp_path / "h.png", task.target, task.grid, target=task.target,
+                               waypoints=task.skill.waypoints(task.spec.demonstration))
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
