@@ -13,8 +13,9 @@ from rich.console import Console
 from celebi.errors import CelebiError
 
 sim_app = typer.Typer(help="Differentiable soil simulation.", no_args_is_help=True)
-bench_app = typer.Typer(help="Benchmarks (figures are printed and written to docs/benchmarks.md).",
-                        no_args_is_help=True)
+bench_app = typer.Typer(
+    help="Benchmarks (figures are printed and written to docs/benchmarks.md).", no_args_is_help=True
+)
 console = Console()
 
 ArchOpt = Annotated[str, typer.Option(help="Taichi backend: auto (CUDA if present, else CPU), cpu or cuda.")]
@@ -34,12 +35,23 @@ def load_controls(path: Path) -> np.ndarray:
 
 @sim_app.command("run")
 def run_command(
-    out: Annotated[Path, typer.Option(help="Output .npz: particle positions x (N×3, m), velocities v (N×3, m/s).")],
-    scene: Annotated[Path | None, typer.Option(help="Scene TOML (default: the packaged default scene).")] = None,
-    steps: Annotated[int | None, typer.Option(min=1, help="Control steps (default: all rows of --controls).")] = None,
-    controls: Annotated[Path | None, typer.Option(
-        help="Tool controls, T×6 (.npy or .csv): dx dy dz (m, container frame), rx ry rz (rad, tool axes). "
-             "Without it the tool rests where the scene parks it.")] = None,
+    out: Annotated[
+        Path, typer.Option(help="Output .npz: particle positions x (N×3, m), velocities v (N×3, m/s).")
+    ],
+    scene: Annotated[
+        Path | None, typer.Option(help="Scene TOML (default: the packaged default scene).")
+    ] = None,
+    steps: Annotated[
+        int | None, typer.Option(min=1, help="Control steps (default: all rows of --controls).")
+    ] = None,
+    controls: Annotated[
+        Path | None,
+        typer.Option(
+            help="Tool controls, T×6 (.npy or .csv): dx dy dz (m, container frame), "
+            "rx ry rz (rad, tool axes). "
+            "Without it the tool rests where the scene parks it."
+        ),
+    ] = None,
     arch: ArchOpt = "auto",
     precision: PrecisionOpt = "f32",
     deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-identical results.")] = False,
@@ -63,9 +75,13 @@ def run_command(
             stats = sim.stats
             out.parent.mkdir(parents=True, exist_ok=True)
             np.savez_compressed(
-                out, x=state.x, v=state.v,
-                tool_position=np.array(state.tool_pose.position), tool_rotvec=np.array(state.tool_pose.rotvec),
-                scene=json.dumps(cfg.model_dump()), steps=len(u),
+                out,
+                x=state.x,
+                v=state.v,
+                tool_position=np.array(state.tool_pose.position),
+                tool_rotvec=np.array(state.tool_pose.rotvec),
+                scene=json.dumps(cfg.model_dump()),
+                steps=len(u),
             )
     except CelebiError as e:
         console.print(f"[red]error:[/red] {e}")
@@ -79,8 +95,12 @@ def run_command(
 @bench_app.command("sim")
 def bench_sim_command(
     arch: ArchOpt = "auto",
-    doc: Annotated[Path, typer.Option(help="Markdown file that receives the figures.")] = Path("docs/benchmarks.md"),
-    paper_scale: Annotated[bool, typer.Option(help="Also measure the paper-scale gradient (slow on a CPU).")] = True,
+    doc: Annotated[Path, typer.Option(help="Markdown file that receives the figures.")] = Path(
+        "docs/benchmarks.md"
+    ),
+    paper_scale: Annotated[
+        bool, typer.Option(help="Also measure the paper-scale gradient (slow on a CPU).")
+    ] = True,
 ) -> None:
     """Throughput against Taichi's mpm3d example, gradient cost, memory, free-air saving, paper scale."""
     from celebi.sim.bench import run_benchmarks

@@ -11,6 +11,9 @@ One substep reads particle frame ``a`` and writes frame ``b = 1 - a``:
     g2p_gather(a)      gather v and C from the grid
     g2p(a, s)          particle–tool projection, container clamp, advect into frame b
 
+The forward pass runs the same Taichi functions fused into fewer kernels (`elastoplastic` =
+the first four, `g2p_fused` = the last two); the separate kernels exist for their adjoints.
+
 The stencil transfers `p2g` and `g2p_gather` have hand-written adjoints (`p2g_adjoint`,
 `g2p_gather_adjoint`): Taichi's derived adjoint of the unrolled 27-node stencil takes minutes to
 compile on a CPU, and with a non-unrolled loop Taichi 1.7 gets it wrong. Every other kernel is
@@ -99,11 +102,15 @@ class MPMKernels:
         fb.dense(ti.i, N).place(self.F_tmp, self.U, self.V, self.sig, self.affine, self.v_pic, self.C_pic)
         fb.dense(ti.ijk, self.grid_shape).place(self.grid_mv, self.grid_m, self.grid_v)
         fb.dense(ti.i, n_sub + 1).place(self.tool_p, self.tool_R)
-        fb.place(self.E, self.nu, self.phi, self.cohesion, self.rho, self.p_vol, self.max_speed2, self.min_dist)
+        fb.place(
+            self.E, self.nu, self.phi, self.cohesion, self.rho, self.p_vol, self.max_speed2, self.min_dist
+        )
         fb.lazy_grad()
         fb.dense(ti.ijk, (n_sub, N, STATE_WIDTH)).place(self.buf)
         fb.dense(ti.ij, (n_sub, N)).place(self.buf_U, self.buf_V, self.buf_sig)
-        fb.dense(ti.axes(0, 1, 2, 3), (n_sub, *self.grid_shape)).place(self.buf_grid_mv, self.buf_grid_m, self.buf_grid_v)
+        fb.dense(ti.axes(0, 1, 2, 3), (n_sub, *self.grid_shape)).place(
+            self.buf_grid_mv, self.buf_grid_m, self.buf_grid_v
+        )
         self._tree = fb.finalize()
 
     def destroy(self) -> None:
@@ -129,16 +136,24 @@ class MPMKernels:
         return base, Xp - base
 
     @ti.func
-    def weight(self, fx, offset):
-        """Quadratic B-spline weight of node ``base + offset`` and its gradient with respect to fx."""
-        d = fx - offset
-        r = ti.abs(d)
-        q = 1.5 - r  # products, not `**`: Taichi differentiates pow through log(base), NaN at base 0
-        inner = r < 0.5
-        w = ti.select(inner, 0.75 - r * r, 0.5 * q * q)
-        dw = ti.select(inner, -2.0 * d, -q * ti.select(d >= 0.0, 1.0, -1.0))
-        grad = ti.Vector([dw[0] * w[1] * w[2], w[0] * dw[1] * w[2], w[0] * w[1] * dw[2]])
-        return w[0] * w[1] * w[2], grad
+    def weights(self, fx):
+        """Quadratic B-spline weights per axis for nodes base+0, +1, +2 (mpm88's three vectors)."""
+        return [0.5 * (1.5 - fx) * (1.5 - fx), 0.75 - (fx - 1.0) * (fx - 1.0), 0.5 * (fx - 0.5) * (fx - 0.5)]
+
+    @ti.func
+    def dweights(self, fx):
+        """Derivatives of `weights` with respect to fx (cells)."""
+        return [fx - 1.5, -2.0 * (fx - 1.0), fx - 0.5]
+
+    @ti.func
+    def weight_and_gradient(
+        self, w: ti.template(), dw: ti.template(), i: ti.template(), j: ti.template(), k: ti.template()
+    ):
+        """Weight of node base + (i, j, k) (compile-time offsets) and its gradient with respect to fx."""
+        grad = ti.Vector(
+            [dw[i][0] * w[j][1] * w[k][2], w[i][0] * dw[j][1] * w[k][2], w[i][0] * w[j][1] * dw[k][2]]
+        )
+        return w[i][0] * w[j][1] * w[k][2], grad
 
     @ti.func
     def tool_velocity(self, xw, s):
@@ -148,7 +163,7 @@ class MPMKernels:
 
     @ti.func
     def tool_distance(self, xw, s):
-        """Signed distance (m) and outward unit normal (world frame) of world point xw to the tool at pose s."""
+        """Signed distance (m) and outward unit normal (world frame) of world point xw to the tool, pose s."""
         R = self.tool_R[s]
         d, n_local = self.sdf(R.transpose() @ (xw - self.tool_p[s]))
         return d, R @ n_local
@@ -188,18 +203,26 @@ class MPMKernels:
 
     # ------------------------------------------------------------------ substep kernels
 
+    @ti.func
+    def trial_F(self, a, p):
+        return (ti.Matrix.identity(self.dtype, 3) + self.dt * self.C[a, p]) @ self.F[a, p]
+
+    @ti.func
+    def store_svd(self, p, F_tmp):
+        U, S, V = ti.svd(F_tmp, self.dtype)
+        self.U[p] = U
+        self.V[p] = V
+        self.sig[p] = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
+
     @ti.kernel
     def compute_F_tmp(self, a: ti.i32):
         for p in range(self.N):
-            self.F_tmp[p] = (ti.Matrix.identity(self.dtype, 3) + self.dt * self.C[a, p]) @ self.F[a, p]
+            self.F_tmp[p] = self.trial_F(a, p)
 
     @ti.kernel
     def svd(self):
         for p in range(self.N):
-            U, S, V = ti.svd(self.F_tmp[p], self.dtype)
-            self.U[p] = U
-            self.V[p] = V
-            self.sig[p] = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
+            self.store_svd(p, self.F_tmp[p])
 
     @ti.kernel
     def svd_grad(self):
@@ -234,35 +257,51 @@ class MPMKernels:
             self.grid_m[I] = 0.0
             self.grid_v[I] = ti.Vector.zero(self.dtype, 3)
 
+    @ti.func
+    def return_map_and_stress(self, a, p):
+        """F' and Jp' into frame b from the SVD in U, sig, V; the APIC/stress matrix ``affine``."""
+        b = 1 - a
+        E, nu = self.E[None], self.nu[None]
+        mu = E / (2.0 * (1.0 + nu))
+        lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
+        U, V = self.U[p], self.V[p]
+        eps_new, jp_new = sand_projection(
+            self.sig[p], self.Jp[a, p], mu, lam, self.phi[None], self.cohesion[None]
+        )
+        sig_new = ti.exp(eps_new)
+        S_new = ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]])
+        self.F[b, p] = U @ S_new @ V.transpose()
+        self.Jp[b, p] = jp_new
+        tau = hencky_kirchhoff_stress(U, eps_new, mu, lam)
+        p_mass = self.rho[None] * self.p_vol[None]
+        self.affine[p] = (
+            -self.dt * self.p_vol[None] * 4.0 * self.inv_dx * self.inv_dx * tau + p_mass * self.C[a, p]
+        )
+
     @ti.kernel
     def compute_stress(self, a: ti.i32):
-        """Return map and stress: F' and Jp' into frame b, the APIC/stress matrix ``affine`` per particle."""
         for p in range(self.N):
-            b = 1 - a
-            E, nu = self.E[None], self.nu[None]
-            mu = E / (2.0 * (1.0 + nu))
-            lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
-            U, V = self.U[p], self.V[p]
-            eps_new, jp_new = sand_projection(self.sig[p], self.Jp[a, p], mu, lam, self.phi[None],
-                                              self.cohesion[None])
-            sig_new = ti.exp(eps_new)
-            S_new = ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]])
-            self.F[b, p] = U @ S_new @ V.transpose()
-            self.Jp[b, p] = jp_new
-            tau = hencky_kirchhoff_stress(U, eps_new, mu, lam)
-            p_mass = self.rho[None] * self.p_vol[None]
-            self.affine[p] = (-self.dt * self.p_vol[None] * 4.0 * self.inv_dx * self.inv_dx * tau
-                              + p_mass * self.C[a, p])
+            self.return_map_and_stress(a, p)
+
+    @ti.kernel
+    def elastoplastic(self, a: ti.i32):
+        """Forward-only fusion of `compute_F_tmp`, `svd` and `compute_stress` (one pass over particles)."""
+        for p in range(self.N):
+            self.store_svd(p, self.trial_F(a, p))
+            self.return_map_and_stress(a, p)
 
     @ti.kernel
     def p2g(self, a: ti.i32):
         for p in range(self.N):
             p_mass = self.rho[None] * self.p_vol[None]
             base, fx = self.stencil(self.x[a, p])
+            w = self.weights(fx)
+            mv = p_mass * self.v[a, p]
+            A = self.affine[p]
             for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
                 dpos = (offset - fx) * self.dx
-                weight, _ = self.weight(fx, offset)
-                self.grid_mv[base + offset] += weight * (p_mass * self.v[a, p] + self.affine[p] @ dpos)
+                weight = w[offset[0]][0] * w[offset[1]][1] * w[offset[2]][2]
+                self.grid_mv[base + offset] += weight * (mv + A @ dpos)
                 self.grid_m[base + offset] += weight * p_mass
 
     @ti.kernel
@@ -274,17 +313,20 @@ class MPMKernels:
             p_mass = self.rho[None] * p_vol
             xp, vp, A = self.x[a, p], self.v[a, p], self.affine[p]
             base, fx = self.stencil(xp)
+            w, dw = self.weights(fx), self.dweights(fx)
             g_x = ti.Vector.zero(self.dtype, 3)
             g_v = ti.Vector.zero(self.dtype, 3)
             g_A = ti.Matrix.zero(self.dtype, 3, 3)
             g_mass = 0.0
             for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
                 dpos = (offset - fx) * self.dx
-                weight, dweight = self.weight(fx, offset)
+                weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
                 g_mv = self.grid_mv.grad[base + offset]
                 g_m = self.grid_m.grad[base + offset]
                 momentum = p_mass * vp + A @ dpos
-                g_x += dweight * self.inv_dx * (momentum.dot(g_mv) + p_mass * g_m) - weight * (A.transpose() @ g_mv)
+                g_x += dweight * self.inv_dx * (momentum.dot(g_mv) + p_mass * g_m) - weight * (
+                    A.transpose() @ g_mv
+                )
                 g_v += weight * p_mass * g_mv
                 g_A += weight * g_mv.outer_product(dpos)
                 g_mass += weight * (vp.dot(g_mv) + g_m)
@@ -307,73 +349,83 @@ class MPMKernels:
             v = self.container_bc(xi, v)
             self.grid_v[I] = ti.select(m > MASS_EPS, v, ti.Vector.zero(self.dtype, 3))
 
+    @ti.func
+    def gather(self, a, p):
+        base, fx = self.stencil(self.x[a, p])
+        w = self.weights(fx)
+        new_v = ti.Vector.zero(self.dtype, 3)
+        new_C = ti.Matrix.zero(self.dtype, 3, 3)
+        for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+            dpos = (offset - fx) * self.dx
+            weight = w[offset[0]][0] * w[offset[1]][1] * w[offset[2]][2]
+            g_v = self.grid_v[base + offset]
+            new_v += weight * g_v
+            new_C += 4.0 * self.inv_dx * self.inv_dx * weight * g_v.outer_product(dpos)
+        return new_v, new_C
+
     @ti.kernel
     def g2p_gather(self, a: ti.i32):
         for p in range(self.N):
-            base, fx = self.stencil(self.x[a, p])
-            new_v = ti.Vector.zero(self.dtype, 3)
-            new_C = ti.Matrix.zero(self.dtype, 3, 3)
-            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-                dpos = (offset - fx) * self.dx
-                weight, _ = self.weight(fx, offset)
-                g_v = self.grid_v[base + offset]
-                new_v += weight * g_v
-                new_C += 4.0 * self.inv_dx * self.inv_dx * weight * g_v.outer_product(dpos)
-            self.v_pic[p] = new_v
-            self.C_pic[p] = new_C
+            self.v_pic[p], self.C_pic[p] = self.gather(a, p)
 
     @ti.kernel
     def g2p_gather_adjoint(self, a: ti.i32):
         """Hand-written adjoint of `g2p_gather` (see `p2g_adjoint`)."""
         for p in range(self.N):
             base, fx = self.stencil(self.x[a, p])
+            w, dw = self.weights(fx), self.dweights(fx)
             gv_pic, gC_pic = self.v_pic.grad[p], self.C_pic.grad[p]
             k = 4.0 * self.inv_dx * self.inv_dx
             g_x = ti.Vector.zero(self.dtype, 3)
             for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
                 dpos = (offset - fx) * self.dx
-                weight, dweight = self.weight(fx, offset)
+                weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
                 g_v = self.grid_v[base + offset]
                 self.grid_v.grad[base + offset] += weight * (gv_pic + k * (gC_pic @ dpos))
                 g_x += dweight * self.inv_dx * (g_v.dot(gv_pic) + k * g_v.dot(gC_pic @ dpos))
                 g_x -= k * weight * (gC_pic.transpose() @ g_v)
             self.x.grad[a, p] += g_x
 
+    @ti.func
+    def collide_and_advect(self, a, p, s, new_v, new_C):
+        """Particle–tool projection (Coulomb, then out of the solid), container clamp, frame b."""
+        b = 1 - a
+        xp = self.x[a, p]
+        x_pred = xp + self.dt * new_v
+        if self.near_tool(x_pred, s + 1, self.dx):
+            d, n = self.tool_distance(x_pred, s + 1)
+            vc = self.tool_velocity(x_pred, s)
+            new_v = ti.select(d < 0.0, vc + self.coulomb(new_v - vc, n, self.tool_mu), new_v)
+            d2, n2 = self.tool_distance(xp + self.dt * new_v, s + 1)
+            new_v += ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * n2
+        x_new = xp + self.dt * new_v
+        for k in ti.static(range(3)):
+            outside = x_new[k] < 0.0 or x_new[k] > self.size[k]
+            new_v[k] = ti.select(outside, 0.0, new_v[k])
+            x_new[k] = ti.min(ti.max(x_new[k], 0.0), self.size[k])
+        self.x[b, p] = x_new
+        self.v[b, p] = new_v
+        self.C[b, p] = new_C
+
     @ti.kernel
     def g2p(self, a: ti.i32, s: ti.i32):
         for p in range(self.N):
-            b = 1 - a
-            xp = self.x[a, p]
-            new_v = self.v_pic[p]
-            new_C = self.C_pic[p]
-            # particle-level tool collision: Coulomb on the relative velocity, then push out of the solid
-            x_pred = xp + self.dt * new_v
-            if self.near_tool(x_pred, s + 1, self.dx):
-                d, n = self.tool_distance(x_pred, s + 1)
-                vc = self.tool_velocity(x_pred, s)
-                new_v = ti.select(d < 0.0, vc + self.coulomb(new_v - vc, n, self.tool_mu), new_v)
-                d2, n2 = self.tool_distance(xp + self.dt * new_v, s + 1)
-                new_v += ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * n2
-            x_new = xp + self.dt * new_v
-            # keep particles inside the container box
-            for k in ti.static(range(3)):
-                outside = x_new[k] < 0.0 or x_new[k] > self.size[k]
-                new_v[k] = ti.select(outside, 0.0, new_v[k])
-                x_new[k] = ti.min(ti.max(x_new[k], 0.0), self.size[k])
-            self.x[b, p] = x_new
-            self.v[b, p] = new_v
-            self.C[b, p] = new_C
+            self.collide_and_advect(a, p, s, self.v_pic[p], self.C_pic[p])
+
+    @ti.kernel
+    def g2p_fused(self, a: ti.i32, s: ti.i32):
+        """Forward-only fusion of `g2p_gather` and `g2p`."""
+        for p in range(self.N):
+            new_v, new_C = self.gather(a, p)
+            self.collide_and_advect(a, p, s, new_v, new_C)
 
     def substep(self, a: int, s: int, cache: bool = False) -> None:
         """One substep from frame a to frame b; ``cache`` keeps its SVD and grid for `substep_grad`."""
-        self.compute_F_tmp(a)
-        self.svd()
         self.clear_grid()
-        self.compute_stress(a)
+        self.elastoplastic(a)
         self.p2g(a)
         self.grid_op(s)
-        self.g2p_gather(a)
-        self.g2p(a, s)
+        self.g2p_fused(a, s)
         if cache:
             self.save_substep_cache(s)
 

@@ -34,9 +34,7 @@ def exp_so3_derivatives(phi: np.ndarray) -> np.ndarray:
         return np.stack([hat(eye[i]) + 0.5 * (hat(eye[i]) @ P + P @ hat(eye[i])) for i in range(3)])
     R = exp_so3(phi)
     P = hat(phi)
-    return np.stack(
-        [(phi[i] * P + hat(np.cross(phi, (eye - R)[:, i]))) @ R / theta2 for i in range(3)]
-    )
+    return np.stack([(phi[i] * P + hat(np.cross(phi, (eye - R)[:, i]))) @ R / theta2 for i in range(3)])
 
 
 def _check_controls(controls: np.ndarray) -> np.ndarray:
@@ -45,7 +43,9 @@ def _check_controls(controls: np.ndarray) -> np.ndarray:
         raise ValueError(f"controls must have shape (T, 6), got {controls.shape}")
     if not np.all(np.isfinite(controls)):
         bad = np.argwhere(~np.isfinite(controls))[0]
-        raise ValueError(f"controls must be finite; step {bad[0]}, component {bad[1]} is {controls[tuple(bad)]}")
+        raise ValueError(
+            f"controls must be finite; step {bad[0]}, component {bad[1]} is {controls[tuple(bad)]}"
+        )
     return controls
 
 

@@ -71,9 +71,13 @@ def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", determinis
     if arch == "cuda" and live != "cuda":
         ti.reset()
         _current = _requested = None
-        raise ConfigError("arch='cuda' was requested but no CUDA device is available; use arch='auto' or 'cpu'")
+        raise ConfigError(
+            "arch='cuda' was requested but no CUDA device is available; use arch='auto' or 'cpu'"
+        )
     generation = 0 if _current is None else _current.generation + 1
-    _current = Runtime(arch=live, precision=precision, deterministic=bool(deterministic), generation=generation)
+    _current = Runtime(
+        arch=live, precision=precision, deterministic=bool(deterministic), generation=generation
+    )
     _requested = key
     logger.info("Taichi runtime: %s", _current)
     return _current

@@ -6,7 +6,8 @@ import numpy as np
 
 
 def sample_box(box_min, box_max, spacing: float, jitter: float, seed: int) -> tuple[np.ndarray, float]:
-    """Particles (N, 3) and the rest volume (m³) of each, on a lattice of ``spacing`` (m) inside the box, each moved by up to
+    """Particles (N, 3) and the rest volume (m³) of each, on a lattice of ``spacing`` (m) inside
+    the box, each moved by up to
     ``±jitter·spacing/2`` per axis with a generator seeded by ``seed``.
 
     The lattice step is adjusted per axis to fit the box exactly, so the rest volume is the box

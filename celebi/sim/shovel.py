@@ -49,7 +49,7 @@ class ShovelGeometry:
         """Signed distance (m) of tool-frame points q (…, 3); negative inside. For tests and checks."""
         q = np.asarray(q, dtype=float)
         d = np.full(q.shape[:-1], np.inf)
-        for c, h in zip(self.centres, self.halves):
+        for c, h in zip(self.centres, self.halves, strict=True):
             e = np.abs(q - np.array(c)) - np.array(h)
             outside = np.linalg.norm(np.maximum(e, 0.0), axis=-1)
             inside = np.minimum(e.max(axis=-1), 0.0)
@@ -71,8 +71,13 @@ class ShovelGeometry:
             sgn = ti.select(r >= 0.0, 1.0, -1.0)
             # inside: the face whose slab is least penetrated; outside: direction to the nearest point
             axis = ti.select(e[2] > ti.max(e[0], e[1]), 2, ti.select(e[1] > e[0], 1, 0))
-            n_in = ti.Vector([ti.select(axis == 0, sgn[0], 0.0), ti.select(axis == 1, sgn[1], 0.0),
-                              ti.select(axis == 2, sgn[2], 0.0)])
+            n_in = ti.Vector(
+                [
+                    ti.select(axis == 0, sgn[0], 0.0),
+                    ti.select(axis == 1, sgn[1], 0.0),
+                    ti.select(axis == 2, sgn[2], 0.0),
+                ]
+            )
             is_out = e.max() > 0.0
             d = ti.select(is_out, out_len, e.max())
             n = ti.select(is_out, e_pos * sgn / out_len, n_in)

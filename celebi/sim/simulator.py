@@ -146,7 +146,8 @@ class Simulator:
         live = current_runtime()
         if live is None or live.generation != self.runtime.generation:
             raise SimulationError(
-                "the Taichi runtime was re-initialised (another simulator asked for different arch/precision); "
+                "the Taichi runtime was re-initialised (another simulator asked for a different "
+                "arch/precision); "
                 "create this simulator again"
             )
         return self.k
@@ -165,7 +166,7 @@ class Simulator:
         self._tape = None
 
     def reset(self, particles: np.ndarray | None = None, tool_pose: ToolPose | None = None) -> None:
-        """Put the soil at rest at ``particles`` (default: this simulator's initial particles) and the tool at ``tool_pose``."""
+        """Put the soil at rest at ``particles`` (default: the initial particles), the tool at ``tool_pose``."""
         k = self._live()
         x = self._initial_particles if particles is None else self._check_particles(particles)
         if len(x) != self.n_particles:
@@ -181,7 +182,9 @@ class Simulator:
         eye = np.broadcast_to(np.eye(3, dtype=self._np_dtype), (2, self.n_particles, 3, 3)).copy()
         k.F.from_numpy(eye)
         k.Jp.fill(0.0)
-        pose = tool_pose if tool_pose is not None else ToolPose(self.scene.tool.position, self.scene.tool.rotvec)
+        pose = (
+            tool_pose if tool_pose is not None else ToolPose(self.scene.tool.position, self.scene.tool.rotvec)
+        )
         self._position = np.array(pose.position, dtype=float)
         self._rotation = pose.rotation
         self._tape = None
@@ -198,8 +201,9 @@ class Simulator:
 
     def state(self) -> SimState:
         k = self._live()
-        return SimState(x=k.x.to_numpy()[0].astype(float), v=k.v.to_numpy()[0].astype(float),
-                        tool_pose=self.tool_pose)
+        return SimState(
+            x=k.x.to_numpy()[0].astype(float), v=k.v.to_numpy()[0].astype(float), tool_pose=self.tool_pose
+        )
 
     # ------------------------------------------------------------------ forward
 
@@ -221,14 +225,18 @@ class Simulator:
             )
         if not solver.free_air_skip:
             return False
-        sweep = float(np.linalg.norm(control[:3]) + np.linalg.norm(control[3:]) * self.k.geometry.bounding_radius)
+        sweep = float(
+            np.linalg.norm(control[:3]) + np.linalg.norm(control[3:]) * self.k.geometry.bounding_radius
+        )
         margin = solver.free_air_margin_cells * self.scene.grid.dx
         return float(k.min_dist[None]) > margin + sweep and speed < solver.rest_speed
 
     def _save_checkpoint(self, tape: _Tape) -> None:
         chunk, slot = divmod(tape.n_saved, CHECKPOINT_CHUNK)
         if chunk == len(tape.chunks):
-            tape.chunks.append(ti.ndarray(self.runtime.dtype, shape=(CHECKPOINT_CHUNK, self.n_particles, STATE_WIDTH)))
+            tape.chunks.append(
+                ti.ndarray(self.runtime.dtype, shape=(CHECKPOINT_CHUNK, self.n_particles, STATE_WIDTH))
+            )
         self.k.save_checkpoint(0, tape.chunks[chunk], slot)
         tape.n_saved += 1
 
@@ -252,11 +260,15 @@ class Simulator:
         P, R = substep_poses(self._position, Rotation.from_matrix(self._rotation).as_rotvec(), controls, n)
         tape = None
         if requires_grad:
-            tape = _Tape(controls.copy(), self._position.copy(), Rotation.from_matrix(self._rotation).as_rotvec(), R)
+            tape = _Tape(
+                controls.copy(), self._position.copy(), Rotation.from_matrix(self._rotation).as_rotvec(), R
+            )
         self._tape = None
         stats = RunStats(steps=len(controls))
         t0 = time.perf_counter()
-        for step in tqdm(range(len(controls)), desc="simulating", unit="step", disable=not progress, leave=False):
+        for step in tqdm(
+            range(len(controls)), desc="simulating", unit="step", disable=not progress, leave=False
+        ):
             self._set_tool_poses(P[step * n : step * n + n + 1], R[step * n : step * n + n + 1])
             skipped = self._free_air(step, controls[step])
             if not skipped:
@@ -272,8 +284,12 @@ class Simulator:
         if tape is not None:
             tape.final = ti.ndarray(self.runtime.dtype, shape=(1, self.n_particles, STATE_WIDTH))
             k.save_checkpoint(0, tape.final, 0)
-            stats.checkpoint_bytes = (len(tape.chunks) * CHECKPOINT_CHUNK + 1) * self.n_particles * STATE_WIDTH * (
-                8 if self.runtime.precision == "f64" else 4)
+            stats.checkpoint_bytes = (
+                (len(tape.chunks) * CHECKPOINT_CHUNK + 1)
+                * self.n_particles
+                * STATE_WIDTH
+                * (8 if self.runtime.precision == "f64" else 4)
+            )
         self.stats = stats
         self._position, self._rotation = P[-1].copy(), R[-1].copy()
         self._tape = tape
@@ -284,7 +300,9 @@ class Simulator:
 
     # ------------------------------------------------------------------ backward
 
-    def backward(self, grad_x: np.ndarray, grad_v: np.ndarray | None = None, progress: bool = False) -> SimGradients:
+    def backward(
+        self, grad_x: np.ndarray, grad_v: np.ndarray | None = None, progress: bool = False
+    ) -> SimGradients:
         """Gradients of a loss L(x_T, v_T) of the final state, given dL/dx_T (and optionally dL/dv_T)."""
         k = self._live()
         tape = self._tape
@@ -294,7 +312,9 @@ class Simulator:
         for name, g in (("grad_x", grad_x), ("grad_v", grad_v)):
             g = np.zeros((self.n_particles, 3)) if g is None else np.asarray(g, dtype=float)
             if g.shape != (self.n_particles, 3) or not np.all(np.isfinite(g)):
-                raise ConfigError(f"{name} must be a finite array of shape ({self.n_particles}, 3), got {g.shape}")
+                raise ConfigError(
+                    f"{name} must be a finite array of shape ({self.n_particles}, 3), got {g.shape}"
+                )
             seeds.append(g)
         # Restore the final state into frame 0: the replay below overwrites values, not gradients.
         for fld in (k.x, k.v, k.C, k.F, k.Jp, k.E, k.nu, k.phi, k.cohesion, k.rho, k.tool_p, k.tool_R):
@@ -309,8 +329,9 @@ class Simulator:
         grad_P = np.zeros((T * n + 1, 3))
         grad_R = np.zeros((T * n + 1, 3, 3))
         slot = tape.n_saved
-        for step in tqdm(range(T - 1, -1, -1), desc="back-propagating", unit="step", disable=not progress,
-                         leave=False):
+        for step in tqdm(
+            range(T - 1, -1, -1), desc="back-propagating", unit="step", disable=not progress, leave=False
+        ):
             if tape.skipped[step]:
                 continue
             slot -= 1
@@ -347,7 +368,11 @@ class Simulator:
             initial_x=initial_x,
             initial_v=initial_v,
         )
-        for name, value in [("controls", g_controls), ("initial_pose", g_pose), ("initial_x", grads.initial_x)]:
+        for name, value in [
+            ("controls", g_controls),
+            ("initial_pose", g_pose),
+            ("initial_x", grads.initial_x),
+        ]:
             if not np.all(np.isfinite(value)):
                 raise SimulationError(f"backward produced non-finite gradients for {name}")
         return grads

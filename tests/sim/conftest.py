@@ -20,8 +20,13 @@ def tiny_scene(**sections) -> SceneConfig:
         "container": {"size": [0.08, 0.04, 0.06]},
         "soil": {"box_min": [0.0, 0.0, 0.0], "box_max": [0.08, 0.04, 0.03], "particles_per_cell": 8},
         "grid": {"dx": 0.01},
-        "tool": {"blade_width": 0.02, "blade_length": 0.04, "thickness": 0.004, "wall_height": 0.01,
-                 "position": [0.02, 0.02, 0.045]},
+        "tool": {
+            "blade_width": 0.02,
+            "blade_length": 0.04,
+            "thickness": 0.004,
+            "wall_height": 0.01,
+            "position": [0.02, 0.02, 0.045],
+        },
         "time": {"dt": 0.01, "substeps": 20},
         "solver": {"free_air_skip": False},
     }

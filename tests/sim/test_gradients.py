@@ -61,7 +61,8 @@ def test_initial_pose_gradient_matches_finite_difference(recorded, component):
 
 
 @pytest.mark.parametrize(
-    "name,h", [("friction_angle_deg", 1e-4), ("youngs_modulus", 1.0), ("poisson_ratio", 1e-5), ("density", 1e-2)]
+    "name,h",
+    [("friction_angle_deg", 1e-4), ("youngs_modulus", 1.0), ("poisson_ratio", 1e-5), ("density", 1e-2)],
 )
 def test_material_gradient_matches_finite_difference(recorded, name, h):
     sim, u, loss, grads = recorded

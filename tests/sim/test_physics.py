@@ -14,10 +14,8 @@ def test_grid_receives_exactly_the_particle_mass(tiny_sim):
     tiny_sim.reset()
     tiny_sim.run(np.zeros((3, 6)))
     k = tiny_sim.k
-    k.compute_F_tmp(0)
-    k.svd()
     k.clear_grid()
-    k.compute_stress(0)
+    k.elastoplastic(0)
     k.p2g(0)
     total = k.grid_m.to_numpy().sum()
     expected = tiny_sim.n_particles * k.rho[None] * k.p_vol[None]
@@ -57,14 +55,21 @@ def _repose_angle_deg(x: np.ndarray, length: float, width: float, cell: float) -
 
 @pytest.mark.slow  # ~30 s: three 0.6 s collapses of ~1,800 particles
 def test_column_collapse_heap_slope_follows_friction_angle():
-    scene = scene_from_dict({
-        "container": {"size": [0.20, 0.02, 0.08]},
-        "soil": {"box_min": [0.0, 0.0, 0.0], "box_max": [0.05, 0.02, 0.06], "particles_per_cell": 4},
-        "grid": {"dx": 0.005},
-        "material": {"youngs_modulus": 2e4},
-        "tool": {"position": [0.17, 0.01, 0.07], "blade_width": 0.01, "blade_length": 0.02, "wall_height": 0.0},
-        "solver": {"free_air_skip": False},
-    })
+    scene = scene_from_dict(
+        {
+            "container": {"size": [0.20, 0.02, 0.08]},
+            "soil": {"box_min": [0.0, 0.0, 0.0], "box_max": [0.05, 0.02, 0.06], "particles_per_cell": 4},
+            "grid": {"dx": 0.005},
+            "material": {"youngs_modulus": 2e4},
+            "tool": {
+                "position": [0.17, 0.01, 0.07],
+                "blade_width": 0.01,
+                "blade_length": 0.02,
+                "wall_height": 0.0,
+            },
+            "solver": {"free_air_skip": False},
+        }
+    )
     sim = make_sim(scene)
     angles = {}
     try:
@@ -76,6 +81,10 @@ def test_column_collapse_heap_slope_follows_friction_angle():
             angles[phi] = _repose_angle_deg(state.x, 0.20, 0.02, 0.005)
     finally:
         sim.close()
-    assert angles[20.0] + 3 < angles[30.0] < angles[40.0] - 3, f"slope must grow with friction angle: {angles}"
+    assert angles[20.0] + 3 < angles[30.0] < angles[40.0] - 3, (
+        f"slope must grow with friction angle: {angles}"
+    )
     for phi, angle in angles.items():
-        assert phi - 5 <= angle <= phi + 10, f"heap slope {angle:.1f}° implausible for φ = {phi}° (all: {angles})"
+        assert phi - 5 <= angle <= phi + 10, (
+            f"heap slope {angle:.1f}° implausible for φ = {phi}° (all: {angles})"
+        )

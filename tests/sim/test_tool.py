@@ -24,12 +24,19 @@ def moves(direction, distance: float) -> np.ndarray:
 @pytest.fixture(scope="module")
 def trench():
     """Insert the blade 1.5 cm, push it 5 cm along x, lift it, let the soil settle."""
-    scene = scene_from_dict({
-        "container": {"size": list(SIZE)},
-        "soil": {"box_min": [0, 0, 0], "box_max": [SIZE[0], SIZE[1], 0.03], "particles_per_cell": 4},
-        "tool": {"position": [0.03, 0.04, 0.04], "blade_width": 0.03, "blade_length": 0.04, "wall_height": 0.01},
-        "solver": {"free_air_skip": True},
-    })
+    scene = scene_from_dict(
+        {
+            "container": {"size": list(SIZE)},
+            "soil": {"box_min": [0, 0, 0], "box_max": [SIZE[0], SIZE[1], 0.03], "particles_per_cell": 4},
+            "tool": {
+                "position": [0.03, 0.04, 0.04],
+                "blade_width": 0.03,
+                "blade_length": 0.04,
+                "wall_height": 0.01,
+            },
+            "solver": {"free_air_skip": True},
+        }
+    )
     sim = make_sim(scene)
     x0 = sim.particles()
     inserted = sim.run(np.vstack([moves([0, 0, -1], 0.025), moves([1, 0, 0], 0.05)]))
@@ -74,11 +81,18 @@ def test_free_air_steps_leave_resting_soil_exactly_as_it_was(trench):
 
 
 def test_free_air_skip_agrees_with_full_simulation():
-    scene = scene_from_dict({
-        "container": {"size": [0.08, 0.04, 0.08]},
-        "soil": {"box_min": [0, 0, 0], "box_max": [0.08, 0.04, 0.03], "particles_per_cell": 4},
-        "tool": {"position": [0.02, 0.02, 0.07], "blade_width": 0.02, "blade_length": 0.04, "wall_height": 0.0},
-    })
+    scene = scene_from_dict(
+        {
+            "container": {"size": [0.08, 0.04, 0.08]},
+            "soil": {"box_min": [0, 0, 0], "box_max": [0.08, 0.04, 0.03], "particles_per_cell": 4},
+            "tool": {
+                "position": [0.02, 0.02, 0.07],
+                "blade_width": 0.02,
+                "blade_length": 0.04,
+                "wall_height": 0.0,
+            },
+        }
+    )
     lift = moves([1, 0, 0], 0.03)
     results = {}
     for skip in (True, False):

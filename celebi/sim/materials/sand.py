@@ -61,4 +61,3 @@ def hencky_kirchhoff_stress(U, eps, mu, lam):
     d = 2.0 * mu * eps + lam * eps.sum()
     D = ti.Matrix([[d[0], 0.0, 0.0], [0.0, d[1], 0.0], [0.0, 0.0, d[2]]])
     return U @ D @ U.transpose()
-

@@ -1,0 +1,328 @@
+"""`celebi bench sim`: the simulator's speed and memory figures, written to docs/benchmarks.md.
+
+Each measurement runs in a fresh process (spawned), so peak resident memory is the peak of that
+measurement alone and Taichi's example, which initialises Taichi at import, cannot disturb ours.
+Ratios compare figures taken in the same benchmark run on the same machine.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing as mp
+import os
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+
+from celebi.report import update_benchmarks_doc
+
+MPM3D_MODULE = "taichi.examples.simulation.mpm3d"
+BLOCK = {
+    "box_min": [0.0, 0.02, 0.0],
+    "box_max": [0.16, 0.10, 0.08],
+    "particles_per_cell": 8,
+}  # 8,192 particles
+
+
+def _in_child(fn, *args):
+    """Run ``fn(*args)`` in a fresh spawned process and return its result."""
+    with cf.ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn")) as pool:
+        return pool.submit(fn, *args).result()
+
+
+def _peak_rss_bytes() -> int:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+
+
+def _push_controls(steps: int, speed: float = 0.1, dt: float = 0.01) -> np.ndarray:
+    u = np.zeros((steps, 6))
+    u[:, 0] = speed * dt
+    return u
+
+
+def _scene(**sections):
+    from celebi.sim import load_scene, with_overrides
+
+    return with_overrides(load_scene(), **sections)
+
+
+# ---------------------------------------------------------------------- measurements (child processes)
+
+
+def mpm3d_rate(arch: str) -> dict:
+    """Particle-substeps per second of Taichi's bundled mpm3d example (its own `substep`, 8,192 particles)."""
+    import importlib
+
+    from celebi.sim.runtime import ensure_runtime
+
+    live = ensure_runtime(arch).arch  # probe CUDA safely, then let the example initialise Taichi itself
+    os.environ["TI_ARCH"] = "cuda" if live == "cuda" else "x64"  # its ti.gpu would probe Vulkan/OpenGL
+    import taichi as ti
+
+    ti.reset()
+    m = importlib.import_module(MPM3D_MODULE)
+    m.init()
+    for _ in range(20):
+        m.substep()
+    ti.sync()
+    n = 2000
+    t0 = time.perf_counter()
+    for _ in range(n):
+        m.substep()
+    ti.sync()
+    wall = time.perf_counter() - t0
+    return {"particles": int(m.n_particles), "rate": m.n_particles * n / wall, "arch": live}
+
+
+def celebi_rate(arch: str) -> dict:
+    """Our forward throughput on 8,192 particles with the full sand model and the blade pushing through."""
+    from celebi.sim import Simulator
+
+    scene = _scene(soil=BLOCK, tool={"position": [0.03, 0.06, 0.06]}, solver={"free_air_skip": False})
+    with Simulator(scene, arch=arch) as sim:
+        sim.run(_push_controls(5))
+        u = _push_controls(40)
+        sim.reset()
+        t0 = time.perf_counter()
+        sim.run(u)
+        wall = time.perf_counter() - t0
+        return {
+            "particles": sim.n_particles,
+            "rate": sim.n_particles * len(u) * sim.scene.time.substeps / wall,
+            "arch": sim.runtime.arch,
+        }
+
+
+def gradient_cost(arch: str) -> dict:
+    """(recorded forward + backward) / plain forward on the 8,192-particle push."""
+    from celebi.sim import Simulator
+
+    scene = _scene(soil=BLOCK, tool={"position": [0.03, 0.06, 0.06]}, solver={"free_air_skip": False})
+    with Simulator(scene, arch=arch) as sim:
+        u = _push_controls(30)
+        sim.run(u[:2], requires_grad=True)
+        sim.backward(np.ones((sim.n_particles, 3)))  # compile
+        sim.reset()
+        t0 = time.perf_counter()
+        sim.run(u)
+        t_plain = time.perf_counter() - t0
+        sim.reset()
+        t0 = time.perf_counter()
+        sim.run(u, requires_grad=True)
+        t_rec = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        sim.backward(np.ones((sim.n_particles, 3)))
+        t_back = time.perf_counter() - t0
+    return {
+        "forward_s": t_plain,
+        "recorded_s": t_rec,
+        "backward_s": t_back,
+        "ratio": (t_rec + t_back) / t_plain,
+    }
+
+
+def gradient_memory(arch: str, steps: int, substeps: int, scene_overrides: dict | None = None) -> dict:
+    """Peak memory of one full-horizon gradient: simulator storage and the process's peak RSS."""
+    from celebi.sim import Simulator
+
+    overrides = {
+        "time": {"substeps": substeps},
+        "solver": {"free_air_skip": False},
+        "tool": {"position": [0.03, 0.06, 0.06]},
+    }
+    for key, values in (scene_overrides or {}).items():
+        overrides[key] = {**overrides.get(key, {}), **values}
+    scene = _scene(**overrides)
+    with Simulator(scene, arch=arch) as sim:
+        base_rss = _peak_rss_bytes()
+        sim.run(_push_controls(steps, speed=0.02), requires_grad=True)
+        sim.backward(np.ones((sim.n_particles, 3)))
+        mem = sim.memory_bytes()
+        return {
+            "steps": steps,
+            "substeps": substeps,
+            "particles": sim.n_particles,
+            "fields": mem["fields"],
+            "checkpoints": mem["checkpoints"],
+            "rss_before": base_rss,
+            "rss_peak": _peak_rss_bytes(),
+        }
+
+
+def free_air_saving(arch: str) -> dict:
+    """A whole excavation skill (Θ = 0) on the default scene, with and without free-air skipping."""
+    from celebi.sim import Simulator
+    from celebi.skills import default_skill_config, make_skill
+
+    skill = make_skill(default_skill_config("excavate"))
+    plan = skill.controls(np.zeros(skill.n_params))
+    start = skill.plan(np.zeros(skill.n_params)).start
+    out = {"steps": plan.horizon}
+    for skip in (False, True):
+        with Simulator(_scene(solver={"free_air_skip": skip}), arch=arch) as sim:
+            sim.reset(tool_pose=start)
+            sim.run(plan.controls[:2], requires_grad=True)
+            sim.backward(np.ones((sim.n_particles, 3)))  # compile
+            sim.reset(tool_pose=start)
+            t0 = time.perf_counter()
+            sim.run(plan.controls, requires_grad=True)
+            t_fwd = time.perf_counter() - t0
+            sim.backward(np.ones((sim.n_particles, 3)))
+            out[skip] = {
+                "forward_s": t_fwd,
+                "gradient_s": time.perf_counter() - t0,
+                "skipped": sim.stats.skipped_steps,
+                "checkpoints": sim.stats.checkpoint_bytes,
+            }
+    return out
+
+
+def paper_scale_gradient(arch: str) -> dict:
+    """The paper-scale scene: ~27k particles, 300 steps × 20 substeps, one full-horizon gradient."""
+    from celebi.sim import Simulator, load_scene
+    from celebi.sim.config import SCENES_DIR
+
+    scene = load_scene(SCENES_DIR / "paper.toml")
+    v = 0.05 * scene.time.dt  # 5 cm/s
+    u = np.zeros((300, 6))
+    u[:60, 2] = -v  # approach: the tip comes down 3 cm to the surface (free air)
+    u[60:100, 2] = -v  # insert 2 cm
+    u[100:220, 0] = v  # push 6 cm
+    u[220:300, 2] = v  # lift 4 cm
+    with Simulator(scene, arch=arch) as sim:
+        base_rss = _peak_rss_bytes()
+        t0 = time.perf_counter()
+        sim.run(u, requires_grad=True)
+        t_fwd = time.perf_counter() - t0
+        grads = sim.backward(np.ones((sim.n_particles, 3)))
+        wall = time.perf_counter() - t0
+        mem = sim.memory_bytes()
+        return {
+            "particles": sim.n_particles,
+            "steps": 300,
+            "simulated": sim.stats.simulated_steps,
+            "forward_s": t_fwd,
+            "gradient_s": wall,
+            "fields": mem["fields"],
+            "checkpoints": mem["checkpoints"],
+            "rss_before": base_rss,
+            "rss_peak": _peak_rss_bytes(),
+            "finite": bool(np.all(np.isfinite(grads.controls))),
+            "arch": sim.runtime.arch,
+        }
+
+
+# ---------------------------------------------------------------------- report
+
+
+def _mb(b: float) -> str:
+    return f"{b / 2**20:.1f} MB"
+
+
+def run_benchmarks(
+    arch: str = "auto",
+    doc: Path = Path("docs/benchmarks.md"),
+    paper_scale: bool = True,
+    console: Console | None = None,
+) -> dict:
+    """Run every simulator benchmark, print a table, and write the "sim" section of ``doc``."""
+    console = console or Console()
+    results: dict = {}
+    with console.status("Taichi mpm3d example ..."):
+        results["mpm3d"] = _in_child(mpm3d_rate, arch)
+    with console.status("celebi forward throughput ..."):
+        results["celebi"] = _in_child(celebi_rate, arch)
+    with console.status("gradient cost ..."):
+        results["grad"] = _in_child(gradient_cost, arch)
+    results["memory_steps"] = []
+    for steps in (50, 100, 200):
+        with console.status(f"memory, {steps} steps ..."):
+            results["memory_steps"].append(_in_child(gradient_memory, arch, steps, 20))
+    results["memory_substeps"] = []
+    for substeps in (10, 20, 40):
+        with console.status(f"memory, {substeps} substeps ..."):
+            results["memory_substeps"].append(_in_child(gradient_memory, arch, 50, substeps))
+    with console.status("free-air saving on a whole excavation skill ..."):
+        results["free_air"] = _in_child(free_air_saving, arch)
+    if paper_scale:
+        with console.status("paper-scale gradient (27k particles, 300 steps × 20 substeps) ..."):
+            results["paper"] = _in_child(paper_scale_gradient, arch)
+    markdown = render(results)
+    console.print(markdown)
+    update_benchmarks_doc("sim", markdown, doc)
+    console.print(f"written to {doc}")
+    return results
+
+
+def render(r: dict) -> str:
+    m3, ours, g = r["mpm3d"], r["celebi"], r["grad"]
+    lines = [
+        "## Simulator (`celebi bench sim`)",
+        "",
+        f"Backend: {ours['arch']}. Each figure comes from a fresh process of the same run.",
+        "",
+        "| figure | value | target |",
+        "|---|---|---|",
+        f"| Taichi `mpm3d` example, {m3['particles']} particles | "
+        f"{m3['rate'] / 1e6:.2f} M particle-substeps/s | |",
+        f"| Celebi, full sand model + tool pushing, {ours['particles']} particles | "
+        f"{ours['rate'] / 1e6:.2f} M particle-substeps/s | |",
+        f"| **throughput ratio Celebi / mpm3d** | **{ours['rate'] / m3['rate']:.2f}** | ≥ 0.5 |",
+        f"| gradient cost (recorded forward {g['recorded_s']:.2f} s + backward {g['backward_s']:.2f} s) / "
+        f"forward {g['forward_s']:.2f} s | **{g['ratio']:.2f}** | ≤ 4 |",
+        "",
+        "Peak memory of one full-horizon gradient (default scene, blade in the soil, no free-air skipping):",
+        "",
+        "| steps | substeps | particles | simulator storage | of which checkpoints | process peak RSS "
+        "(before the run) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for row in r["memory_steps"] + r["memory_substeps"]:
+        lines.append(
+            f"| {row['steps']} | {row['substeps']} | {row['particles']} | "
+            f"{_mb(row['fields'] + row['checkpoints'])} | "
+            f"{_mb(row['checkpoints'])} | {_mb(row['rss_peak'])} ({_mb(row['rss_before'])}) |"
+        )
+    s = r["memory_steps"]
+    per_step = (
+        (s[-1]["checkpoints"] - s[0]["checkpoints"]) / (s[-1]["steps"] - s[0]["steps"]) / s[0]["particles"]
+    )
+    sub = r["memory_substeps"]
+    lines += [
+        "",
+        f"Bytes per particle per stored step: {per_step:.0f} (25 numbers: x, v, C, F, Jp). Storage grows "
+        f"linearly with steps; from 10 to 40 substeps it changes by "
+        f"{(sub[-1]['fields'] + sub[-1]['checkpoints']) / (sub[0]['fields'] + sub[0]['checkpoints']):.2f}× "
+        "(only the one-step replay buffer depends on the substep count).",
+        "",
+    ]
+    fa = r["free_air"]
+    full, skip = fa[False], fa[True]
+    lines += [
+        f"Free-air motion on a whole excavation skill (Θ = 0, {fa['steps']} steps, default scene):",
+        "",
+        "| | forward | forward + backward | steps skipped | checkpoints |",
+        "|---|---|---|---|---|",
+        f"| every step simulated | {full['forward_s']:.1f} s | {full['gradient_s']:.1f} s | 0 | "
+        f"{_mb(full['checkpoints'])} |",
+        f"| free-air steps skipped | {skip['forward_s']:.1f} s | {skip['gradient_s']:.1f} s | "
+        f"{skip['skipped']} | {_mb(skip['checkpoints'])} |",
+        f"| saving | {full['forward_s'] / skip['forward_s']:.2f}× | "
+        f"{full['gradient_s'] / skip['gradient_s']:.2f}× | | |",
+        "",
+    ]
+    if "paper" in r:
+        p = r["paper"]
+        lines += [
+            f"Paper-scale gradient ({p['particles']} particles, {p['steps']} steps × 20 substeps, "
+            f"{p['simulated']} simulated, backend {p['arch']}): forward {p['forward_s']:.0f} s, "
+            f"forward + backward {p['gradient_s']:.0f} s; simulator storage "
+            f"{_mb(p['fields'] + p['checkpoints'])} (checkpoints {_mb(p['checkpoints'])}); process peak RSS "
+            f"{_mb(p['rss_peak'])}, of which {_mb(p['rss_before'])} before the run (Python, Taichi, fields). "
+            f"Target: under 1 GB. Gradients finite: {p['finite']}.",
+            "",
+        ]
+    return "\n".join(lines)
