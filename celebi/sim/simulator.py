@@ -166,7 +166,7 @@ class Simulator:
         self._tape = None
 
     def reset(self, particles: np.ndarray | None = None, tool_pose: ToolPose | None = None) -> None:
-        """Put the soil at rest at ``particles`` (default: the initial particles), the tool at ``tool_pose``."""
+        """Soil at rest at ``particles`` (default: the initial particles), the tool at ``tool_pose``."""
         k = self._live()
         x = self._initial_particles if particles is None else self._check_particles(particles)
         if len(x) != self.n_particles:
