@@ -8,18 +8,13 @@ naming the field instead of diverging a hundred steps later.
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from celebi.config_io import format_validation_error, read_toml
 from celebi.errors import ConfigError
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 PositiveFloat = Annotated[float, Field(gt=0.0, allow_inf_nan=False)]
 NonNegFloat = Annotated[float, Field(ge=0.0, allow_inf_nan=False)]
@@ -196,32 +191,17 @@ class SceneConfig(_Strict):
         return self.lattice_spacing**3
 
 
-def _format_validation_error(err: ValidationError) -> str:
-    lines = []
-    for item in err.errors():
-        where = ".".join(str(p) for p in item["loc"]) or "scene"
-        lines.append(f"{where}: {item['msg']}")
-    return "invalid scene: " + "; ".join(lines)
-
-
 def scene_from_dict(data: dict) -> SceneConfig:
     """Validate a nested dict (as read from TOML) into a `SceneConfig`, raising `ConfigError`."""
     try:
         return SceneConfig.model_validate(data)
     except ValidationError as e:
-        raise ConfigError(_format_validation_error(e)) from None
+        raise ConfigError(format_validation_error(e, "scene")) from None
 
 
 def load_scene(path: str | Path | None = None) -> SceneConfig:
     """Load a scene TOML file (the packaged default scene when ``path`` is None)."""
-    path = Path(path) if path is not None else DEFAULT_SCENE
-    if not path.is_file():
-        raise ConfigError(f"scene file not found: {path}")
-    try:
-        data = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"scene file {path} is not valid TOML: {e}") from None
-    return scene_from_dict(data)
+    return scene_from_dict(read_toml(path if path is not None else DEFAULT_SCENE, "scene"))
 
 
 def with_overrides(scene: SceneConfig, **sections: dict) -> SceneConfig:
