@@ -122,3 +122,12 @@ def test_a_measured_height_map_can_be_the_demonstration(tmp_path):
     f = task.target_features()
     assert f.depth_m == pytest.approx(0.02)
     assert f.start_m == pytest.approx(0.05) and f.length_m == pytest.approx(0.05)
+
+
+def test_tasks_commands():
+    from celebi.tasks.cli import tasks_app
+
+    listed = CliRunner().invoke(tasks_app, ["list"])
+    assert listed.exit_code == 0 and listed.output.count("\n") == 8 and "excavate-1" in listed.output
+    bad = CliRunner().invoke(tasks_app, ["generate", "--only", "excavate-9", "--out", "unused"])
+    assert bad.exit_code == 2 and "no demonstration named ['excavate-9']" in bad.output
