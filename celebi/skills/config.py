@@ -10,20 +10,15 @@ container frame (x = push direction, z up, origin at a floor corner).
 from __future__ import annotations
 
 import math
-import sys
 from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
+from celebi.config_io import format_validation_error, read_toml
 from celebi.errors import ConfigError
 from celebi.skills.waypoints import ToolPose
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 DEFAULTS_DIR = Path(__file__).parent / "defaults"
 
@@ -110,11 +105,6 @@ _MODELS: dict[str, type[ExcavateConfig] | type[LevelConfig]] = {
 }
 
 
-def _format_validation(e: ValidationError, source: str) -> str:
-    lines = [f"{'.'.join(str(p) for p in err['loc'])}: {err['msg']}" for err in e.errors()]
-    return f"invalid skill configuration ({source}): " + "; ".join(lines)
-
-
 def skill_config_from_dict(data: dict, source: str = "dict") -> SkillConfig:
     """Validate a skill configuration table; ``data['skill']`` picks the model."""
     name = data.get("skill")
@@ -123,19 +113,12 @@ def skill_config_from_dict(data: dict, source: str = "dict") -> SkillConfig:
     try:
         return _MODELS[name].model_validate(data)
     except ValidationError as e:
-        raise ConfigError(_format_validation(e, source)) from e
+        raise ConfigError(format_validation_error(e, f"skill configuration ({source})")) from e
 
 
 def load_skill_config(path: str | Path) -> SkillConfig:
     """Load a skill configuration from a TOML file."""
-    path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError as e:
-        raise ConfigError(f"skill configuration file not found: {path}") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path} is not valid TOML: {e}") from e
-    return skill_config_from_dict(data, source=str(path))
+    return skill_config_from_dict(read_toml(path, "skill configuration"), source=str(path))
 
 
 def default_skill_config(skill: str) -> SkillConfig:

@@ -13,7 +13,6 @@ the feature settings, so every rollout of a task is measured the same way.
 
 from __future__ import annotations
 
-import sys
 from functools import cached_property
 from pathlib import Path
 from typing import Annotated, Literal
@@ -21,6 +20,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
+from celebi.config_io import format_validation_error, read_toml
 from celebi.errors import ConfigError
 from celebi.features import (
     ExcavationFeatures,
@@ -31,11 +31,6 @@ from celebi.features import (
 )
 from celebi.perception import HeightMapGrid, ParticleHeightMap, l1_loss
 from celebi.skills import Skill, default_skill_config, load_skill_config, make_skill
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover - Python 3.10
-    import tomli as tomllib
 
 DATA_DIR = Path(__file__).parent / "data"
 TaskKind = Literal["excavate", "level"]
@@ -102,15 +97,11 @@ class Task:
             if not path.is_file():
                 known = ", ".join(list_tasks())
                 raise ConfigError(f"unknown task {str(name_or_path)!r}; known tasks: {known}")
-        if not path.is_file():
-            raise ConfigError(f"task file not found: {path}")
+        data = read_toml(path, "task")
         try:
-            spec = TaskSpec.model_validate(tomllib.loads(path.read_text()))
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path} is not valid TOML: {e}") from e
+            spec = TaskSpec.model_validate(data)
         except ValidationError as e:
-            errors = "; ".join(f"{'.'.join(map(str, err['loc']))}: {err['msg']}" for err in e.errors())
-            raise ConfigError(f"invalid task file {path}: {errors}") from e
+            raise ConfigError(format_validation_error(e, f"task file {path}")) from e
         return cls(spec, path.parent)
 
     @property
