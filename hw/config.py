@@ -19,6 +19,7 @@ import numpy as np
 import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
+from celebi.config_io import read_toml
 from celebi.errors import ConfigError
 from hw.ur5e_description import UR5E_POSITION_LIMIT_RAD, UR5E_VELOCITY_LIMIT_RADPS
 
@@ -242,13 +243,5 @@ _NESTED = {c.__name__: c for c in (Transform, JointLimits, ToolConfig, Container
 
 def load_cell_config(path: str | Path | None = None) -> CellConfig:
     """Read a cell configuration from TOML (default: the shipped ``hw/defaults/cell.toml``)."""
-    try:
-        import tomllib
-    except ModuleNotFoundError as e:  # Python 3.10
-        raise ConfigError("reading TOML configs needs Python >= 3.11 (tomllib)") from e
-    path = Path(path) if path is not None else DEFAULT_CELL_CONFIG
-    try:
-        data = tomllib.loads(path.read_text())
-    except (OSError, tomllib.TOMLDecodeError) as e:
-        raise ConfigError(f"cannot read cell config {path}: {e}") from e
+    data = read_toml(path if path is not None else DEFAULT_CELL_CONFIG, "cell config")
     return _build(CellConfig, data, "cell")
