@@ -132,6 +132,7 @@ def gradient_memory(arch: str, steps: int, substeps: int, scene_overrides: dict 
         "time": {"substeps": substeps},
         "solver": {"free_air_skip": False},
         "tool": {"position": [0.03, 0.06, 0.06]},
+        "material": {"youngs_modulus": 3e4},  # soft enough to stay stable at 10 substeps
     }
     for key, values in (scene_overrides or {}).items():
         overrides[key] = {**overrides.get(key, {}), **values}
@@ -274,7 +275,8 @@ def render(r: dict) -> str:
         f"| gradient cost (recorded forward {g['recorded_s']:.2f} s + backward {g['backward_s']:.2f} s) / "
         f"forward {g['forward_s']:.2f} s | **{g['ratio']:.2f}** | ≤ 4 |",
         "",
-        "Peak memory of one full-horizon gradient (default scene, blade in the soil, no free-air skipping):",
+        "Peak memory of one full-horizon gradient (default scene with E = 30 kPa so that 10 substeps are "
+        "stable, blade in the soil, no free-air skipping):",
         "",
         "| steps | substeps | particles | simulator storage | of which checkpoints | process peak RSS "
         "(before the run) |",

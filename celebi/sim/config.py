@@ -106,7 +106,7 @@ class ToolConfig(_Strict):
     (rad, tool axes in the container frame) give the initial pose; the default parks the tool
     above the soil. ``friction``: Coulomb coefficient soil–tool. ``contact_skin``: grid nodes
     closer to the tool than this fraction of dx count as touching it (thin plates would fall
-    between grid nodes otherwise).
+    between grid nodes otherwise); the contact then fades out over as much again.
     """
 
     blade_width: PositiveFloat = 0.06

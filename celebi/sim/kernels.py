@@ -35,6 +35,7 @@ from celebi.sim.shovel import ShovelGeometry
 
 GRID_PAD = 3  # cells of grid beyond each container wall: room for the B-spline stencil
 MASS_EPS = 1e-12  # (kg) grid nodes lighter than this are empty
+PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
 
 
@@ -59,6 +60,7 @@ class MPMKernels:
         self.gravity = scene.time.gravity
         self.tool_mu = scene.tool.friction
         self.skin = scene.tool.contact_skin * self.dx
+        self.band = max(self.skin, 0.05 * self.dx)  # width of the fade-out beyond the skin
         self.wall_mu = scene.container.friction
         self.boundary = scene.container.boundary
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
@@ -342,10 +344,13 @@ class MPMKernels:
             v = self.grid_mv[I] / ti.max(m, MASS_EPS)
             v[2] -= self.dt * self.gravity
             xi = self.origin + I * self.dx
-            if self.near_tool(xi, s + 1, self.skin):
+            if self.near_tool(xi, s + 1, self.skin + self.band):
                 d, n = self.tool_distance(xi, s + 1)
                 vc = self.tool_velocity(xi, s)
-                v = ti.select(d < self.skin, vc + self.coulomb(v - vc, n, self.tool_mu), v)
+                # full contact within the skin, fading linearly to none over the band beyond it: the
+                # grid velocity stays continuous in the tool pose, so finite differences see no jumps
+                contact = ti.min(ti.max((self.skin + self.band - d) / self.band, 0.0), 1.0)
+                v += contact * (vc + self.coulomb(v - vc, n, self.tool_mu) - v)
             v = self.container_bc(xi, v)
             self.grid_v[I] = ti.select(m > MASS_EPS, v, ti.Vector.zero(self.dtype, 3))
 
@@ -395,7 +400,9 @@ class MPMKernels:
         if self.near_tool(x_pred, s + 1, self.dx):
             d, n = self.tool_distance(x_pred, s + 1)
             vc = self.tool_velocity(x_pred, s)
-            new_v = ti.select(d < 0.0, vc + self.coulomb(new_v - vc, n, self.tool_mu), new_v)
+            # friction ramps in over the first PENETRATION_RAMP cells of penetration (continuity)
+            contact = ti.min(ti.max(-d / (PENETRATION_RAMP * self.dx), 0.0), 1.0)
+            new_v += contact * (vc + self.coulomb(new_v - vc, n, self.tool_mu) - new_v)
             d2, n2 = self.tool_distance(xp + self.dt * new_v, s + 1)
             new_v += ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * n2
         x_new = xp + self.dt * new_v
