@@ -124,7 +124,7 @@ def gradient_cost(arch: str) -> dict:
     }
 
 
-def gradient_memory(arch: str, steps: int, substeps: int, scene_overrides: dict | None = None) -> dict:
+def gradient_memory(arch: str, steps: int, substeps: int) -> dict:
     """Peak memory of one full-horizon gradient: simulator storage and the process's peak RSS."""
     from celebi.sim import Simulator
 
@@ -134,8 +134,6 @@ def gradient_memory(arch: str, steps: int, substeps: int, scene_overrides: dict 
         "tool": {"position": [0.03, 0.06, 0.06]},
         "material": {"youngs_modulus": 3e4},  # soft enough to stay stable at 10 substeps
     }
-    for key, values in (scene_overrides or {}).items():
-        overrides[key] = {**overrides.get(key, {}), **values}
     scene = _scene(**overrides)
     with Simulator(scene, arch=arch) as sim:
         base_rss = _peak_rss_bytes()
@@ -153,23 +151,43 @@ def gradient_memory(arch: str, steps: int, substeps: int, scene_overrides: dict 
         }
 
 
+def _straight(delta, speed: float = 0.1, dt: float = 0.01) -> np.ndarray:
+    """Controls of a straight translation ``delta`` (m) at ``speed``."""
+    delta = np.asarray(delta, float)
+    steps = max(1, int(round(np.linalg.norm(delta) / (speed * dt))))
+    return np.tile(np.concatenate([delta / steps, np.zeros(3)]), (steps, 1))
+
+
 def free_air_saving(arch: str) -> dict:
-    """A whole excavation skill (Θ = 0) on the default scene, with and without free-air skipping."""
+    """A whole excavation (Θ = 0) on the default scene — approach from 6 cm above the start, the
+    skill, lift and return — with and without free-air skipping."""
     from celebi.sim import Simulator
-    from celebi.skills import default_skill_config, make_skill
+    from celebi.skills import ToolPose, default_skill_config, make_skill
 
     skill = make_skill(default_skill_config("excavate"))
-    plan = skill.controls(np.zeros(skill.n_params))
-    start = skill.plan(np.zeros(skill.n_params)).start
-    out = {"steps": plan.horizon}
+    theta = np.zeros(skill.n_params)
+    start = skill.plan(theta).start
+    path = skill.waypoints(theta)
+    end = np.array(path.poses[-1].position)
+    park = np.array(start.position) + [0.0, 0.0, 0.06]
+    controls = np.vstack(
+        [
+            _straight(np.array(start.position) - park),
+            skill.controls(theta).controls,
+            _straight([0.0, 0.0, park[2] - end[2]]),
+            _straight([park[0] - end[0], park[1] - end[1], 0.0]),
+        ]
+    )
+    start = ToolPose(tuple(park), start.rotvec)
+    out = {"steps": len(controls)}
     for skip in (False, True):
         with Simulator(_scene(solver={"free_air_skip": skip}), arch=arch) as sim:
             sim.reset(tool_pose=start)
-            sim.run(plan.controls[:2], requires_grad=True)
+            sim.run(controls[:2], requires_grad=True)
             sim.backward(np.ones((sim.n_particles, 3)))  # compile
             sim.reset(tool_pose=start)
             t0 = time.perf_counter()
-            sim.run(plan.controls, requires_grad=True)
+            sim.run(controls, requires_grad=True)
             t_fwd = time.perf_counter() - t0
             sim.backward(np.ones((sim.n_particles, 3)))
             out[skip] = {
@@ -304,7 +322,8 @@ def render(r: dict) -> str:
     fa = r["free_air"]
     full, skip = fa[False], fa[True]
     lines += [
-        f"Free-air motion on a whole excavation skill (Θ = 0, {fa['steps']} steps, default scene):",
+        f"Free-air motion on a whole excavation (Θ = 0: approach from 6 cm above the start, the skill, "
+        f"lift and return; {fa['steps']} steps, default scene):",
         "",
         "| | forward | forward + backward | steps skipped | checkpoints |",
         "|---|---|---|---|---|",

@@ -134,6 +134,10 @@ class TimeConfig(_Strict):
 class SolverConfig(_Strict):
     """Numerical options.
 
+    ``checkpoint_every``: keep the particle state at the start of every K-th simulated step
+    only; the backward pass re-runs the K−1 steps in between (memory ÷ K for ~(K−1)/K of a
+    forward pass more).
+
     ``free_air_skip``: a step whose tool stays farther than ``free_air_margin_cells`` cells
     from every particle while all particles move slower than ``rest_speed`` (m/s) moves only the
     tool; the soil is left exactly as it was (its Jacobian is the identity). ``max_cfl``: the
@@ -141,6 +145,7 @@ class SolverConfig(_Strict):
     this (m/s) means the simulation diverged.
     """
 
+    checkpoint_every: Annotated[int, Field(ge=1, le=1000)] = 1
     free_air_skip: bool = True
     free_air_margin_cells: Annotated[float, Field(ge=1.0)] = 3.0
     rest_speed: NonNegFloat = 1e-2

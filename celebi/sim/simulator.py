@@ -64,11 +64,13 @@ class SimGradients:
 
 @dataclass
 class RunStats:
-    """What the last `run` did: steps simulated and skipped (free air), wall time, checkpoint bytes."""
+    """What the last `run` did: steps simulated and skipped (free air), states checkpointed, wall time,
+    bytes allocated for checkpoints."""
 
     steps: int = 0
     simulated_steps: int = 0
     skipped_steps: int = 0
+    checkpoints: int = 0
     wall_s: float = 0.0
     checkpoint_bytes: int = 0
 
@@ -79,6 +81,7 @@ class _Tape:
     position0: np.ndarray
     rotvec0: np.ndarray
     R: np.ndarray
+    P: np.ndarray
     skipped: list[bool] = field(default_factory=list)
     chunks: list = field(default_factory=list)
     n_saved: int = 0
@@ -111,6 +114,9 @@ class Simulator:
         self._initial_particles, self._particle_volume = self._initial_state(particles, particle_volume)
         self.n_particles = len(self._initial_particles)
         self.k = MPMKernels(self.scene, self.n_particles, self.runtime.dtype)
+        self._segment_store = ti.ndarray(
+            self.runtime.dtype, shape=(self.scene.solver.checkpoint_every, self.n_particles, STATE_WIDTH)
+        )
         self.stats = RunStats()
         self._tape: _Tape | None = None
         self._closed = False
@@ -232,6 +238,7 @@ class Simulator:
         return float(k.min_dist[None]) > margin + sweep and speed < solver.rest_speed
 
     def _save_checkpoint(self, tape: _Tape) -> None:
+        """Store the state at the start of a simulated step (every ``checkpoint_every``-th of them)."""
         chunk, slot = divmod(tape.n_saved, CHECKPOINT_CHUNK)
         if chunk == len(tape.chunks):
             tape.chunks.append(
@@ -240,7 +247,7 @@ class Simulator:
         self.k.save_checkpoint(0, tape.chunks[chunk], slot)
         tape.n_saved += 1
 
-    def _replay_step(self) -> None:
+    def _advance_step(self) -> None:
         k, n = self.k, self.k.n_sub
         for s in range(n):
             k.substep(s % 2, s)
@@ -261,7 +268,7 @@ class Simulator:
         tape = None
         if requires_grad:
             tape = _Tape(
-                controls.copy(), self._position.copy(), Rotation.from_matrix(self._rotation).as_rotvec(), R
+                controls.copy(), self._position.copy(), Rotation.from_matrix(self._rotation).as_rotvec(), R, P
             )
         self._tape = None
         stats = RunStats(steps=len(controls))
@@ -272,16 +279,17 @@ class Simulator:
             self._set_tool_poses(P[step * n : step * n + n + 1], R[step * n : step * n + n + 1])
             skipped = self._free_air(step, controls[step])
             if not skipped:
-                if tape is not None:
+                if tape is not None and stats.simulated_steps % self.scene.solver.checkpoint_every == 0:
                     self._save_checkpoint(tape)
-                self._replay_step()
+                stats.simulated_steps += 1
+                self._advance_step()
             if tape is not None:
                 tape.skipped.append(skipped)
             stats.skipped_steps += int(skipped)
         ti.sync()
-        stats.simulated_steps = stats.steps - stats.skipped_steps
         stats.wall_s = time.perf_counter() - t0
         if tape is not None:
+            stats.checkpoints = tape.n_saved
             tape.final = ti.ndarray(self.runtime.dtype, shape=(1, self.n_particles, STATE_WIDTH))
             k.save_checkpoint(0, tape.final, 0)
             stats.checkpoint_bytes = (
@@ -316,7 +324,7 @@ class Simulator:
                     f"{name} must be a finite array of shape ({self.n_particles}, 3), got {g.shape}"
                 )
             seeds.append(g)
-        # Restore the final state into frame 0: the replay below overwrites values, not gradients.
+        # Seed the adjoint of the final state in frame 0's gradients (replays overwrite values only).
         for fld in (k.x, k.v, k.C, k.F, k.Jp, k.E, k.nu, k.phi, k.cohesion, k.rho, k.tool_p, k.tool_R):
             fld.grad.fill(0.0)
         for fld, g in ((k.x, seeds[0]), (k.v, seeds[1])):
@@ -325,31 +333,27 @@ class Simulator:
             fld.grad.from_numpy(frames)
 
         n, T = k.n_sub, len(tape.controls)
-        P, _ = substep_poses(tape.position0, tape.rotvec0, tape.controls, n)
         grad_P = np.zeros((T * n + 1, 3))
         grad_R = np.zeros((T * n + 1, 3, 3))
-        slot = tape.n_saved
-        for step in tqdm(
-            range(T - 1, -1, -1), desc="back-propagating", unit="step", disable=not progress, leave=False
-        ):
-            if tape.skipped[step]:
-                continue
-            slot -= 1
-            lo = step * n
-            self._set_tool_poses(P[lo : lo + n + 1], tape.R[lo : lo + n + 1])
-            k.tool_p.grad.fill(0.0)
-            k.tool_R.grad.fill(0.0)
+        simulated = [step for step in range(T) if not tape.skipped[step]]
+        K = self.scene.solver.checkpoint_every
+        segments = [simulated[i : i + K] for i in range(0, len(simulated), K)]
+        bar = tqdm(
+            total=len(simulated), desc="back-propagating", unit="step", disable=not progress, leave=False
+        )
+        for slot in range(len(segments) - 1, -1, -1):
+            segment = segments[slot]
+            # re-run the segment from its checkpoint, keeping the state at each of its steps
             k.load_checkpoint(0, tape.chunks[slot // CHECKPOINT_CHUNK], slot % CHECKPOINT_CHUNK)
-            for s in range(n):
-                k.save_to_buffer(s % 2, s)
-                k.substep(s % 2, s, cache=True)
-            if n % 2:
-                k.move_grad(0, 1)
-            for s in range(n - 1, -1, -1):
-                k.load_from_buffer_zero_grad(s % 2, s)
-                k.substep_grad(s % 2, s)
-            grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
-            grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
+            for j, step in enumerate(segment):
+                k.save_checkpoint(0, self._segment_store, j)
+                if j < len(segment) - 1:
+                    self._set_tool_poses(*self._step_poses(tape, step))
+                    self._advance_step()
+            for j in range(len(segment) - 1, -1, -1):
+                self._backward_step(tape, segment[j], j, grad_P, grad_R)
+                bar.update()
+        bar.close()
         initial_x = k.x.grad.to_numpy()[0].astype(float)
         initial_v = k.v.grad.to_numpy()[0].astype(float)
         k.load_checkpoint(0, tape.final, 0)  # the replay overwrote the final state; put it back
@@ -377,11 +381,42 @@ class Simulator:
                 raise SimulationError(f"backward produced non-finite gradients for {name}")
         return grads
 
+    def _step_poses(self, tape: _Tape, step: int) -> tuple[np.ndarray, np.ndarray]:
+        lo, n = step * self.k.n_sub, self.k.n_sub
+        return tape.P[lo : lo + n + 1], tape.R[lo : lo + n + 1]
+
+    def _backward_step(self, tape: _Tape, step: int, j: int, grad_P: np.ndarray, grad_R: np.ndarray) -> None:
+        """Adjoint of one simulated step whose start state is slot ``j`` of the segment store.
+
+        The incoming adjoint sits in frame 0's gradients; the step is replayed (values only,
+        caching each substep), then its substeps are reversed, leaving the adjoint of the step's
+        start state in frame 0 again.
+        """
+        k, n = self.k, self.k.n_sub
+        self._set_tool_poses(*self._step_poses(tape, step))
+        k.tool_p.grad.fill(0.0)
+        k.tool_R.grad.fill(0.0)
+        k.load_checkpoint(0, self._segment_store, j)
+        for s in range(n):
+            k.save_to_buffer(s % 2, s)
+            k.substep(s % 2, s, cache=True)
+        if n % 2:
+            k.move_grad(0, 1)
+        for s in range(n - 1, -1, -1):
+            k.load_from_buffer_zero_grad(s % 2, s)
+            k.substep_grad(s % 2, s)
+        lo = step * n
+        grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
+        grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
+
     # ------------------------------------------------------------------ resources
 
     def memory_bytes(self) -> dict[str, int]:
-        """Bytes of simulator storage: fields (values and gradients) and checkpoints of the last run."""
-        return {"fields": self.k.field_bytes, "checkpoints": self.stats.checkpoint_bytes}
+        """Bytes of simulator storage: fields (values, gradients, replay buffers) and last checkpoints."""
+        segment = (
+            self.scene.solver.checkpoint_every * self.n_particles * STATE_WIDTH * self._np_dtype().itemsize
+        )
+        return {"fields": self.k.field_bytes + segment, "checkpoints": self.stats.checkpoint_bytes}
 
     def close(self) -> None:
         """Free the fields of this simulator (the Taichi runtime stays up for others)."""

@@ -21,7 +21,9 @@ position = [0.02, 0.02, 0.04]
 
 
 def celebi(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "celebi.cli", *args], capture_output=True, text=True, timeout=300)
+    return subprocess.run(
+        [sys.executable, "-m", "celebi.cli", *args], capture_output=True, text=True, timeout=300
+    )
 
 
 def test_sim_run_writes_particle_state(tmp_path):
@@ -32,8 +34,9 @@ def test_sim_run_writes_particle_state(tmp_path):
     u[:, 0] = 0.001
     np.save(controls, u)
     out = tmp_path / "out" / "state.npz"
-    result = celebi("sim", "run", "--scene", str(scene), "--controls", str(controls), "--out", str(out),
-                    "--arch", "cpu")
+    result = celebi(
+        "sim", "run", "--scene", str(scene), "--controls", str(controls), "--out", str(out), "--arch", "cpu"
+    )
     assert result.returncode == 0, result.stdout + result.stderr
     data = np.load(out)
     assert data["x"].shape == data["v"].shape and data["x"].shape[1] == 3
@@ -43,8 +46,16 @@ def test_sim_run_writes_particle_state(tmp_path):
 
 
 def test_sim_run_reports_bad_input_without_traceback(tmp_path):
-    result = celebi("sim", "run", "--scene", str(tmp_path / "missing.toml"), "--steps", "2",
-                    "--out", str(tmp_path / "x.npz"))
+    result = celebi(
+        "sim",
+        "run",
+        "--scene",
+        str(tmp_path / "missing.toml"),
+        "--steps",
+        "2",
+        "--out",
+        str(tmp_path / "x.npz"),
+    )
     assert result.returncode == 2
     assert "scene file not found" in result.stdout and "Traceback" not in result.stderr
     bad = tmp_path / "u.npy"

@@ -12,8 +12,11 @@ V_IN = np.array([0.3, -0.1, -0.2])  # m/s at a floor node: into the floor, slidi
 
 def floor_node_velocity(boundary: str, friction: float = 0.5) -> np.ndarray:
     """Grid velocity that `grid_op` gives a loaded floor node moving at V_IN (tool far away)."""
-    sim = make_sim(tiny_scene(container={"boundary": boundary, "friction": friction},
-                              tool={"position": [0.07, 0.035, 0.055]}))
+    sim = make_sim(
+        tiny_scene(
+            container={"boundary": boundary, "friction": friction}, tool={"position": [0.07, 0.035, 0.055]}
+        )
+    )
     try:
         k = sim.k
         tool = np.zeros((k.n_sub + 1, 3))

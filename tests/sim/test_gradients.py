@@ -102,3 +102,22 @@ def test_seed_with_wrong_shape_names_the_argument(recorded):
     sim.run(u[:1], requires_grad=True)
     with pytest.raises(ConfigError, match="grad_x"):
         sim.backward(grad_x=np.zeros((3, 3)))
+
+
+def test_sparser_checkpoints_give_the_same_gradients():
+    """checkpoint_every = 3 trades memory for re-running steps; the gradient must not change."""
+    u = np.zeros((7, 6))
+    u[:, 0] = 0.0008
+    grads = {}
+    for every in (1, 3):
+        sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}, solver={"checkpoint_every": every}))
+        try:
+            sim.run(u, requires_grad=True)
+            grads[every] = (sim.backward(grad_x=np.ones((sim.n_particles, 3))), sim.stats.checkpoints)
+        finally:
+            sim.close()
+    np.testing.assert_allclose(grads[3][0].controls, grads[1][0].controls, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(
+        grads[3][0].material["friction_angle_deg"], grads[1][0].material["friction_angle_deg"], rtol=1e-10
+    )
+    assert (grads[1][1], grads[3][1]) == (7, 3), "7 simulated steps: 7 checkpoints, or 3 with K = 3"
