@@ -104,6 +104,7 @@ def test_seed_with_wrong_shape_names_the_argument(recorded):
         sim.backward(grad_x=np.zeros((3, 3)))
 
 
+@pytest.mark.slow  # ~1-3 min: compiles the adjoint kernels of two more simulators
 def test_sparser_checkpoints_give_the_same_gradients():
     """checkpoint_every = 3 trades memory for re-running steps; the gradient must not change."""
     u = np.zeros((7, 6))
