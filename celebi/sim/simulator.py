@@ -264,12 +264,11 @@ class Simulator:
         if controls.ndim != 2 or controls.shape[1] != 6:
             raise ConfigError(f"controls must have shape (T, 6), got {controls.shape}")
         n = k.n_sub
-        P, R = substep_poses(self._position, Rotation.from_matrix(self._rotation).as_rotvec(), controls, n)
+        rotvec0 = Rotation.from_matrix(self._rotation).as_rotvec()
+        P, R = substep_poses(self._position, rotvec0, controls, n)
         tape = None
         if requires_grad:
-            tape = _Tape(
-                controls.copy(), self._position.copy(), Rotation.from_matrix(self._rotation).as_rotvec(), R, P
-            )
+            tape = _Tape(controls.copy(), self._position.copy(), rotvec0, R, P)
         self._tape = None
         stats = RunStats(steps=len(controls))
         t0 = time.perf_counter()
@@ -296,7 +295,7 @@ class Simulator:
                 (len(tape.chunks) * CHECKPOINT_CHUNK + 1)
                 * self.n_particles
                 * STATE_WIDTH
-                * (8 if self.runtime.precision == "f64" else 4)
+                * np.dtype(self._np_dtype).itemsize
             )
         self.stats = stats
         self._position, self._rotation = P[-1].copy(), R[-1].copy()
@@ -414,7 +413,10 @@ class Simulator:
     def memory_bytes(self) -> dict[str, int]:
         """Bytes of simulator storage: fields (values, gradients, replay buffers) and last checkpoints."""
         segment = (
-            self.scene.solver.checkpoint_every * self.n_particles * STATE_WIDTH * self._np_dtype().itemsize
+            self.scene.solver.checkpoint_every
+            * self.n_particles
+            * STATE_WIDTH
+            * np.dtype(self._np_dtype).itemsize
         )
         return {"fields": self.k.field_bytes + segment, "checkpoints": self.stats.checkpoint_bytes}
 
