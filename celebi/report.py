@@ -23,7 +23,10 @@ def update_benchmarks_doc(name: str, markdown: str, path: str | Path = DEFAULT_B
     text = path.read_text() if path.exists() else _HEADER
     block = f"<!-- begin {name} -->\n{markdown.rstrip()}\n<!-- end {name} -->"
     pattern = re.compile(rf"<!-- begin {re.escape(name)} -->.*?<!-- end {re.escape(name)} -->", re.S)
-    text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
+    if pattern.search(text):
+        text = pattern.sub(lambda _: block, text)
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(text)
     return path

@@ -7,12 +7,22 @@ One substep reads particle frame ``a`` and writes frame ``b = 1 - a``:
     clear_grid()
     compute_stress(a)  return map → F', Jp', Kirchhoff stress τ → affine = −Δt V⁰ (4/Δx²) τ + m C
     p2g(a)             scatter momentum and mass to the 3×3×3 nodes
-    grid_op(s)         momentum → velocity, gravity, tool contact at tool pose s+1, container walls
+    grid_op()          momentum → velocity, gravity, tool contact, container walls
     g2p_gather(a)      gather v and C from the grid
-    g2p(a, s)          particle–tool projection, container clamp, advect into frame b
+    g2p(a)             particle–tool projection, container clamp, advect into frame b
 
-The forward pass runs the same Taichi functions fused into fewer kernels (`elastoplastic` =
-the first four, `g2p_fused` = the last two); the separate kernels exist for their adjoints.
+`set_substep_pose(s)` first copies the tool's poses at the substep's start and end (s and s+1
+of the step) into scalar fields: the kernels read them there, and the adjoint kernels of a
+whole substep accumulate the tool's gradient into them without contending for one indexed
+entry (Taichi turns those sums into per-thread reductions).
+
+The forward pass runs these fused into fewer kernels (`elastoplastic` = the first four,
+`grid_op`, `g2p_fused` = the last two). The adjoint runs them split, and splits the tool contact
+off the grid and particle updates: `find_tool_nodes` / `find_tool_particles` list what is near
+the tool, `tool_contact_nodes` / `tool_contact_particles` treat only those, and `grid_velocity` /
+`advect` do the rest with no tool code. Taichi's derived adjoint of a kernel pays for a tool
+branch in every iteration, taken or not (≈ 5× the kernel's forward cost); split, it pays only
+for the few items near the tool.
 
 The stencil transfers `p2g` and `g2p_gather` have hand-written adjoints (`p2g_adjoint`,
 `g2p_gather_adjoint`): Taichi's derived adjoint of the unrolled 27-node stencil takes minutes to
@@ -56,7 +66,9 @@ class MPMKernels:
         self.origin = -GRID_PAD * self.dx
         self.geometry = ShovelGeometry.from_config(scene.tool)
         self.sdf = self.geometry.make_sdf()
-        self.tool_radius = self.geometry.bounding_radius
+        lo, hi = self.geometry.bounds
+        self.tool_centre = tuple((a + b) / 2 for a, b in zip(lo, hi, strict=True))  # tool frame, m
+        self.tool_half = tuple((b - a) / 2 for a, b in zip(lo, hi, strict=True))
         self.gravity = scene.time.gravity
         self.tool_mu = scene.tool.friction
         self.skin = scene.tool.contact_skin * self.dx
@@ -83,6 +95,10 @@ class MPMKernels:
         self.grid_v = ti.Vector.field(3, f, needs_grad=True)  # grid velocity after contact
         self.tool_p = ti.Vector.field(3, f, needs_grad=True)  # tool position at substeps 0..n_sub of a step
         self.tool_R = ti.Matrix.field(3, 3, f, needs_grad=True)  # tool rotation (columns: tool axes)
+        self.p_start = ti.Vector.field(3, f, needs_grad=True)  # tool pose at the start of the substep ...
+        self.R_start = ti.Matrix.field(3, 3, f, needs_grad=True)
+        self.p_end = ti.Vector.field(3, f, needs_grad=True)  # ... and at its end
+        self.R_end = ti.Matrix.field(3, 3, f, needs_grad=True)
         self.E = ti.field(f, needs_grad=True)
         self.nu = ti.field(f, needs_grad=True)
         self.phi = ti.field(f, needs_grad=True)  # friction angle (rad)
@@ -96,14 +112,28 @@ class MPMKernels:
         self.buf_grid_mv = ti.Vector.field(3, f)  # grid of each replayed substep
         self.buf_grid_m = ti.field(f)
         self.buf_grid_v = ti.Vector.field(3, f)
+        self.v_tool = ti.Vector.field(3, f, needs_grad=True)  # velocity after tool contact (listed particles)
+        self.grid_v_tool = ti.Vector.field(3, f, needs_grad=True)  # node velocity after tool contact (listed)
+        self.tool_near = ti.field(ti.i32)  # 1 for particles in the tool list of the current substep
+        self.node_near = ti.field(ti.i32)  # 1 for grid nodes in the tool list
+        self.near_ids = ti.field(ti.i32)  # the tool list of particles ...
+        self.near_nodes = ti.Vector.field(3, ti.i32)  # ... and of grid nodes
+        self.n_near = ti.field(ti.i32)  # lengths of the two lists: particles, nodes
         self.max_speed2 = ti.field(f)
         self.min_dist = ti.field(f)
 
         fb = ti.FieldsBuilder()
         fb.dense(ti.ij, (2, N)).place(self.x, self.v, self.C, self.F, self.Jp)
-        fb.dense(ti.i, N).place(self.F_tmp, self.U, self.V, self.sig, self.affine, self.v_pic, self.C_pic)
-        fb.dense(ti.ijk, self.grid_shape).place(self.grid_mv, self.grid_m, self.grid_v)
+        fb.dense(ti.i, N).place(
+            self.F_tmp, self.U, self.V, self.sig, self.affine, self.v_pic, self.C_pic, self.v_tool
+        )
+        fb.dense(ti.ijk, self.grid_shape).place(self.grid_mv, self.grid_m, self.grid_v, self.grid_v_tool)
+        fb.dense(ti.i, N).place(self.tool_near, self.near_ids)
+        fb.dense(ti.ijk, self.grid_shape).place(self.node_near)
+        fb.dense(ti.i, int(np.prod(self.grid_shape))).place(self.near_nodes)
+        fb.dense(ti.i, 2).place(self.n_near)
         fb.dense(ti.i, n_sub + 1).place(self.tool_p, self.tool_R)
+        fb.place(self.p_start, self.R_start, self.p_end, self.R_end)
         fb.place(
             self.E, self.nu, self.phi, self.cohesion, self.rho, self.p_vol, self.max_speed2, self.min_dist
         )
@@ -122,11 +152,13 @@ class MPMKernels:
     def field_bytes(self) -> int:
         """Bytes held by these fields (values and gradients)."""
         per = 8 if self.dtype == ti.f64 else 4
-        grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 9 + 3 + 9 + 3 + 9)
-        grid = int(np.prod(self.grid_shape)) * 7
-        tool = (self.n_sub + 1) * 12
-        replay = self.n_sub * (self.N * (STATE_WIDTH + 21) + grid)
-        return per * (2 * (grad_particle + grid + tool) + replay)
+        grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 9 + 3 + 9 + 3 + 9 + 3)
+        nodes = int(np.prod(self.grid_shape))
+        grid = nodes * 10
+        tool = (self.n_sub + 3) * 12
+        replay = self.n_sub * (self.N * (STATE_WIDTH + 21) + nodes * 7)
+        lists = 4 * (2 * self.N + 4 * nodes + 2)  # int32 tool lists and flags
+        return per * (2 * (grad_particle + grid + tool) + replay) + lists
 
     # ------------------------------------------------------------------ helpers (ti.func)
 
@@ -158,23 +190,23 @@ class MPMKernels:
         return w[i][0] * w[j][1] * w[k][2], grad
 
     @ti.func
-    def tool_velocity(self, xw, s):
-        """Velocity (m/s) of the tool's material point at world point xw over substep s → s+1."""
-        p0, R0, p1, R1 = self.tool_p[s], self.tool_R[s], self.tool_p[s + 1], self.tool_R[s + 1]
+    def tool_velocity(self, xw):
+        """Velocity (m/s) over the substep of the tool's material point that ends at world point xw."""
+        p0, R0, p1, R1 = self.p_start[None], self.R_start[None], self.p_end[None], self.R_end[None]
         return (R1 @ (R0.transpose() @ (xw - p0)) + p1 - xw) / self.dt
 
     @ti.func
-    def tool_distance(self, xw, s):
-        """Signed distance (m) and outward unit normal (world frame) of world point xw to the tool, pose s."""
-        R = self.tool_R[s]
-        d, n_local = self.sdf(R.transpose() @ (xw - self.tool_p[s]))
+    def tool_distance(self, xw, p, R):
+        """Signed distance (m) and outward unit normal (world frame) of world point xw to the tool at p, R."""
+        d, n_local = self.sdf(R.transpose() @ (xw - p))
         return d, R @ n_local
 
     @ti.func
-    def near_tool(self, xw, s, margin):
-        """Cheap bounding-sphere test: only points this close need the tool's SDF (saves most of the grid)."""
-        r = self.tool_radius + margin
-        return (xw - self.tool_p[s]).norm_sqr() < r * r
+    def near_tool(self, xw, margin):
+        """Cheap test against the tool's bounding box (grown by ``margin``) at the substep's end pose:
+        only points inside it need the SDF, which keeps the contact code off most particles and nodes."""
+        q = self.R_end[None].transpose() @ (xw - self.p_end[None]) - ti.Vector(self.tool_centre)
+        return (ti.abs(q) - ti.Vector(self.tool_half)).max() < margin
 
     @ti.func
     def coulomb(self, v_rel, n, mu):
@@ -337,22 +369,62 @@ class MPMKernels:
             self.affine.grad[p] += g_A
             self.rho.grad[None] += g_mass * p_vol
 
+    @ti.func
+    def free_velocity(self, I):
+        """Velocity of node I from its momentum, after gravity (before any contact)."""
+        v = self.grid_mv[I] / ti.max(self.grid_m[I], MASS_EPS)
+        v[2] -= self.dt * self.gravity
+        return v
+
+    @ti.func
+    def node_contact(self, xi, v):
+        """Node velocity after tool contact: full within the skin, fading linearly to none over the band
+        beyond it, so that the grid velocity stays continuous in the tool pose (no jumps under finite
+        differences)."""
+        d, n = self.tool_distance(xi, self.p_end[None], self.R_end[None])
+        vc = self.tool_velocity(xi)
+        contact = ti.min(ti.max((self.skin + self.band - d) / self.band, 0.0), 1.0)
+        return v + contact * (vc + self.coulomb(v - vc, n, self.tool_mu) - v)
+
+    @ti.func
+    def node_output(self, I, xi, v):
+        """Container walls, then empty nodes get no velocity."""
+        v = self.container_bc(xi, v)
+        self.grid_v[I] = ti.select(self.grid_m[I] > MASS_EPS, v, ti.Vector.zero(self.dtype, 3))
+
     @ti.kernel
-    def grid_op(self, s: ti.i32):
+    def grid_op(self):
+        """Forward grid update (fused): free velocity, tool contact where near the tool, walls."""
         for I in ti.grouped(self.grid_m):
-            m = self.grid_m[I]
-            v = self.grid_mv[I] / ti.max(m, MASS_EPS)
-            v[2] -= self.dt * self.gravity
+            v = self.free_velocity(I)
             xi = self.origin + I * self.dx
-            if self.near_tool(xi, s + 1, self.skin + self.band):
-                d, n = self.tool_distance(xi, s + 1)
-                vc = self.tool_velocity(xi, s)
-                # full contact within the skin, fading linearly to none over the band beyond it: the
-                # grid velocity stays continuous in the tool pose, so finite differences see no jumps
-                contact = ti.min(ti.max((self.skin + self.band - d) / self.band, 0.0), 1.0)
-                v += contact * (vc + self.coulomb(v - vc, n, self.tool_mu) - v)
-            v = self.container_bc(xi, v)
-            self.grid_v[I] = ti.select(m > MASS_EPS, v, ti.Vector.zero(self.dtype, 3))
+            if self.near_tool(xi, self.skin + self.band):
+                v = self.node_contact(xi, v)
+            self.node_output(I, xi, v)
+
+    @ti.kernel
+    def find_tool_nodes(self):
+        """List the nodes `grid_op` treats as near the tool (``n_near[1]`` must be 0 before)."""
+        for I in ti.grouped(self.grid_m):
+            near = self.near_tool(self.origin + I * self.dx, self.skin + self.band)
+            self.node_near[I] = ti.cast(near, ti.i32)
+            if near:
+                self.near_nodes[ti.atomic_add(self.n_near[1], 1)] = I
+
+    @ti.kernel
+    def tool_contact_nodes(self):
+        for i in range(self.n_near[1]):
+            I = self.near_nodes[i]
+            self.grid_v_tool[I] = self.node_contact(self.origin + I * self.dx, self.free_velocity(I))
+
+    @ti.kernel
+    def grid_velocity(self):
+        """`grid_op` with the tool contact taken from `tool_contact_nodes` (the split for the adjoint)."""
+        for I in ti.grouped(self.grid_m):
+            v = self.free_velocity(I)
+            if self.node_near[I]:
+                v = self.grid_v_tool[I]
+            self.node_output(I, self.origin + I * self.dx, v)
 
     @ti.func
     def gather(self, a, p):
@@ -392,20 +464,26 @@ class MPMKernels:
             self.x.grad[a, p] += g_x
 
     @ti.func
-    def collide_and_advect(self, a, p, s, new_v, new_C):
-        """Particle–tool projection (Coulomb, then out of the solid), container clamp, frame b."""
-        b = 1 - a
-        xp = self.x[a, p]
+    def particle_near_tool(self, xp, new_v):
+        return self.near_tool(xp + self.dt * new_v, self.dx)
+
+    @ti.func
+    def particle_contact(self, xp, new_v):
+        """Particle velocity after the tool: Coulomb friction ramping in over the first
+        PENETRATION_RAMP cells of penetration (continuity), then a push out of the solid."""
         x_pred = xp + self.dt * new_v
-        if self.near_tool(x_pred, s + 1, self.dx):
-            d, n = self.tool_distance(x_pred, s + 1)
-            vc = self.tool_velocity(x_pred, s)
-            # friction ramps in over the first PENETRATION_RAMP cells of penetration (continuity)
-            contact = ti.min(ti.max(-d / (PENETRATION_RAMP * self.dx), 0.0), 1.0)
-            new_v += contact * (vc + self.coulomb(new_v - vc, n, self.tool_mu) - new_v)
-            d2, n2 = self.tool_distance(xp + self.dt * new_v, s + 1)
-            new_v += ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * n2
-        x_new = xp + self.dt * new_v
+        d, n = self.tool_distance(x_pred, self.p_end[None], self.R_end[None])
+        vc = self.tool_velocity(x_pred)
+        contact = ti.min(ti.max(-d / (PENETRATION_RAMP * self.dx), 0.0), 1.0)
+        new_v += contact * (vc + self.coulomb(new_v - vc, n, self.tool_mu) - new_v)
+        d2, n2 = self.tool_distance(xp + self.dt * new_v, self.p_end[None], self.R_end[None])
+        return new_v + ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * n2
+
+    @ti.func
+    def advect(self, a, p, new_v, new_C):
+        """Container clamp, then move particle p into frame b."""
+        b = 1 - a
+        x_new = self.x[a, p] + self.dt * new_v
         for k in ti.static(range(3)):
             outside = x_new[k] < 0.0 or x_new[k] > self.size[k]
             new_v[k] = ti.select(outside, 0.0, new_v[k])
@@ -415,24 +493,47 @@ class MPMKernels:
         self.C[b, p] = new_C
 
     @ti.kernel
-    def g2p(self, a: ti.i32, s: ti.i32):
-        for p in range(self.N):
-            self.collide_and_advect(a, p, s, self.v_pic[p], self.C_pic[p])
-
-    @ti.kernel
-    def g2p_fused(self, a: ti.i32, s: ti.i32):
-        """Forward-only fusion of `g2p_gather` and `g2p`."""
+    def g2p_fused(self, a: ti.i32):
+        """Forward-only fusion of `g2p_gather`, the particle–tool contact and `advect`."""
         for p in range(self.N):
             new_v, new_C = self.gather(a, p)
-            self.collide_and_advect(a, p, s, new_v, new_C)
+            xp = self.x[a, p]
+            if self.particle_near_tool(xp, new_v):
+                new_v = self.particle_contact(xp, new_v)
+            self.advect(a, p, new_v, new_C)
+
+    @ti.kernel
+    def find_tool_particles(self, a: ti.i32):
+        """List the particles `g2p_fused` treats as near the tool (``n_near[0]`` must be 0 before)."""
+        for p in range(self.N):
+            near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
+            self.tool_near[p] = ti.cast(near, ti.i32)
+            if near:
+                self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
+
+    @ti.kernel
+    def tool_contact_particles(self, a: ti.i32):
+        for i in range(self.n_near[0]):
+            p = self.near_ids[i]
+            self.v_tool[p] = self.particle_contact(self.x[a, p], self.v_pic[p])
+
+    @ti.kernel
+    def g2p(self, a: ti.i32):
+        """`g2p_fused` after `g2p_gather`, with the contact taken from `tool_contact_particles`."""
+        for p in range(self.N):
+            new_v = self.v_pic[p]
+            if self.tool_near[p]:
+                new_v = self.v_tool[p]
+            self.advect(a, p, new_v, self.C_pic[p])
 
     def substep(self, a: int, s: int, cache: bool = False) -> None:
         """One substep from frame a to frame b; ``cache`` keeps its SVD and grid for `substep_grad`."""
+        self.set_substep_pose(s)
         self.clear_grid()
         self.elastoplastic(a)
         self.p2g(a)
-        self.grid_op(s)
-        self.g2p_fused(a, s)
+        self.grid_op()
+        self.g2p_fused(a)
         if cache:
             self.save_substep_cache(s)
 
@@ -440,20 +541,37 @@ class MPMKernels:
         """Adjoint of `substep`: frame ``a`` must hold the substep's input state (gradients zero) and
         the substep must have been run with ``cache=True`` since.
 
-        Restores the cached SVD and grid, recomputes the cheap per-particle intermediates, then
-        runs the adjoint kernels in reverse order.
+        Restores the cached SVD and grid, recomputes the cheap intermediates (stress, gathered
+        velocities, the tool lists and their contact velocities), then runs the adjoint kernels in
+        reverse order.
         """
+        self.set_substep_pose(s)
         self.load_substep_cache(s)
         self.compute_stress(a)
         self.g2p_gather(a)
+        self.n_near.fill(0)
+        self.find_tool_nodes()
+        self.tool_contact_nodes()
+        self.find_tool_particles(a)
+        self.tool_contact_particles(a)
         self.clear_temp_grads()
-        self.g2p.grad(a, s)
+        self.g2p.grad(a)
+        self.tool_contact_particles.grad(a)
         self.g2p_gather_adjoint(a)
-        self.grid_op.grad(s)
+        self.grid_velocity.grad()
+        self.tool_contact_nodes.grad()
         self.p2g_adjoint(a)
         self.compute_stress.grad(a)
         self.svd_grad()
         self.compute_F_tmp.grad(a)
+        self.set_substep_pose.grad(s)
+
+    @ti.kernel
+    def set_substep_pose(self, s: ti.i32):
+        self.p_start[None] = self.tool_p[s]
+        self.R_start[None] = self.tool_R[s]
+        self.p_end[None] = self.tool_p[s + 1]
+        self.R_end[None] = self.tool_R[s + 1]
 
     @ti.kernel
     def save_substep_cache(self, s: ti.i32):
@@ -485,7 +603,9 @@ class MPMKernels:
             self.grid_mv.grad[I] = ti.Vector.zero(self.dtype, 3)
             self.grid_m.grad[I] = 0.0
             self.grid_v.grad[I] = ti.Vector.zero(self.dtype, 3)
+            self.grid_v_tool.grad[I] = ti.Vector.zero(self.dtype, 3)
         for p in range(self.N):
+            self.v_tool.grad[p] = ti.Vector.zero(self.dtype, 3)
             self.F_tmp.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
             self.U.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
             self.V.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
@@ -493,6 +613,10 @@ class MPMKernels:
             self.affine.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
             self.v_pic.grad[p] = ti.Vector.zero(self.dtype, 3)
             self.C_pic.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+        self.p_start.grad[None] = ti.Vector.zero(self.dtype, 3)
+        self.R_start.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
+        self.p_end.grad[None] = ti.Vector.zero(self.dtype, 3)
+        self.R_end.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
 
     @ti.func
     def pack(self, a, p, out: ti.template(), i):
@@ -569,5 +693,5 @@ class MPMKernels:
         for p in range(self.N):
             v = self.v[a, p]
             ti.atomic_max(self.max_speed2[None], v.dot(v))
-            d, _ = self.tool_distance(self.x[a, p], 0)
+            d, _ = self.tool_distance(self.x[a, p], self.tool_p[0], self.tool_R[0])
             ti.atomic_min(self.min_dist[None], d)

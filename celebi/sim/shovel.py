@@ -40,6 +40,12 @@ class ShovelGeometry:
         return cls(tuple(centres), tuple(halves))
 
     @property
+    def bounds(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """Lower and upper corner (m, tool frame) of the box around all of the tool's boxes."""
+        c, h = np.array(self.centres), np.array(self.halves)
+        return tuple((c - h).min(axis=0).tolist()), tuple((c + h).max(axis=0).tolist())
+
+    @property
     def bounding_radius(self) -> float:
         """Largest distance (m) from the tool origin to a point of the tool."""
         c, h = np.array(self.centres), np.array(self.halves)

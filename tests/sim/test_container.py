@@ -27,7 +27,8 @@ def floor_node_velocity(boundary: str, friction: float = 0.5) -> np.ndarray:
         node = (3 + 2, 3 + 2, 3)  # x = y = 2 cm, z = 0: on the floor (3 padding cells)
         k.grid_m[node] = 1.0
         k.grid_mv[node] = V_IN + np.array([0.0, 0.0, k.dt * k.gravity])  # cancel this substep's gravity
-        k.grid_op(0)
+        k.set_substep_pose(0)
+        k.grid_op()
         return k.grid_v[node].to_numpy()
     finally:
         sim.close()
