@@ -138,6 +138,10 @@ class SolverConfig(_Strict):
     only; the backward pass re-runs the K−1 steps in between (memory ÷ K for ~(K−1)/K of a
     forward pass more).
 
+    ``replay_window``: how many substeps the backward pass keeps at once (state, SVD and grid).
+    A step with more substeps is replayed in windows: peak memory stays that of the window, and
+    each window but the last costs one more replay of the substeps before it.
+
     ``free_air_skip``: a step whose tool stays farther than ``free_air_margin_cells`` cells
     from every particle while all particles move slower than ``rest_speed`` (m/s) moves only the
     tool; the soil is left exactly as it was (its Jacobian is the identity). ``max_cfl``: the
@@ -146,6 +150,7 @@ class SolverConfig(_Strict):
     """
 
     checkpoint_every: Annotated[int, Field(ge=1, le=1000)] = 1
+    replay_window: Annotated[int, Field(ge=1, le=1000)] = 10
     free_air_skip: bool = True
     free_air_margin_cells: Annotated[float, Field(ge=1.0)] = 3.0
     rest_speed: NonNegFloat = 1e-2

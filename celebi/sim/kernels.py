@@ -1,37 +1,34 @@
 """MLS-MPM substep kernels and their storage, in the order of the paper's Algorithm 1.
 
-One substep reads particle frame ``a`` and writes frame ``b = 1 - a``:
+One substep reads particle frame ``a`` and writes frame ``b = 1 - a``, at tool poses s → s+1
+of the current step:
 
-    compute_F_tmp(a)   F_tmp = (I + Δt C) F
-    svd()              F_tmp = U Σ Vᵀ                 (forward only; `svd_grad` is its hand-written adjoint)
-    clear_grid()
-    compute_stress(a)  return map → F', Jp', Kirchhoff stress τ → affine = −Δt V⁰ (4/Δx²) τ + m C
-    p2g(a)             scatter momentum and mass to the 3×3×3 nodes
-    grid_op()          momentum → velocity, gravity, tool contact, container walls
-    g2p_gather(a)      gather v and C from the grid
-    g2p(a)             particle–tool projection, container clamp, advect into frame b
+    trial_F, store_svd      F_tmp = (I + Δt C) F = U Σ Vᵀ
+    return_map_and_stress   return map → F', Jp', Kirchhoff stress τ → affine = −Δt V⁰ (4/Δx²) τ + m C
+    scatter                 P2G of momentum and mass to the 3×3×3 nodes
+    free_velocity, node_contact, node_output
+                            momentum → velocity, gravity, tool contact, container walls
+    gather                  G2P of v and C
+    particle_contact, advect
+                            particle–tool projection, container clamp, move into frame b
 
-`set_substep_pose(s)` first copies the tool's poses at the substep's start and end (s and s+1
-of the step) into scalar fields: the kernels read them there, and the adjoint kernels of a
-whole substep accumulate the tool's gradient into them without contending for one indexed
-entry (Taichi turns those sums into per-thread reductions).
+The forward substep runs all of it in one kernel, `substep_kernel` (a kernel launch from Python
+costs ~0.1 ms, a tenth of a small substep); it reads the tool's two poses from scalar fields,
+where the adjoint kernels also accumulate the tool's gradient without contending for one
+indexed entry (Taichi turns those sums into per-thread reductions).
 
-The forward pass runs these fused into fewer kernels (`elastoplastic` = the first four,
-`grid_op`, `g2p_fused` = the last two). The adjoint runs them split, and splits the tool contact
-off the grid and particle updates: `find_tool_nodes` / `find_tool_particles` list what is near
-the tool, `tool_contact_nodes` / `tool_contact_particles` treat only those, and `grid_velocity` /
-`advect` do the rest with no tool code. Taichi's derived adjoint of a kernel pays for a tool
-branch in every iteration, taken or not (≈ 5× the kernel's forward cost); split, it pays only
-for the few items near the tool.
+The adjoint, `substep_grad`, is eight kernels. `adjoint_inputs` restores and recomputes what the
+others read (and lists the particles and nodes near the tool); Taichi differentiates the return
+map (`compute_stress`), the grid update (`grid_velocity`) and the tool contact
+(`tool_contact_nodes`, `tool_contact_particles`, run over the listed items only: Taichi's
+derived adjoint pays for a tool branch in every iteration, taken or not). The stencil transfers,
+the SVD, the trial F and the advection have hand-written adjoints: Taichi's derived adjoint of
+the unrolled 27-node stencil takes minutes to compile on a CPU, and with a non-unrolled loop
+Taichi 1.7 gets it wrong.
 
-The stencil transfers `p2g` and `g2p_gather` have hand-written adjoints (`p2g_adjoint`,
-`g2p_gather_adjoint`): Taichi's derived adjoint of the unrolled 27-node stencil takes minutes to
-compile on a CPU, and with a non-unrolled loop Taichi 1.7 gets it wrong. Every other kernel is
-differentiated by Taichi.
-
-Only two particle frames carry gradients; the simulator replays substeps from checkpoints and
-a value-only substep buffer. Names follow the MLS-MPM equations (x, v, C, F, Jp; grid_mv, grid_m,
-grid_v; Xp, base, fx, w, dpos, weight, affine).
+Only two particle frames carry gradients; the simulator replays substeps from checkpoints into a
+value-only window of ``replay_window`` substep slots (state, SVD and grid). Names follow the
+MLS-MPM equations (x, v, C, F, Jp; grid_mv, grid_m, grid_v; Xp, base, fx, w, dpos, weight, affine).
 """
 
 # (no `from __future__ import annotations`: Taichi reads kernel annotations at definition time)
@@ -54,6 +51,7 @@ class MPMKernels:
     """Fields and kernels of one scene with ``n_particles`` particles (fixed at construction)."""
 
     def __init__(self, scene: SceneConfig, n_particles: int, dtype):
+        """``scene.solver.replay_window`` sets how many substeps the replay slots hold."""
         self.scene = scene
         self.N = int(n_particles)
         self.dtype = dtype
@@ -76,17 +74,17 @@ class MPMKernels:
         self.wall_mu = scene.container.friction
         self.boundary = scene.container.boundary
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
+        self.window = min(scene.solver.replay_window, self.n_sub)
 
-        f, N, n_sub = dtype, self.N, self.n_sub
+        f, N, n_sub, W = dtype, self.N, self.n_sub, self.window
         self.x = ti.Vector.field(3, f, needs_grad=True)  # position
         self.v = ti.Vector.field(3, f, needs_grad=True)  # velocity
         self.C = ti.Matrix.field(3, 3, f, needs_grad=True)  # APIC affine velocity
         self.F = ti.Matrix.field(3, 3, f, needs_grad=True)  # elastic deformation gradient
         self.Jp = ti.field(f, needs_grad=True)  # log-volume gained in tension (volume correction)
-        self.F_tmp = ti.Matrix.field(3, 3, f, needs_grad=True)  # trial deformation gradient
-        self.U = ti.Matrix.field(3, 3, f, needs_grad=True)
+        self.U = ti.Matrix.field(3, 3, f, needs_grad=True)  # SVD of the trial deformation gradient
         self.V = ti.Matrix.field(3, 3, f, needs_grad=True)
-        self.sig = ti.Vector.field(3, f, needs_grad=True)  # singular values of F_tmp
+        self.sig = ti.Vector.field(3, f, needs_grad=True)  # singular values
         self.affine = ti.Matrix.field(3, 3, f, needs_grad=True)  # -Δt V⁰ (4/Δx²) τ + m C, scattered by p2g
         self.v_pic = ti.Vector.field(3, f, needs_grad=True)  # velocity gathered from the grid
         self.C_pic = ti.Matrix.field(3, 3, f, needs_grad=True)  # affine velocity gathered from the grid
@@ -105,11 +103,11 @@ class MPMKernels:
         self.cohesion = ti.field(f, needs_grad=True)
         self.rho = ti.field(f, needs_grad=True)
         self.p_vol = ti.field(f)
-        self.buf = ti.field(f)  # value-only substep states of one step, for the backward replay
-        self.buf_U = ti.Matrix.field(3, 3, f)  # SVD of each replayed substep, so its adjoint need not redo it
+        self.buf = ti.field(f)  # replay slots: value-only substep input states ...
+        self.buf_U = ti.Matrix.field(3, 3, f)  # ... their SVDs, so that the adjoint need not redo them ...
         self.buf_V = ti.Matrix.field(3, 3, f)
         self.buf_sig = ti.Vector.field(3, f)
-        self.buf_grid_mv = ti.Vector.field(3, f)  # grid of each replayed substep
+        self.buf_grid_mv = ti.Vector.field(3, f)  # ... and their grids
         self.buf_grid_m = ti.field(f)
         self.buf_grid_v = ti.Vector.field(3, f)
         self.v_tool = ti.Vector.field(3, f, needs_grad=True)  # velocity after tool contact (listed particles)
@@ -124,9 +122,7 @@ class MPMKernels:
 
         fb = ti.FieldsBuilder()
         fb.dense(ti.ij, (2, N)).place(self.x, self.v, self.C, self.F, self.Jp)
-        fb.dense(ti.i, N).place(
-            self.F_tmp, self.U, self.V, self.sig, self.affine, self.v_pic, self.C_pic, self.v_tool
-        )
+        fb.dense(ti.i, N).place(self.U, self.V, self.sig, self.affine, self.v_pic, self.C_pic, self.v_tool)
         fb.dense(ti.ijk, self.grid_shape).place(self.grid_mv, self.grid_m, self.grid_v, self.grid_v_tool)
         fb.dense(ti.i, N).place(self.tool_near, self.near_ids)
         fb.dense(ti.ijk, self.grid_shape).place(self.node_near)
@@ -138,9 +134,9 @@ class MPMKernels:
             self.E, self.nu, self.phi, self.cohesion, self.rho, self.p_vol, self.max_speed2, self.min_dist
         )
         fb.lazy_grad()
-        fb.dense(ti.ijk, (n_sub, N, STATE_WIDTH)).place(self.buf)
-        fb.dense(ti.ij, (n_sub, N)).place(self.buf_U, self.buf_V, self.buf_sig)
-        fb.dense(ti.axes(0, 1, 2, 3), (n_sub, *self.grid_shape)).place(
+        fb.dense(ti.ijk, (W, N, STATE_WIDTH)).place(self.buf)
+        fb.dense(ti.ij, (W, N)).place(self.buf_U, self.buf_V, self.buf_sig)
+        fb.dense(ti.axes(0, 1, 2, 3), (W, *self.grid_shape)).place(
             self.buf_grid_mv, self.buf_grid_m, self.buf_grid_v
         )
         self._tree = fb.finalize()
@@ -152,11 +148,11 @@ class MPMKernels:
     def field_bytes(self) -> int:
         """Bytes held by these fields (values and gradients)."""
         per = 8 if self.dtype == ti.f64 else 4
-        grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 9 + 3 + 9 + 3 + 9 + 3)
+        grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 3 + 9 + 3 + 9 + 3)
         nodes = int(np.prod(self.grid_shape))
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
-        replay = self.n_sub * (self.N * (STATE_WIDTH + 21) + nodes * 7)
+        replay = self.window * (self.N * (STATE_WIDTH + 21) + nodes * 7)
         lists = 4 * (2 * self.N + 4 * nodes + 2)  # int32 tool lists and flags
         return per * (2 * (grad_particle + grid + tool) + replay) + lists
 
@@ -235,7 +231,7 @@ class MPMKernels:
                 v = ti.select(lo or hi, vt, v)
         return v
 
-    # ------------------------------------------------------------------ substep kernels
+    # ------------------------------------------------------------------ per-particle and per-node physics
 
     @ti.func
     def trial_F(self, a, p):
@@ -248,48 +244,30 @@ class MPMKernels:
         self.V[p] = V
         self.sig[p] = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
 
-    @ti.kernel
-    def compute_F_tmp(self, a: ti.i32):
-        for p in range(self.N):
-            self.F_tmp[p] = self.trial_F(a, p)
-
-    @ti.kernel
-    def svd(self):
-        for p in range(self.N):
-            self.store_svd(p, self.F_tmp[p])
-
-    @ti.kernel
-    def svd_grad(self):
-        """Adjoint of `svd`: (dL/dU, dL/dΣ, dL/dV) → dL/dF_tmp.
+    @ti.func
+    def svd_adjoint(self, p):
+        """Adjoint of the SVD F_tmp = U Σ Vᵀ: (dL/dU, dL/dΣ, dL/dV) of particle p → dL/dF_tmp.
 
         The classic formula U[diag(ḡΣ) + (K∘A_U)Σ + Σ(K∘A_V)]Vᵀ with K_ij = 1/(σ_j² − σ_i²) is
         rearranged per off-diagonal entry into K_ij σ_j (A_U + A_V)_ij − (A_V)_ij / (σ_i + σ_j):
         the first numerator vanishes with σ_i − σ_j for the isotropic functions used here, and the
         second part has no singular denominator, so resting sand (σ_i ≈ σ_j) gets clean gradients.
         """
-        for p in range(self.N):
-            U, V, s = self.U[p], self.V[p], self.sig[p]
-            gU, gV, gs = self.U.grad[p], self.V.grad[p], self.sig.grad[p]
-            A_U = U.transpose() @ gU - gU.transpose() @ U
-            A_V = V.transpose() @ gV - gV.transpose() @ V
-            M = ti.Matrix.zero(self.dtype, 3, 3)
-            for i, j in ti.static(ti.ndrange(3, 3)):
-                if ti.static(i == j):
-                    M[i, j] = gs[i]
-                else:
-                    ds = s[j] * s[j] - s[i] * s[i]
-                    ds = ti.select(ds >= 0.0, ti.max(ds, self.svd_eps), ti.min(ds, -self.svd_eps))
-                    ss = s[i] + s[j]
-                    ss = ti.select(ss >= 0.0, ti.max(ss, 1e-6), ti.min(ss, -1e-6))
-                    M[i, j] = s[j] * (A_U[i, j] + A_V[i, j]) / ds - A_V[i, j] / ss
-            self.F_tmp.grad[p] += U @ M @ V.transpose()
-
-    @ti.kernel
-    def clear_grid(self):
-        for I in ti.grouped(self.grid_m):
-            self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
-            self.grid_m[I] = 0.0
-            self.grid_v[I] = ti.Vector.zero(self.dtype, 3)
+        U, V, s = self.U[p], self.V[p], self.sig[p]
+        gU, gV, gs = self.U.grad[p], self.V.grad[p], self.sig.grad[p]
+        A_U = U.transpose() @ gU - gU.transpose() @ U
+        A_V = V.transpose() @ gV - gV.transpose() @ V
+        M = ti.Matrix.zero(self.dtype, 3, 3)
+        for i, j in ti.static(ti.ndrange(3, 3)):
+            if ti.static(i == j):
+                M[i, j] = gs[i]
+            else:
+                ds = s[j] * s[j] - s[i] * s[i]
+                ds = ti.select(ds >= 0.0, ti.max(ds, self.svd_eps), ti.min(ds, -self.svd_eps))
+                ss = s[i] + s[j]
+                ss = ti.select(ss >= 0.0, ti.max(ss, 1e-6), ti.min(ss, -1e-6))
+                M[i, j] = s[j] * (A_U[i, j] + A_V[i, j]) / ds - A_V[i, j] / ss
+        return U @ M @ V.transpose()
 
     @ti.func
     def return_map_and_stress(self, a, p):
@@ -312,62 +290,19 @@ class MPMKernels:
             -self.dt * self.p_vol[None] * 4.0 * self.inv_dx * self.inv_dx * tau + p_mass * self.C[a, p]
         )
 
-    @ti.kernel
-    def compute_stress(self, a: ti.i32):
-        for p in range(self.N):
-            self.return_map_and_stress(a, p)
-
-    @ti.kernel
-    def elastoplastic(self, a: ti.i32):
-        """Forward-only fusion of `compute_F_tmp`, `svd` and `compute_stress` (one pass over particles)."""
-        for p in range(self.N):
-            self.store_svd(p, self.trial_F(a, p))
-            self.return_map_and_stress(a, p)
-
-    @ti.kernel
-    def p2g(self, a: ti.i32):
-        for p in range(self.N):
-            p_mass = self.rho[None] * self.p_vol[None]
-            base, fx = self.stencil(self.x[a, p])
-            w = self.weights(fx)
-            mv = p_mass * self.v[a, p]
-            A = self.affine[p]
-            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-                dpos = (offset - fx) * self.dx
-                weight = w[offset[0]][0] * w[offset[1]][1] * w[offset[2]][2]
-                self.grid_mv[base + offset] += weight * (mv + A @ dpos)
-                self.grid_m[base + offset] += weight * p_mass
-
-    @ti.kernel
-    def p2g_adjoint(self, a: ti.i32):
-        """Hand-written adjoint of `p2g` (Taichi 1.7 mis-differentiates scatters in non-unrolled loops,
-        and differentiating the unrolled scatter takes minutes to compile)."""
-        for p in range(self.N):
-            p_vol = self.p_vol[None]
-            p_mass = self.rho[None] * p_vol
-            xp, vp, A = self.x[a, p], self.v[a, p], self.affine[p]
-            base, fx = self.stencil(xp)
-            w, dw = self.weights(fx), self.dweights(fx)
-            g_x = ti.Vector.zero(self.dtype, 3)
-            g_v = ti.Vector.zero(self.dtype, 3)
-            g_A = ti.Matrix.zero(self.dtype, 3, 3)
-            g_mass = 0.0
-            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-                dpos = (offset - fx) * self.dx
-                weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
-                g_mv = self.grid_mv.grad[base + offset]
-                g_m = self.grid_m.grad[base + offset]
-                momentum = p_mass * vp + A @ dpos
-                g_x += dweight * self.inv_dx * (momentum.dot(g_mv) + p_mass * g_m) - weight * (
-                    A.transpose() @ g_mv
-                )
-                g_v += weight * p_mass * g_mv
-                g_A += weight * g_mv.outer_product(dpos)
-                g_mass += weight * (vp.dot(g_mv) + g_m)
-            self.x.grad[a, p] += g_x
-            self.v.grad[a, p] += g_v
-            self.affine.grad[p] += g_A
-            self.rho.grad[None] += g_mass * p_vol
+    @ti.func
+    def scatter(self, a, p):
+        """P2G of particle p: momentum (with the stress and APIC terms of ``affine``) and mass."""
+        p_mass = self.rho[None] * self.p_vol[None]
+        base, fx = self.stencil(self.x[a, p])
+        w = self.weights(fx)
+        mv = p_mass * self.v[a, p]
+        A = self.affine[p]
+        for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+            dpos = (offset - fx) * self.dx
+            weight = w[offset[0]][0] * w[offset[1]][1] * w[offset[2]][2]
+            self.grid_mv[base + offset] += weight * (mv + A @ dpos)
+            self.grid_m[base + offset] += weight * p_mass
 
     @ti.func
     def free_velocity(self, I):
@@ -392,40 +327,6 @@ class MPMKernels:
         v = self.container_bc(xi, v)
         self.grid_v[I] = ti.select(self.grid_m[I] > MASS_EPS, v, ti.Vector.zero(self.dtype, 3))
 
-    @ti.kernel
-    def grid_op(self):
-        """Forward grid update (fused): free velocity, tool contact where near the tool, walls."""
-        for I in ti.grouped(self.grid_m):
-            v = self.free_velocity(I)
-            xi = self.origin + I * self.dx
-            if self.near_tool(xi, self.skin + self.band):
-                v = self.node_contact(xi, v)
-            self.node_output(I, xi, v)
-
-    @ti.kernel
-    def find_tool_nodes(self):
-        """List the nodes `grid_op` treats as near the tool (``n_near[1]`` must be 0 before)."""
-        for I in ti.grouped(self.grid_m):
-            near = self.near_tool(self.origin + I * self.dx, self.skin + self.band)
-            self.node_near[I] = ti.cast(near, ti.i32)
-            if near:
-                self.near_nodes[ti.atomic_add(self.n_near[1], 1)] = I
-
-    @ti.kernel
-    def tool_contact_nodes(self):
-        for i in range(self.n_near[1]):
-            I = self.near_nodes[i]
-            self.grid_v_tool[I] = self.node_contact(self.origin + I * self.dx, self.free_velocity(I))
-
-    @ti.kernel
-    def grid_velocity(self):
-        """`grid_op` with the tool contact taken from `tool_contact_nodes` (the split for the adjoint)."""
-        for I in ti.grouped(self.grid_m):
-            v = self.free_velocity(I)
-            if self.node_near[I]:
-                v = self.grid_v_tool[I]
-            self.node_output(I, self.origin + I * self.dx, v)
-
     @ti.func
     def gather(self, a, p):
         base, fx = self.stencil(self.x[a, p])
@@ -439,29 +340,6 @@ class MPMKernels:
             new_v += weight * g_v
             new_C += 4.0 * self.inv_dx * self.inv_dx * weight * g_v.outer_product(dpos)
         return new_v, new_C
-
-    @ti.kernel
-    def g2p_gather(self, a: ti.i32):
-        for p in range(self.N):
-            self.v_pic[p], self.C_pic[p] = self.gather(a, p)
-
-    @ti.kernel
-    def g2p_gather_adjoint(self, a: ti.i32):
-        """Hand-written adjoint of `g2p_gather` (see `p2g_adjoint`)."""
-        for p in range(self.N):
-            base, fx = self.stencil(self.x[a, p])
-            w, dw = self.weights(fx), self.dweights(fx)
-            gv_pic, gC_pic = self.v_pic.grad[p], self.C_pic.grad[p]
-            k = 4.0 * self.inv_dx * self.inv_dx
-            g_x = ti.Vector.zero(self.dtype, 3)
-            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-                dpos = (offset - fx) * self.dx
-                weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
-                g_v = self.grid_v[base + offset]
-                self.grid_v.grad[base + offset] += weight * (gv_pic + k * (gC_pic @ dpos))
-                g_x += dweight * self.inv_dx * (g_v.dot(gv_pic) + k * g_v.dot(gC_pic @ dpos))
-                g_x -= k * weight * (gC_pic.transpose() @ g_v)
-            self.x.grad[a, p] += g_x
 
     @ti.func
     def particle_near_tool(self, xp, new_v):
@@ -492,131 +370,242 @@ class MPMKernels:
         self.v[b, p] = new_v
         self.C[b, p] = new_C
 
-    @ti.kernel
-    def g2p_fused(self, a: ti.i32):
-        """Forward-only fusion of `g2p_gather`, the particle–tool contact and `advect`."""
-        for p in range(self.N):
-            new_v, new_C = self.gather(a, p)
-            xp = self.x[a, p]
-            if self.particle_near_tool(xp, new_v):
-                new_v = self.particle_contact(xp, new_v)
-            self.advect(a, p, new_v, new_C)
+    # ------------------------------------------------------------------ the forward substep
 
-    @ti.kernel
-    def find_tool_particles(self, a: ti.i32):
-        """List the particles `g2p_fused` treats as near the tool (``n_near[0]`` must be 0 before)."""
-        for p in range(self.N):
-            near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
-            self.tool_near[p] = ti.cast(near, ti.i32)
-            if near:
-                self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
-
-    @ti.kernel
-    def tool_contact_particles(self, a: ti.i32):
-        for i in range(self.n_near[0]):
-            p = self.near_ids[i]
-            self.v_tool[p] = self.particle_contact(self.x[a, p], self.v_pic[p])
-
-    @ti.kernel
-    def g2p(self, a: ti.i32):
-        """`g2p_fused` after `g2p_gather`, with the contact taken from `tool_contact_particles`."""
-        for p in range(self.N):
-            new_v = self.v_pic[p]
-            if self.tool_near[p]:
-                new_v = self.v_tool[p]
-            self.advect(a, p, new_v, self.C_pic[p])
-
-    def substep(self, a: int, s: int, cache: bool = False) -> None:
-        """One substep from frame a to frame b; ``cache`` keeps its SVD and grid for `substep_grad`."""
-        self.set_substep_pose(s)
-        self.clear_grid()
-        self.elastoplastic(a)
-        self.p2g(a)
-        self.grid_op()
-        self.g2p_fused(a)
-        if cache:
-            self.save_substep_cache(s)
-
-    def substep_grad(self, a: int, s: int) -> None:
-        """Adjoint of `substep`: frame ``a`` must hold the substep's input state (gradients zero) and
-        the substep must have been run with ``cache=True`` since.
-
-        Restores the cached SVD and grid, recomputes the cheap intermediates (stress, gathered
-        velocities, the tool lists and their contact velocities), then runs the adjoint kernels in
-        reverse order.
-        """
-        self.set_substep_pose(s)
-        self.load_substep_cache(s)
-        self.compute_stress(a)
-        self.g2p_gather(a)
-        self.n_near.fill(0)
-        self.find_tool_nodes()
-        self.tool_contact_nodes()
-        self.find_tool_particles(a)
-        self.tool_contact_particles(a)
-        self.clear_temp_grads()
-        self.g2p.grad(a)
-        self.tool_contact_particles.grad(a)
-        self.g2p_gather_adjoint(a)
-        self.grid_velocity.grad()
-        self.tool_contact_nodes.grad()
-        self.p2g_adjoint(a)
-        self.compute_stress.grad(a)
-        self.svd_grad()
-        self.compute_F_tmp.grad(a)
-        self.set_substep_pose.grad(s)
-
-    @ti.kernel
-    def set_substep_pose(self, s: ti.i32):
+    @ti.func
+    def set_pose(self, s):
         self.p_start[None] = self.tool_p[s]
         self.R_start[None] = self.tool_R[s]
         self.p_end[None] = self.tool_p[s + 1]
         self.R_end[None] = self.tool_R[s + 1]
 
     @ti.kernel
-    def save_substep_cache(self, s: ti.i32):
-        for p in range(self.N):
-            self.buf_U[s, p] = self.U[p]
-            self.buf_V[s, p] = self.V[p]
-            self.buf_sig[s, p] = self.sig[p]
+    def substep_kernel(self, a: ti.i32, s: ti.i32, slot: ti.i32, record: ti.template()):
+        """One substep frame a → b at tool poses s → s+1, fused into one launch (Taichi's per-launch
+        cost from Python is ~0.1 ms). With ``record`` the input state, SVD and grid are kept in
+        replay slot ``slot`` for `substep_grad`."""
+        self.set_pose(s)
+        if ti.static(record):
+            for p in range(self.N):
+                self.pack(a, p, self.buf, slot)
         for I in ti.grouped(self.grid_m):
-            self.buf_grid_mv[s, I[0], I[1], I[2]] = self.grid_mv[I]
-            self.buf_grid_m[s, I[0], I[1], I[2]] = self.grid_m[I]
-            self.buf_grid_v[s, I[0], I[1], I[2]] = self.grid_v[I]
+            self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
+            self.grid_m[I] = 0.0
+        for p in range(self.N):
+            self.store_svd(p, self.trial_F(a, p))
+            self.return_map_and_stress(a, p)
+        for p in range(self.N):
+            self.scatter(a, p)
+        for I in ti.grouped(self.grid_m):
+            v = self.free_velocity(I)
+            xi = self.origin + I * self.dx
+            if self.near_tool(xi, self.skin + self.band):
+                v = self.node_contact(xi, v)
+            self.node_output(I, xi, v)
+        for p in range(self.N):
+            new_v, new_C = self.gather(a, p)
+            xp = self.x[a, p]
+            if self.particle_near_tool(xp, new_v):
+                new_v = self.particle_contact(xp, new_v)
+            self.advect(a, p, new_v, new_C)
+        if ti.static(record):
+            for p in range(self.N):
+                self.buf_U[slot, p] = self.U[p]
+                self.buf_V[slot, p] = self.V[p]
+                self.buf_sig[slot, p] = self.sig[p]
+            for I in ti.grouped(self.grid_m):
+                self.buf_grid_mv[slot, I[0], I[1], I[2]] = self.grid_mv[I]
+                self.buf_grid_m[slot, I[0], I[1], I[2]] = self.grid_m[I]
+                self.buf_grid_v[slot, I[0], I[1], I[2]] = self.grid_v[I]
+
+    def substep(self, a: int, s: int, slot: int | None = None) -> None:
+        """One substep from frame a to frame b; with ``slot`` it is recorded for `substep_grad`."""
+        if slot is None:
+            self.substep_kernel(a, s, 0, False)
+        else:
+            self.substep_kernel(a, s, slot, True)
+
+    # ------------------------------------------------------------------ the substep's adjoint
 
     @ti.kernel
-    def load_substep_cache(self, s: ti.i32):
-        for p in range(self.N):
-            self.U[p] = self.buf_U[s, p]
-            self.V[p] = self.buf_V[s, p]
-            self.sig[p] = self.buf_sig[s, p]
-        for I in ti.grouped(self.grid_m):
-            self.grid_mv[I] = self.buf_grid_mv[s, I[0], I[1], I[2]]
-            self.grid_m[I] = self.buf_grid_m[s, I[0], I[1], I[2]]
-            self.grid_v[I] = self.buf_grid_v[s, I[0], I[1], I[2]]
+    def adjoint_inputs(self, a: ti.i32, s: ti.i32, slot: ti.i32):
+        """Everything the substep's adjoint kernels read, restored or recomputed in one launch, and
+        the adjoint of the last stage (container clamp and advection), which is plain enough to
+        write here.
 
-    # ------------------------------------------------------------------ state movement
-
-    @ti.kernel
-    def clear_temp_grads(self):
-        for I in ti.grouped(self.grid_m):
-            self.grid_mv.grad[I] = ti.Vector.zero(self.dtype, 3)
-            self.grid_m.grad[I] = 0.0
-            self.grid_v.grad[I] = ti.Vector.zero(self.dtype, 3)
-            self.grid_v_tool.grad[I] = ti.Vector.zero(self.dtype, 3)
-        for p in range(self.N):
-            self.v_tool.grad[p] = ti.Vector.zero(self.dtype, 3)
-            self.F_tmp.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
-            self.U.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
-            self.V.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
-            self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
-            self.affine.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
-            self.v_pic.grad[p] = ti.Vector.zero(self.dtype, 3)
-            self.C_pic.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+        Restores frame a and the SVD and grid from replay slot ``slot``; recomputes the stress, the
+        gathered velocities, the tool lists and their contact velocities; zeroes the accumulated
+        temporaries; leaves dL/d(v after contact) and dL/dC_pic from dL/d(frame b).
+        """
+        self.set_pose(s)
+        self.n_near[0] = 0
+        self.n_near[1] = 0
         self.p_start.grad[None] = ti.Vector.zero(self.dtype, 3)
         self.R_start.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
         self.p_end.grad[None] = ti.Vector.zero(self.dtype, 3)
         self.R_end.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
+        for p in range(self.N):
+            self.unpack(a, p, self.buf, slot)
+            self.zero_frame_grad(a, p)
+            self.U[p] = self.buf_U[slot, p]
+            self.V[p] = self.buf_V[slot, p]
+            self.sig[p] = self.buf_sig[slot, p]
+            self.U.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+            self.V.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+            self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
+            self.return_map_and_stress(a, p)
+        for I in ti.grouped(self.grid_m):
+            self.grid_mv[I] = self.buf_grid_mv[slot, I[0], I[1], I[2]]
+            self.grid_m[I] = self.buf_grid_m[slot, I[0], I[1], I[2]]
+            self.grid_v[I] = self.buf_grid_v[slot, I[0], I[1], I[2]]
+            self.grid_mv.grad[I] = ti.Vector.zero(self.dtype, 3)
+            self.grid_m.grad[I] = 0.0
+            self.grid_v.grad[I] = ti.Vector.zero(self.dtype, 3)
+            self.grid_v_tool.grad[I] = ti.Vector.zero(self.dtype, 3)
+            near = self.near_tool(self.origin + I * self.dx, self.skin + self.band)
+            self.node_near[I] = ti.cast(near, ti.i32)
+            if near:
+                self.near_nodes[ti.atomic_add(self.n_near[1], 1)] = I
+        for p in range(self.N):
+            self.v_pic[p], self.C_pic[p] = self.gather(a, p)
+            near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
+            self.tool_near[p] = ti.cast(near, ti.i32)
+            if near:
+                self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
+        for i in range(self.n_near[1]):
+            self.contact_listed_node(i)
+        for i in range(self.n_near[0]):
+            self.contact_listed_particle(a, i)
+        for p in range(self.N):  # adjoint of `advect`
+            b = 1 - a
+            new_v = ti.select(self.tool_near[p] == 1, self.v_tool[p], self.v_pic[p])
+            x_new = self.x[a, p] + self.dt * new_v
+            g_x, g_v = self.x.grad[b, p], self.v.grad[b, p]
+            g_new_v = ti.Vector.zero(self.dtype, 3)
+            g_xa = ti.Vector.zero(self.dtype, 3)
+            for k in ti.static(range(3)):
+                inside = x_new[k] >= 0.0 and x_new[k] <= self.size[k]  # clamped components: no gradient
+                g_new_v[k] = ti.select(inside, g_v[k] + self.dt * g_x[k], 0.0)
+                g_xa[k] = ti.select(inside, g_x[k], 0.0)
+            self.x.grad[a, p] += g_xa
+            self.C_pic.grad[p] = self.C.grad[b, p]
+            near = self.tool_near[p] == 1
+            self.v_tool.grad[p] = ti.select(near, g_new_v, ti.Vector.zero(self.dtype, 3))
+            self.v_pic.grad[p] = ti.select(near, ti.Vector.zero(self.dtype, 3), g_new_v)
+
+    @ti.func
+    def contact_listed_node(self, i):
+        I = self.near_nodes[i]
+        self.grid_v_tool[I] = self.node_contact(self.origin + I * self.dx, self.free_velocity(I))
+
+    @ti.func
+    def contact_listed_particle(self, a, i):
+        p = self.near_ids[i]
+        self.v_tool[p] = self.particle_contact(self.x[a, p], self.v_pic[p])
+
+    @ti.kernel
+    def tool_contact_particles(self, a: ti.i32):
+        """Contact velocities of the listed particles (differentiated by Taichi)."""
+        for i in range(self.n_near[0]):
+            self.contact_listed_particle(a, i)
+
+    @ti.kernel
+    def g2p_gather_adjoint(self, a: ti.i32):
+        """Hand-written adjoint of the gather (Taichi 1.7 mis-differentiates stencils in non-unrolled
+        loops, and differentiating the unrolled ones takes minutes to compile)."""
+        for p in range(self.N):
+            base, fx = self.stencil(self.x[a, p])
+            w, dw = self.weights(fx), self.dweights(fx)
+            gv_pic, gC_pic = self.v_pic.grad[p], self.C_pic.grad[p]
+            k = 4.0 * self.inv_dx * self.inv_dx
+            g_x = ti.Vector.zero(self.dtype, 3)
+            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+                dpos = (offset - fx) * self.dx
+                weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
+                g_v = self.grid_v[base + offset]
+                self.grid_v.grad[base + offset] += weight * (gv_pic + k * (gC_pic @ dpos))
+                g_x += dweight * self.inv_dx * (g_v.dot(gv_pic) + k * g_v.dot(gC_pic @ dpos))
+                g_x -= k * weight * (gC_pic.transpose() @ g_v)
+            self.x.grad[a, p] += g_x
+
+    @ti.kernel
+    def grid_velocity(self):
+        """The grid update with the tool contact taken from the listed nodes (differentiated by Taichi)."""
+        for I in ti.grouped(self.grid_m):
+            v = self.free_velocity(I)
+            if self.node_near[I]:
+                v = self.grid_v_tool[I]
+            self.node_output(I, self.origin + I * self.dx, v)
+
+    @ti.kernel
+    def tool_contact_nodes(self):
+        """Contact velocities of the listed nodes (differentiated by Taichi)."""
+        for i in range(self.n_near[1]):
+            self.contact_listed_node(i)
+
+    @ti.kernel
+    def p2g_adjoint(self, a: ti.i32):
+        """Hand-written adjoint of `scatter` (see `g2p_gather_adjoint`)."""
+        for p in range(self.N):
+            p_vol = self.p_vol[None]
+            p_mass = self.rho[None] * p_vol
+            xp, vp, A = self.x[a, p], self.v[a, p], self.affine[p]
+            base, fx = self.stencil(xp)
+            w, dw = self.weights(fx), self.dweights(fx)
+            g_x = ti.Vector.zero(self.dtype, 3)
+            g_v = ti.Vector.zero(self.dtype, 3)
+            g_A = ti.Matrix.zero(self.dtype, 3, 3)
+            g_mass = 0.0
+            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+                dpos = (offset - fx) * self.dx
+                weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
+                g_mv = self.grid_mv.grad[base + offset]
+                g_m = self.grid_m.grad[base + offset]
+                momentum = p_mass * vp + A @ dpos
+                g_x += dweight * self.inv_dx * (momentum.dot(g_mv) + p_mass * g_m) - weight * (
+                    A.transpose() @ g_mv
+                )
+                g_v += weight * p_mass * g_mv
+                g_A += weight * g_mv.outer_product(dpos)
+                g_mass += weight * (vp.dot(g_mv) + g_m)
+            self.x.grad[a, p] += g_x
+            self.v.grad[a, p] += g_v
+            self.affine.grad[p] = g_A
+            self.rho.grad[None] += g_mass * p_vol
+
+    @ti.kernel
+    def compute_stress(self, a: ti.i32):
+        """The return map and stress (differentiated by Taichi)."""
+        for p in range(self.N):
+            self.return_map_and_stress(a, p)
+
+    @ti.kernel
+    def trial_F_adjoint(self, a: ti.i32, s: ti.i32):
+        """Hand-written adjoints of the SVD and of F_tmp = (I + Δt C) F, and the tool poses' share."""
+        self.tool_p.grad[s] += self.p_start.grad[None]
+        self.tool_R.grad[s] += self.R_start.grad[None]
+        self.tool_p.grad[s + 1] += self.p_end.grad[None]
+        self.tool_R.grad[s + 1] += self.R_end.grad[None]
+        for p in range(self.N):
+            g_F_tmp = self.svd_adjoint(p)
+            self.C.grad[a, p] += self.dt * g_F_tmp @ self.F[a, p].transpose()
+            self.F.grad[a, p] += (
+                ti.Matrix.identity(self.dtype, 3) + self.dt * self.C[a, p]
+            ).transpose() @ g_F_tmp
+
+    def substep_grad(self, a: int, s: int, slot: int) -> None:
+        """Adjoint of substep s recorded in replay ``slot``: dL/d(frame b) → dL/d(frame a), the material
+        and the tool poses s, s+1 (accumulated)."""
+        self.adjoint_inputs(a, s, slot)
+        self.tool_contact_particles.grad(a)
+        self.g2p_gather_adjoint(a)
+        self.grid_velocity.grad()
+        self.tool_contact_nodes.grad()
+        self.p2g_adjoint(a)
+        self.compute_stress.grad(a)
+        self.trial_F_adjoint(a, s)
+
+    # ------------------------------------------------------------------ state movement
 
     @ti.func
     def pack(self, a, p, out: ti.template(), i):
@@ -637,17 +626,6 @@ class MPMKernels:
             self.C[a, p][k, l] = src[i, p, 6 + 3 * k + l]
             self.F[a, p][k, l] = src[i, p, 15 + 3 * k + l]
         self.Jp[a, p] = src[i, p, 24]
-
-    @ti.kernel
-    def save_to_buffer(self, a: ti.i32, s: ti.i32):
-        for p in range(self.N):
-            self.pack(a, p, self.buf, s)
-
-    @ti.kernel
-    def load_from_buffer_zero_grad(self, a: ti.i32, s: ti.i32):
-        for p in range(self.N):
-            self.unpack(a, p, self.buf, s)
-            self.zero_frame_grad(a, p)
 
     @ti.kernel
     def save_checkpoint(self, a: ti.i32, store: ti.types.ndarray(), i: ti.i32):
@@ -690,6 +668,8 @@ class MPMKernels:
     @ti.kernel
     def probe(self, a: ti.i32):
         """Largest squared particle speed and smallest particle–tool distance (tool pose 0 of the step)."""
+        self.max_speed2[None] = 0.0
+        self.min_dist[None] = ti.math.inf
         for p in range(self.N):
             v = self.v[a, p]
             ti.atomic_max(self.max_speed2[None], v.dot(v))

@@ -1,14 +1,14 @@
 """`Simulator`: run a scene forward and back-propagate through it with bounded memory.
 
 Memory strategy: during a recorded run only the particle state at the start of each simulated
-control step is kept (a checkpoint, 25 numbers per particle). `backward` walks the steps in
-reverse; for each it reloads the checkpoint, replays the step's substeps into a value-only
-buffer, and runs the substep adjoints with two gradient-carrying frames. Peak memory is the
-checkpoints plus one step's substep buffer, so it grows with the horizon but not with the grid
-or with gradients per substep. Steps that the tool spends in free air above resting soil are
-not simulated at all: their Jacobian is the identity and they need no checkpoint. The replay
-also keeps each substep's SVD and grid, so the adjoint of a substep recomputes only the cheap
-per-particle stress and gather.
+control step is kept (a checkpoint, 25 numbers per particle; with ``checkpoint_every = K`` only
+every K-th). `backward` walks the steps in reverse; for each it reloads the checkpoint, replays
+the step's substeps into value-only replay slots (each substep's input state, SVD and grid) and
+runs the substep adjoints with two gradient-carrying frames. A step with more substeps than
+``replay_window`` slots is replayed window by window, from saved window starts. Peak memory is
+the checkpoints plus the window, so it grows with the horizon, not with the substep count.
+Steps that the tool spends in free air above resting soil are not simulated at all: their
+Jacobian is the identity and they need no checkpoint.
 """
 
 from __future__ import annotations
@@ -117,6 +117,9 @@ class Simulator:
         self._segment_store = ti.ndarray(
             self.runtime.dtype, shape=(self.scene.solver.checkpoint_every, self.n_particles, STATE_WIDTH)
         )
+        self._window_starts = ti.ndarray(
+            self.runtime.dtype, shape=(self._n_windows, self.n_particles, STATE_WIDTH)
+        )
         self.stats = RunStats()
         self._tape: _Tape | None = None
         self._closed = False
@@ -124,6 +127,10 @@ class Simulator:
         self.reset()
 
     # ------------------------------------------------------------------ set-up
+
+    @property
+    def _n_windows(self) -> int:
+        return -(-self.scene.time.substeps // min(self.scene.solver.replay_window, self.scene.time.substeps))
 
     def _initial_state(self, particles, particle_volume) -> tuple[np.ndarray, float]:
         if particles is None:
@@ -220,8 +227,6 @@ class Simulator:
     def _free_air(self, step: int, control: np.ndarray) -> bool:
         """Probe the soil; True when this step can leave it untouched. Raises on divergence."""
         k, solver = self.k, self.scene.solver
-        k.max_speed2[None] = 0.0
-        k.min_dist[None] = np.inf
         k.probe(0)
         speed = math.sqrt(max(float(k.max_speed2[None]), 0.0))
         if not math.isfinite(speed) or speed > solver.max_speed:
@@ -387,23 +392,31 @@ class Simulator:
     def _backward_step(self, tape: _Tape, step: int, j: int, grad_P: np.ndarray, grad_R: np.ndarray) -> None:
         """Adjoint of one simulated step whose start state is slot ``j`` of the segment store.
 
-        The incoming adjoint sits in frame 0's gradients; the step is replayed (values only,
-        caching each substep), then its substeps are reversed, leaving the adjoint of the step's
-        start state in frame 0 again.
+        The incoming adjoint sits in frame 0's gradients. The substeps before the last window are
+        run once to save each window's start; then, last window first, each window is replayed
+        into the replay slots (values only) and its substeps reversed, leaving the adjoint of the
+        step's start state in frame 0 again.
         """
-        k, n = self.k, self.k.n_sub
+        k, n, W = self.k, self.k.n_sub, self.k.window
         self._set_tool_poses(*self._step_poses(tape, step))
         k.tool_p.grad.fill(0.0)
         k.tool_R.grad.fill(0.0)
         k.load_checkpoint(0, self._segment_store, j)
-        for s in range(n):
-            k.save_to_buffer(s % 2, s)
-            k.substep(s % 2, s, cache=True)
+        starts = list(range(0, n, W))
+        for s in range(starts[-1]):
+            if s % W == 0:
+                k.save_checkpoint(s % 2, self._window_starts, s // W)
+            k.substep(s % 2, s)
         if n % 2:
             k.move_grad(0, 1)
-        for s in range(n - 1, -1, -1):
-            k.load_from_buffer_zero_grad(s % 2, s)
-            k.substep_grad(s % 2, s)
+        for w in range(len(starts) - 1, -1, -1):
+            lo, hi = starts[w], min(starts[w] + W, n)
+            if w < len(starts) - 1:
+                k.load_checkpoint(lo % 2, self._window_starts, w)
+            for s in range(lo, hi):
+                k.substep(s % 2, s, slot=s - lo)
+            for s in range(hi - 1, lo - 1, -1):
+                k.substep_grad(s % 2, s, s - lo)
         lo = step * n
         grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
         grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
@@ -413,7 +426,7 @@ class Simulator:
     def memory_bytes(self) -> dict[str, int]:
         """Bytes of simulator storage: fields (values, gradients, replay buffers) and last checkpoints."""
         segment = (
-            self.scene.solver.checkpoint_every
+            (self.scene.solver.checkpoint_every + self._n_windows)
             * self.n_particles
             * STATE_WIDTH
             * np.dtype(self._np_dtype).itemsize

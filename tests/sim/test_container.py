@@ -11,24 +11,17 @@ V_IN = np.array([0.3, -0.1, -0.2])  # m/s at a floor node: into the floor, slidi
 
 
 def floor_node_velocity(boundary: str, friction: float = 0.5) -> np.ndarray:
-    """Grid velocity that `grid_op` gives a loaded floor node moving at V_IN (tool far away)."""
-    sim = make_sim(
-        tiny_scene(
-            container={"boundary": boundary, "friction": friction}, tool={"position": [0.07, 0.035, 0.055]}
-        )
-    )
+    """Grid velocity that the grid update gives a loaded floor node moving at V_IN (no tool contact)."""
+    sim = make_sim(tiny_scene(container={"boundary": boundary, "friction": friction}))
     try:
         k = sim.k
-        tool = np.zeros((k.n_sub + 1, 3))
-        tool[:] = sim.scene.tool.position
-        k.tool_p.from_numpy(tool)
-        k.tool_R.from_numpy(np.broadcast_to(np.eye(3), (k.n_sub + 1, 3, 3)).copy())
-        k.clear_grid()
+        k.grid_m.fill(0.0)
+        k.grid_mv.fill(0.0)
+        k.node_near.fill(0)  # no node is listed as touching the tool
         node = (3 + 2, 3 + 2, 3)  # x = y = 2 cm, z = 0: on the floor (3 padding cells)
         k.grid_m[node] = 1.0
         k.grid_mv[node] = V_IN + np.array([0.0, 0.0, k.dt * k.gravity])  # cancel this substep's gravity
-        k.set_substep_pose(0)
-        k.grid_op()
+        k.grid_velocity()
         return k.grid_v[node].to_numpy()
     finally:
         sim.close()

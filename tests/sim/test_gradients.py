@@ -105,19 +105,22 @@ def test_seed_with_wrong_shape_names_the_argument(recorded):
 
 
 @pytest.mark.slow  # ~1-3 min: compiles the adjoint kernels of two more simulators
-def test_sparser_checkpoints_give_the_same_gradients():
-    """checkpoint_every = 3 trades memory for re-running steps; the gradient must not change."""
+def test_sparser_checkpoints_and_a_smaller_replay_window_give_the_same_gradients():
+    """checkpoint_every = 3 re-runs steps and a 7-substep replay window (7 + 7 + 6 of 20) re-runs
+    substeps, to save memory; the gradient must not change."""
     u = np.zeros((7, 6))
     u[:, 0] = 0.0008
     grads = {}
-    for every in (1, 3):
-        sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}, solver={"checkpoint_every": every}))
+    for every, window in ((1, 20), (3, 7)):
+        solver = {"checkpoint_every": every, "replay_window": window}
+        sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}, solver=solver))
         try:
             sim.run(u, requires_grad=True)
             grads[every] = (sim.backward(grad_x=np.ones((sim.n_particles, 3))), sim.stats.checkpoints)
         finally:
             sim.close()
     np.testing.assert_allclose(grads[3][0].controls, grads[1][0].controls, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(grads[3][0].initial_x, grads[1][0].initial_x, rtol=1e-10, atol=1e-12)
     np.testing.assert_allclose(
         grads[3][0].material["friction_angle_deg"], grads[1][0].material["friction_angle_deg"], rtol=1e-10
     )

@@ -14,9 +14,7 @@ def test_grid_receives_exactly_the_particle_mass(tiny_sim):
     tiny_sim.reset()
     tiny_sim.run(np.zeros((3, 6)))
     k = tiny_sim.k
-    k.clear_grid()
-    k.elastoplastic(0)
-    k.p2g(0)
+    k.substep(0, 0)  # the grid keeps this substep's P2G
     total = k.grid_m.to_numpy().sum()
     expected = tiny_sim.n_particles * k.rho[None] * k.p_vol[None]
     assert total == pytest.approx(expected, rel=1e-12), "P2G must conserve mass (B-spline partition of unity)"

@@ -14,18 +14,21 @@ def test_svd_adjoint_recovers_the_identity_map():
         rng = np.random.default_rng(3)
         F = np.eye(3) + 0.05 * rng.normal(size=(n, 3, 3))
         F[:5] = np.diag([1.0, 1.0 + 1e-7, 0.99])  # nearly equal singular values: the hard case
-        k.F_tmp.from_numpy(F)
-        k.svd()
+        k.F.from_numpy(np.stack([F, F]))
+        k.C.fill(0.0)  # so that the trial F_tmp = (I + Δt C) F is F itself
+        k.substep(0, 0)  # stores the SVD of F_tmp
         U, V, s = k.U.to_numpy(), k.V.to_numpy(), k.sig.to_numpy()
+        np.testing.assert_allclose(U @ (s[:, :, None] * np.swapaxes(V, 1, 2)), F, atol=1e-10)
         G = rng.normal(size=(n, 3, 3))
         S = s[:, :, None] * np.eye(3)
         # L = <G, U Σ Vᵀ>: seeds for U, Σ and V
         k.U.grad.from_numpy(G @ V @ S)
         k.V.grad.from_numpy(np.swapaxes(G, 1, 2) @ U @ S)
         k.sig.grad.from_numpy(np.einsum("nii->ni", np.swapaxes(U, 1, 2) @ G @ V))
-        k.F_tmp.grad.fill(0.0)
-        k.svd_grad()
-        np.testing.assert_allclose(k.F_tmp.grad.to_numpy()[5:], G[5:], atol=1e-8)
-        np.testing.assert_allclose(k.F_tmp.grad.to_numpy()[:5], G[:5], atol=1e-5)
+        k.F.grad.fill(0.0)
+        k.trial_F_adjoint(0, 0)
+        g_F = k.F.grad.to_numpy()[0]
+        np.testing.assert_allclose(g_F[5:], G[5:], atol=1e-8)
+        np.testing.assert_allclose(g_F[:5], G[:5], atol=1e-5)
     finally:
         sim.close()
