@@ -96,32 +96,41 @@ def celebi_rate(arch: str) -> dict:
         }
 
 
-def gradient_cost(arch: str) -> dict:
-    """(recorded forward + backward) / plain forward on the 8,192-particle push."""
+def gradient_cost(arch: str, repeats: int = 3) -> dict:
+    """(recorded forward + backward) / plain forward on the 8,192-particle push; each repeat times a
+    plain forward and then a gradient back to back, and the median ratio is reported (the machine
+    may be shared)."""
     from celebi.sim import Simulator
 
     scene = _scene(soil=BLOCK, tool={"position": [0.03, 0.06, 0.06]}, solver={"free_air_skip": False})
+    runs = []
     with Simulator(scene, arch=arch) as sim:
         u = _push_controls(30)
         sim.run(u[:2], requires_grad=True)
         sim.backward(np.ones((sim.n_particles, 3)))  # compile
-        sim.reset()
-        t0 = time.perf_counter()
-        sim.run(u)
-        t_plain = time.perf_counter() - t0
-        sim.reset()
-        t0 = time.perf_counter()
-        sim.run(u, requires_grad=True)
-        t_rec = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        sim.backward(np.ones((sim.n_particles, 3)))
-        t_back = time.perf_counter() - t0
-    return {
-        "forward_s": t_plain,
-        "recorded_s": t_rec,
-        "backward_s": t_back,
-        "ratio": (t_rec + t_back) / t_plain,
-    }
+        for _ in range(repeats):
+            sim.reset()
+            t0 = time.perf_counter()
+            sim.run(u)
+            t_plain = time.perf_counter() - t0
+            sim.reset()
+            t0 = time.perf_counter()
+            sim.run(u, requires_grad=True)
+            t_rec = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            sim.backward(np.ones((sim.n_particles, 3)))
+            t_back = time.perf_counter() - t0
+            runs.append(
+                {
+                    "forward_s": t_plain,
+                    "recorded_s": t_rec,
+                    "backward_s": t_back,
+                    "ratio": (t_rec + t_back) / t_plain,
+                }
+            )
+        window = sim.k.window
+    median = sorted(runs, key=lambda r: r["ratio"])[len(runs) // 2]
+    return {**median, "ratios": [r["ratio"] for r in runs], "window": window, "substeps": scene.time.substeps}
 
 
 def gradient_memory(arch: str, steps: int, substeps: int) -> dict:
@@ -143,6 +152,7 @@ def gradient_memory(arch: str, steps: int, substeps: int) -> dict:
         return {
             "steps": steps,
             "substeps": substeps,
+            "window": sim.k.window,
             "particles": sim.n_particles,
             "fields": mem["fields"],
             "checkpoints": mem["checkpoints"],
@@ -160,7 +170,8 @@ def _straight(delta, speed: float = 0.1, dt: float = 0.01) -> np.ndarray:
 
 def free_air_saving(arch: str) -> dict:
     """A whole excavation (Θ = 0) on the default scene — approach from 6 cm above the start, the
-    skill, lift and return — with and without free-air skipping."""
+    skill, lift and return — with and without free-air skipping; which phase's steps were skipped,
+    and how many particles were still moving faster than the rest speed when each phase ended."""
     from celebi.sim import Simulator
     from celebi.skills import ToolPose, default_skill_config, make_skill
 
@@ -170,16 +181,16 @@ def free_air_saving(arch: str) -> dict:
     path = skill.waypoints(theta)
     end = np.array(path.poses[-1].position)
     park = np.array(start.position) + [0.0, 0.0, 0.06]
-    controls = np.vstack(
-        [
-            _straight(np.array(start.position) - park),
-            skill.controls(theta).controls,
-            _straight([0.0, 0.0, park[2] - end[2]]),
-            _straight([park[0] - end[0], park[1] - end[1], 0.0]),
-        ]
-    )
+    phases = {
+        "approach": _straight(np.array(start.position) - park),
+        "skill": skill.controls(theta).controls,
+        "lift": _straight([0.0, 0.0, park[2] - end[2]]),
+        "return": _straight([park[0] - end[0], park[1] - end[1], 0.0]),
+    }
+    controls = np.vstack(list(phases.values()))
+    bounds = np.cumsum([0] + [len(u) for u in phases.values()])
     start = ToolPose(tuple(park), start.rotvec)
-    out = {"steps": len(controls)}
+    out = {"steps": len(controls), "phases": {}}
     for skip in (False, True):
         with Simulator(_scene(solver={"free_air_skip": skip}), arch=arch) as sim:
             sim.reset(tool_pose=start)
@@ -189,6 +200,7 @@ def free_air_saving(arch: str) -> dict:
             t0 = time.perf_counter()
             sim.run(controls, requires_grad=True)
             t_fwd = time.perf_counter() - t0
+            skipped = np.array(sim.stats.skipped_at, dtype=int)
             sim.backward(np.ones((sim.n_particles, 3)))
             out[skip] = {
                 "forward_s": t_fwd,
@@ -196,6 +208,17 @@ def free_air_saving(arch: str) -> dict:
                 "skipped": sim.stats.skipped_steps,
                 "checkpoints": sim.stats.checkpoint_bytes,
             }
+            if skip:
+                rest = sim.scene.solver.rest_speed
+                sim.reset(tool_pose=start)
+                for i, (name, u) in enumerate(phases.items()):
+                    speed = np.linalg.norm(sim.run(u).v, axis=1)
+                    out["phases"][name] = {
+                        "steps": len(u),
+                        "skipped": int(np.sum((skipped >= bounds[i]) & (skipped < bounds[i + 1]))),
+                        "moving_at_end": int(np.sum(speed > rest)),
+                    }
+                out["rest_speed"] = rest
     return out
 
 
@@ -291,7 +314,8 @@ def render(r: dict) -> str:
         f"{ours['rate'] / 1e6:.2f} M particle-substeps/s | |",
         f"| **throughput ratio Celebi / mpm3d** | **{ours['rate'] / m3['rate']:.2f}** | ≥ 0.5 |",
         f"| gradient cost (recorded forward {g['recorded_s']:.2f} s + backward {g['backward_s']:.2f} s) / "
-        f"forward {g['forward_s']:.2f} s | **{g['ratio']:.2f}** | ≤ 4 |",
+        f"forward {g['forward_s']:.2f} s, {g['substeps']} substeps, replay window {g['window']}; median of "
+        f"{', '.join(f'{x:.2f}' for x in g['ratios'])} | **{g['ratio']:.2f}** | ≤ 4 |",
         "",
         "Peak memory of one full-horizon gradient (default scene with E = 30 kPa so that 10 substeps are "
         "stable, blade in the soil, no free-air skipping):",
@@ -316,7 +340,8 @@ def render(r: dict) -> str:
         f"Bytes per particle per stored step: {per_step:.0f} (25 numbers: x, v, C, F, Jp). Storage grows "
         f"linearly with steps; from 10 to 40 substeps it changes by "
         f"{(sub[-1]['fields'] + sub[-1]['checkpoints']) / (sub[0]['fields'] + sub[0]['checkpoints']):.2f}× "
-        "(only the one-step replay buffer depends on the substep count).",
+        f"(replay window {sub[0]['window']} substeps; above it only the saved window starts, 25 numbers per "
+        "particle per window, grow with the substep count).",
         "",
     ]
     fa = r["free_air"]
@@ -333,6 +358,19 @@ def render(r: dict) -> str:
         f"{skip['skipped']} | {_mb(skip['checkpoints'])} |",
         f"| saving | {full['forward_s'] / skip['forward_s']:.2f}× | "
         f"{full['gradient_s'] / skip['gradient_s']:.2f}× | | |",
+        "",
+        f"| phase | steps | skipped | particles faster than {fa['rest_speed'] * 100:g} cm/s at its end |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {name} | {ph['steps']} | {ph['skipped']} | {ph['moving_at_end']} |"
+        for name, ph in fa["phases"].items()
+    ]
+    lines += [
+        "",
+        "A step is skipped when the tool is far from the soil and the soil is at rest. The lift begins "
+        "with soil on the blade, and the soil it left keeps settling through the return, so those steps "
+        "are simulated until it rests.",
         "",
     ]
     if "paper" in r:

@@ -380,19 +380,21 @@ class MPMKernels:
         self.R_end[None] = self.tool_R[s + 1]
 
     @ti.kernel
-    def substep_kernel(self, a: ti.i32, s: ti.i32, slot: ti.i32, record: ti.template()):
+    def substep_kernel(self, a: ti.i32, s: ti.i32, slot: ti.i32):
         """One substep frame a → b at tool poses s → s+1, fused into one launch (Taichi's per-launch
-        cost from Python is ~0.1 ms). With ``record`` the input state, SVD and grid are kept in
-        replay slot ``slot`` for `substep_grad`."""
+        cost from Python is ~0.1 ms). With ``slot >= 0`` the input state, SVD and grid are kept in
+        that replay slot for `substep_grad`."""
         self.set_pose(s)
-        if ti.static(record):
-            for p in range(self.N):
-                self.pack(a, p, self.buf, slot)
         for I in ti.grouped(self.grid_m):
             self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
             self.grid_m[I] = 0.0
         for p in range(self.N):
             self.store_svd(p, self.trial_F(a, p))
+            if slot >= 0:
+                self.pack(a, p, self.buf, slot)
+                self.buf_U[slot, p] = self.U[p]
+                self.buf_V[slot, p] = self.V[p]
+                self.buf_sig[slot, p] = self.sig[p]
             self.return_map_and_stress(a, p)
         for p in range(self.N):
             self.scatter(a, p)
@@ -402,28 +404,20 @@ class MPMKernels:
             if self.near_tool(xi, self.skin + self.band):
                 v = self.node_contact(xi, v)
             self.node_output(I, xi, v)
+            if slot >= 0:
+                self.buf_grid_mv[slot, I[0], I[1], I[2]] = self.grid_mv[I]
+                self.buf_grid_m[slot, I[0], I[1], I[2]] = self.grid_m[I]
+                self.buf_grid_v[slot, I[0], I[1], I[2]] = self.grid_v[I]
         for p in range(self.N):
             new_v, new_C = self.gather(a, p)
             xp = self.x[a, p]
             if self.particle_near_tool(xp, new_v):
                 new_v = self.particle_contact(xp, new_v)
             self.advect(a, p, new_v, new_C)
-        if ti.static(record):
-            for p in range(self.N):
-                self.buf_U[slot, p] = self.U[p]
-                self.buf_V[slot, p] = self.V[p]
-                self.buf_sig[slot, p] = self.sig[p]
-            for I in ti.grouped(self.grid_m):
-                self.buf_grid_mv[slot, I[0], I[1], I[2]] = self.grid_mv[I]
-                self.buf_grid_m[slot, I[0], I[1], I[2]] = self.grid_m[I]
-                self.buf_grid_v[slot, I[0], I[1], I[2]] = self.grid_v[I]
 
     def substep(self, a: int, s: int, slot: int | None = None) -> None:
         """One substep from frame a to frame b; with ``slot`` it is recorded for `substep_grad`."""
-        if slot is None:
-            self.substep_kernel(a, s, 0, False)
-        else:
-            self.substep_kernel(a, s, slot, True)
+        self.substep_kernel(a, s, -1 if slot is None else slot)
 
     # ------------------------------------------------------------------ the substep's adjoint
 

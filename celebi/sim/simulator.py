@@ -64,12 +64,13 @@ class SimGradients:
 
 @dataclass
 class RunStats:
-    """What the last `run` did: steps simulated and skipped (free air), states checkpointed, wall time,
-    bytes allocated for checkpoints."""
+    """What the last `run` did: steps simulated and skipped (free air, with their indices), states
+    checkpointed, wall time, bytes allocated for checkpoints."""
 
     steps: int = 0
     simulated_steps: int = 0
     skipped_steps: int = 0
+    skipped_at: list[int] = field(default_factory=list)
     checkpoints: int = 0
     wall_s: float = 0.0
     checkpoint_bytes: int = 0
@@ -289,7 +290,9 @@ class Simulator:
                 self._advance_step()
             if tape is not None:
                 tape.skipped.append(skipped)
-            stats.skipped_steps += int(skipped)
+            if skipped:
+                stats.skipped_steps += 1
+                stats.skipped_at.append(step)
         ti.sync()
         stats.wall_s = time.perf_counter() - t0
         if tape is not None:
