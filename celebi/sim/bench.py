@@ -96,16 +96,16 @@ def celebi_rate(arch: str) -> dict:
         }
 
 
-def gradient_cost(arch: str, repeats: int = 3) -> dict:
-    """(recorded forward + backward) / plain forward on the 8,192-particle push; each repeat times a
-    plain forward and then a gradient back to back, and the median ratio is reported (the machine
-    may be shared)."""
+def gradient_cost(arch: str, repeats: int = 7) -> dict:
+    """(recorded forward + backward) / plain forward on the 8,192-particle push (10 steps); each repeat
+    times a plain forward and then a gradient back to back, and the median ratio is reported (the
+    machine may be shared: short interleaved repeats see the same conditions)."""
     from celebi.sim import Simulator
 
     scene = _scene(soil=BLOCK, tool={"position": [0.03, 0.06, 0.06]}, solver={"free_air_skip": False})
     runs = []
     with Simulator(scene, arch=arch) as sim:
-        u = _push_controls(30)
+        u = _push_controls(10)
         sim.run(u[:2], requires_grad=True)
         sim.backward(np.ones((sim.n_particles, 3)))  # compile
         for _ in range(repeats):
@@ -190,36 +190,58 @@ def free_air_saving(arch: str) -> dict:
     controls = np.vstack(list(phases.values()))
     bounds = np.cumsum([0] + [len(u) for u in phases.values()])
     start = ToolPose(tuple(park), start.rotvec)
-    out = {"steps": len(controls), "phases": {}}
-    for skip in (False, True):
-        with Simulator(_scene(solver={"free_air_skip": skip}), arch=arch) as sim:
+    out = {"steps": len(controls), "phases": {}, False: {}, True: {}}
+    sims = {skip: Simulator(_scene(solver={"free_air_skip": skip}), arch=arch) for skip in (False, True)}
+    try:
+        for sim in sims.values():  # compile
             sim.reset(tool_pose=start)
             sim.run(controls[:2], requires_grad=True)
-            sim.backward(np.ones((sim.n_particles, 3)))  # compile
+            sim.backward(np.ones((sim.n_particles, 3)))
+        forward = {False: [], True: []}
+        for _ in range(3):  # forward runs alternate, so both see the same machine
+            for skip, sim in sims.items():
+                sim.reset(tool_pose=start)
+                t0 = time.perf_counter()
+                sim.run(controls)
+                forward[skip].append(time.perf_counter() - t0)
+        for skip, sim in sims.items():
             sim.reset(tool_pose=start)
             t0 = time.perf_counter()
             sim.run(controls, requires_grad=True)
-            t_fwd = time.perf_counter() - t0
             skipped = np.array(sim.stats.skipped_at, dtype=int)
             sim.backward(np.ones((sim.n_particles, 3)))
             out[skip] = {
-                "forward_s": t_fwd,
+                "forward_s": float(np.median(forward[skip])),
                 "gradient_s": time.perf_counter() - t0,
                 "skipped": sim.stats.skipped_steps,
                 "checkpoints": sim.stats.checkpoint_bytes,
             }
-            if skip:
-                rest = sim.scene.solver.rest_speed
-                sim.reset(tool_pose=start)
-                for i, (name, u) in enumerate(phases.items()):
-                    speed = np.linalg.norm(sim.run(u).v, axis=1)
-                    out["phases"][name] = {
-                        "steps": len(u),
-                        "skipped": int(np.sum((skipped >= bounds[i]) & (skipped < bounds[i + 1]))),
-                        "moving_at_end": int(np.sum(speed > rest)),
-                    }
-                out["rest_speed"] = rest
+        sim = sims[True]
+        rest = sim.scene.solver.rest_speed
+        sim.reset(tool_pose=start)
+        for i, (name, u) in enumerate(phases.items()):
+            speed = np.linalg.norm(sim.run(u).v, axis=1)
+            out["phases"][name] = {
+                "steps": len(u),
+                "skipped": int(np.sum((skipped >= bounds[i]) & (skipped < bounds[i + 1]))),
+                "moving_at_end": int(np.sum(speed > rest)),
+            }
+        out["rest_speed"] = rest
+    finally:
+        for sim in sims.values():
+            sim.close()
     return out
+
+
+def _compile_paper_kernels(arch: str) -> None:
+    """Compile the paper-scale scene's kernels into Taichi's offline cache (one short gradient), so
+    that the measuring process's peak memory is the simulation's, not the compiler's."""
+    from celebi.sim import Simulator, load_scene
+    from celebi.sim.config import SCENES_DIR
+
+    with Simulator(load_scene(SCENES_DIR / "paper.toml"), arch=arch) as sim:
+        sim.run(np.zeros((1, 6)), requires_grad=True)
+        sim.backward(np.ones((sim.n_particles, 3)))
 
 
 def paper_scale_gradient(arch: str) -> dict:
@@ -291,6 +313,7 @@ def run_benchmarks(
         results["free_air"] = _in_child(free_air_saving, arch)
     if paper_scale:
         with console.status("paper-scale gradient (27k particles, 300 steps × 20 substeps) ..."):
+            _in_child(_compile_paper_kernels, arch)
             results["paper"] = _in_child(paper_scale_gradient, arch)
     markdown = render(results)
     console.print(markdown)
@@ -350,7 +373,7 @@ def render(r: dict) -> str:
         f"Free-air motion on a whole excavation (Θ = 0: approach from 6 cm above the start, the skill, "
         f"lift and return; {fa['steps']} steps, default scene):",
         "",
-        "| | forward | forward + backward | steps skipped | checkpoints |",
+        "| | forward (median of 3, alternating) | forward + backward | steps skipped | checkpoints |",
         "|---|---|---|---|---|",
         f"| every step simulated | {full['forward_s']:.1f} s | {full['gradient_s']:.1f} s | 0 | "
         f"{_mb(full['checkpoints'])} |",

@@ -140,7 +140,8 @@ class SolverConfig(_Strict):
 
     ``replay_window``: how many substeps the backward pass keeps at once (state, SVD and grid).
     A step with more substeps is replayed in windows: peak memory stays that of the window, and
-    each window but the last costs one more replay of the substeps before it.
+    each window but the last costs one more run of its substeps (with 2 windows a backward pass
+    does about half a forward step more per step).
 
     ``free_air_skip``: a step whose tool stays farther than ``free_air_margin_cells`` cells
     from every particle while all particles move slower than ``rest_speed`` (m/s) moves only the
@@ -150,7 +151,7 @@ class SolverConfig(_Strict):
     """
 
     checkpoint_every: Annotated[int, Field(ge=1, le=1000)] = 1
-    replay_window: Annotated[int, Field(ge=1, le=1000)] = 10
+    replay_window: Annotated[int, Field(ge=1, le=1000)] = 20
     free_air_skip: bool = True
     free_air_margin_cells: Annotated[float, Field(ge=1.0)] = 3.0
     rest_speed: NonNegFloat = 1e-2
