@@ -363,8 +363,9 @@ def render(r: dict) -> str:
         f"Bytes per particle per stored step: {per_step:.0f} (25 numbers: x, v, C, F, Jp). Storage grows "
         f"linearly with steps; from 10 to 40 substeps it changes by "
         f"{(sub[-1]['fields'] + sub[-1]['checkpoints']) / (sub[0]['fields'] + sub[0]['checkpoints']):.2f}× "
-        f"(replay window {sub[0]['window']} substeps; above it only the saved window starts, 25 numbers per "
-        "particle per window, grow with the substep count).",
+        f"(replay windows {' / '.join(str(row['window']) for row in sub)} substeps: storage grows with the "
+        "substep count only up to the window; beyond it only the saved window starts, 25 numbers per "
+        "particle per window, are added).",
         "",
     ]
     fa = r["free_air"]
