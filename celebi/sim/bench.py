@@ -208,7 +208,6 @@ def free_air_saving(arch: str) -> dict:
             sim.reset(tool_pose=start)
             t0 = time.perf_counter()
             sim.run(controls, requires_grad=True)
-            skipped = np.array(sim.stats.skipped_at, dtype=int)
             sim.backward(np.ones((sim.n_particles, 3)))
             out[skip] = {
                 "forward_s": float(np.median(forward[skip])),
@@ -216,6 +215,7 @@ def free_air_saving(arch: str) -> dict:
                 "skipped": sim.stats.skipped_steps,
                 "checkpoints": sim.stats.checkpoint_bytes,
             }
+        skipped = np.array(sims[True].stats.skipped_at, dtype=int)
         sim = sims[True]
         rest = sim.scene.solver.rest_speed
         sim.reset(tool_pose=start)

@@ -322,6 +322,10 @@ class MPMKernels:
         return v + contact * (vc + self.coulomb(v - vc, n, self.tool_mu) - v)
 
     @ti.func
+    def node_near_tool(self, xi):
+        return self.near_tool(xi, self.skin + self.band)
+
+    @ti.func
     def node_output(self, I, xi, v):
         """Container walls, then empty nodes get no velocity."""
         v = self.container_bc(xi, v)
@@ -401,7 +405,7 @@ class MPMKernels:
         for I in ti.grouped(self.grid_m):
             v = self.free_velocity(I)
             xi = self.origin + I * self.dx
-            if self.near_tool(xi, self.skin + self.band):
+            if self.node_near_tool(xi):
                 v = self.node_contact(xi, v)
             self.node_output(I, xi, v)
             if slot >= 0:
@@ -456,7 +460,7 @@ class MPMKernels:
             self.grid_m.grad[I] = 0.0
             self.grid_v.grad[I] = ti.Vector.zero(self.dtype, 3)
             self.grid_v_tool.grad[I] = ti.Vector.zero(self.dtype, 3)
-            near = self.near_tool(self.origin + I * self.dx, self.skin + self.band)
+            near = self.node_near_tool(self.origin + I * self.dx)
             self.node_near[I] = ti.cast(near, ti.i32)
             if near:
                 self.near_nodes[ti.atomic_add(self.n_near[1], 1)] = I

@@ -69,11 +69,14 @@ class RunStats:
 
     steps: int = 0
     simulated_steps: int = 0
-    skipped_steps: int = 0
     skipped_at: list[int] = field(default_factory=list)
     checkpoints: int = 0
     wall_s: float = 0.0
     checkpoint_bytes: int = 0
+
+    @property
+    def skipped_steps(self) -> int:
+        return len(self.skipped_at)
 
 
 @dataclass
@@ -131,7 +134,7 @@ class Simulator:
 
     @property
     def _n_windows(self) -> int:
-        return -(-self.scene.time.substeps // min(self.scene.solver.replay_window, self.scene.time.substeps))
+        return -(-self.k.n_sub // self.k.window)
 
     def _initial_state(self, particles, particle_volume) -> tuple[np.ndarray, float]:
         if particles is None:
@@ -291,7 +294,6 @@ class Simulator:
             if tape is not None:
                 tape.skipped.append(skipped)
             if skipped:
-                stats.skipped_steps += 1
                 stats.skipped_at.append(step)
         ti.sync()
         stats.wall_s = time.perf_counter() - t0
