@@ -54,6 +54,12 @@ class SoilConfig(_Strict):
     dx / ppc^(1/3)); ``jitter`` is the fraction of the spacing each particle is moved at random;
     ``seed`` fixes that jitter. A measured surface can replace the box: pass particles from
     `celebi.perception` reconstruction to ``Simulator.reset``.
+
+    ``settle_steps``: control steps the soil is simulated alone (tool parked above the
+    container) before it is used, after which its velocities are zeroed. Sampled particles are
+    unstressed (F = I), so under gravity they sag and jitter for the first ~0.1–0.2 s; settled
+    soil is an equilibrium, which makes "at rest" (and so free-air skipping) exact. 0 keeps the
+    sampled state, e.g. for a column released at t = 0.
     """
 
     box_min: Vec3 = (0.0, 0.0, 0.0)
@@ -61,6 +67,7 @@ class SoilConfig(_Strict):
     particles_per_cell: Annotated[int, Field(ge=1, le=64)] = 4
     jitter: Annotated[float, Field(ge=0.0, le=1.0)] = 0.5
     seed: Annotated[int, Field(ge=0)] = 0
+    settle_steps: Annotated[int, Field(ge=0, le=10000)] = 25
 
 
 class GridConfig(_Strict):

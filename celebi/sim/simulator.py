@@ -8,7 +8,8 @@ runs the substep adjoints with two gradient-carrying frames. A step with more su
 ``replay_window`` slots is replayed window by window, from saved window starts. Peak memory is
 the checkpoints plus the window, so it grows with the horizon, not with the substep count.
 Steps that the tool spends in free air above resting soil are not simulated at all: their
-Jacobian is the identity and they need no checkpoint.
+Jacobian is the identity and they need no checkpoint. Soil is settled under gravity before it
+is used (``soil.settle_steps``), so that resting soil is an equilibrium, not a sampled lattice.
 """
 
 from __future__ import annotations
@@ -124,6 +125,8 @@ class Simulator:
         self._window_starts = ti.ndarray(
             self.runtime.dtype, shape=(self._n_windows, self.n_particles, STATE_WIDTH)
         )
+        self._rest = ti.ndarray(self.runtime.dtype, shape=(1, self.n_particles, STATE_WIDTH))
+        self._rest_source: np.ndarray | None = None  # the particles self._rest was settled from
         self.stats = RunStats()
         self._tape: _Tape | None = None
         self._closed = False
@@ -170,7 +173,10 @@ class Simulator:
         return self.k
 
     def set_material(self, material: MaterialConfig | dict) -> None:
-        """Change material parameters (validated with the rest of the scene, incl. time-step stability)."""
+        """Change material parameters (validated with the rest of the scene, incl. time-step stability).
+
+        The current soil state is kept; the next `reset` settles the soil again under the new material.
+        """
         values = material.model_dump() if isinstance(material, MaterialConfig) else dict(material)
         self.scene = with_overrides(self.scene, material=values)
         k, m = self._live(), self.scene.material
@@ -180,10 +186,15 @@ class Simulator:
         k.cohesion[None] = m.cohesion
         k.rho[None] = m.density
         k.p_vol[None] = self._particle_volume
+        self._rest_source = None
         self._tape = None
 
     def reset(self, particles: np.ndarray | None = None, tool_pose: ToolPose | None = None) -> None:
-        """Soil at rest at ``particles`` (default: the initial particles), the tool at ``tool_pose``."""
+        """Settled soil from ``particles`` (default: the initial particles), the tool at ``tool_pose``.
+
+        The soil is settled once (``soil.settle_steps``) and kept: resetting to the same particles
+        under the same material restores that rest state without simulating again.
+        """
         k = self._live()
         x = self._initial_particles if particles is None else self._check_particles(particles)
         if len(x) != self.n_particles:
@@ -191,6 +202,20 @@ class Simulator:
                 f"particles has {len(x)} rows but this simulator was built for {self.n_particles}; "
                 "build a new Simulator for a different particle count"
             )
+        if self._rest_source is None or not np.array_equal(x, self._rest_source):
+            self._settle(x)
+        k.load_checkpoint(0, self._rest, 0)
+        pose = (
+            tool_pose if tool_pose is not None else ToolPose(self.scene.tool.position, self.scene.tool.rotvec)
+        )
+        self._position = np.array(pose.position, dtype=float)
+        self._rotation = pose.rotation
+        self._tape = None
+
+    def _settle(self, x: np.ndarray) -> None:
+        """Unstressed particles at ``x``, simulated alone for ``soil.settle_steps`` steps and then
+        stopped (v = C = 0), become the rest state that `reset` restores."""
+        k, steps = self.k, self.scene.soil.settle_steps
         frames = np.zeros((2, self.n_particles, 3), dtype=self._np_dtype)
         frames[0] = x
         k.x.from_numpy(frames)
@@ -199,12 +224,30 @@ class Simulator:
         eye = np.broadcast_to(np.eye(3, dtype=self._np_dtype), (2, self.n_particles, 3, 3)).copy()
         k.F.from_numpy(eye)
         k.Jp.fill(0.0)
-        pose = (
-            tool_pose if tool_pose is not None else ToolPose(self.scene.tool.position, self.scene.tool.rotvec)
-        )
-        self._position = np.array(pose.position, dtype=float)
-        self._rotation = pose.rotation
-        self._tape = None
+        if steps:
+            t0 = time.perf_counter()
+            self._set_tool_poses(*self._parked_poses())
+            for _ in range(steps):
+                self._advance_step()
+            speed = self._probe_speed(f"while the soil settled ({steps} steps)")
+            k.v.fill(0.0)
+            k.C.fill(0.0)
+            logger.debug(
+                "soil settled in %d steps (%.1f s); fastest particle %.2g m/s before stopping",
+                steps,
+                time.perf_counter() - t0,
+                speed,
+            )
+        k.save_checkpoint(0, self._rest, 0)
+        self._rest_source = x.copy()
+
+    def _parked_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """Tool poses of one step with the tool held above the container, out of every node's reach."""
+        size, dx = np.array(self.scene.container.size), self.scene.grid.dx
+        clearance = self.k.geometry.bounding_radius + (self.scene.solver.free_air_margin_cells + 2) * dx
+        park = np.array([size[0] / 2, size[1] / 2, size[2] + clearance])
+        n = self.k.n_sub
+        return np.tile(park, (n + 1, 1)), np.tile(np.eye(3), (n + 1, 1, 1))
 
     # ------------------------------------------------------------------ state
 
@@ -228,23 +271,29 @@ class Simulator:
         self.k.tool_p.from_numpy(P.astype(self._np_dtype))
         self.k.tool_R.from_numpy(R.astype(self._np_dtype))
 
-    def _free_air(self, step: int, control: np.ndarray) -> bool:
-        """Probe the soil; True when this step can leave it untouched. Raises on divergence."""
-        k, solver = self.k, self.scene.solver
+    def _probe_speed(self, when: str) -> float:
+        """Fastest particle speed (m/s); probes the tool distance too. Raises on divergence."""
+        k, limit = self.k, self.scene.solver.max_speed
         k.probe(0)
         speed = math.sqrt(max(float(k.max_speed2[None]), 0.0))
-        if not math.isfinite(speed) or speed > solver.max_speed:
+        if not math.isfinite(speed) or speed > limit:
             raise SimulationError(
-                f"simulation diverged before step {step}: particle speed {speed} m/s exceeds "
-                f"solver.max_speed = {solver.max_speed} m/s (time step too large for the material?)"
+                f"simulation diverged {when}: particle speed {speed} m/s exceeds "
+                f"solver.max_speed = {limit} m/s (time step too large for the material?)"
             )
+        return speed
+
+    def _free_air(self, step: int, control: np.ndarray) -> bool:
+        """Probe the soil; True when this step can leave it untouched. Raises on divergence."""
+        solver = self.scene.solver
+        speed = self._probe_speed(f"before step {step}")
         if not solver.free_air_skip:
             return False
         sweep = float(
             np.linalg.norm(control[:3]) + np.linalg.norm(control[3:]) * self.k.geometry.bounding_radius
         )
         margin = solver.free_air_margin_cells * self.scene.grid.dx
-        return float(k.min_dist[None]) > margin + sweep and speed < solver.rest_speed
+        return float(self.k.min_dist[None]) > margin + sweep and speed < solver.rest_speed
 
     def _save_checkpoint(self, tape: _Tape) -> None:
         """Store the state at the start of a simulated step (every ``checkpoint_every``-th of them)."""
@@ -430,8 +479,8 @@ class Simulator:
 
     def memory_bytes(self) -> dict[str, int]:
         """Bytes of simulator storage: fields (values, gradients, replay buffers) and last checkpoints."""
-        segment = (
-            (self.scene.solver.checkpoint_every + self._n_windows)
+        segment = (  # the segment store, the window starts and the rest state
+            (self.scene.solver.checkpoint_every + self._n_windows + 1)
             * self.n_particles
             * STATE_WIDTH
             * np.dtype(self._np_dtype).itemsize

@@ -93,7 +93,7 @@ def generate_tasks(out_dir: str | Path = DATA_DIR, *, scene: str = "default", na
     hm_spec = HeightMapSpec(footprint_m=max(0.008, 1.25 * spacing), surface_offset_m=0.5 * spacing)
     hm = ParticleHeightMap(grid, footprint_m=hm_spec.footprint_m, tau_m=hm_spec.tau_m,
                            surface_offset_m=hm_spec.surface_offset_m)
-    reference = mean_level(hm.heights(x0))
+    reference = mean_level(hm.heights(sim.particles()))  # the settled soil the demonstrations start from
     ex_ref = None if excavate_config is None else str(Path(excavate_config).resolve())
     lv_ref = None if level_config is None else str(Path(level_config).resolve())
     skill = make_skill(default_skill_config("excavate") if ex_ref is None else load_skill_config(ex_ref))

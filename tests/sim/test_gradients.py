@@ -18,8 +18,13 @@ REL_TOL = 0.01
 @pytest.fixture(scope="module")
 def recorded():
     """A 4-step push-and-tilt with the blade 1 cm deep, its gradient, and the loss function; each
-    20-substep step is replayed in two windows of 10 (the memory-lean path)."""
-    sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}, solver={"replay_window": 10}))
+    20-substep step is replayed in two windows of 10 (the memory-lean path). The soil is not
+    settled, so a material finite difference starts from the same state as the gradient."""
+    sim = make_sim(
+        tiny_scene(
+            soil={"settle_steps": 0}, tool={"position": [0.025, 0.02, 0.02]}, solver={"replay_window": 10}
+        )
+    )
     c = np.random.default_rng(0).normal(size=(sim.n_particles, 3))  # L = Σ c·x_T, a generic linear readout
     u = np.zeros((4, 6))
     u[:, 0] = 0.0008  # 8 cm/s along x

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from celebi.sim import scene_from_dict
+from celebi.sim.sampling import sample_box
 
 from .conftest import make_sim, surface_heights, tiny_scene
 
@@ -25,8 +26,30 @@ def test_sand_at_rest_stays_at_rest(tiny_sim):
     x0 = tiny_sim.particles()
     state = tiny_sim.run(np.zeros((50, 6)))  # 0.5 s, the tool parked above the soil
     dx = tiny_sim.scene.grid.dx
-    assert np.abs(state.x - x0).max() < 0.1 * dx, "resting soil must not flow"
-    assert np.linalg.norm(state.v, axis=1).max() < 0.01, "resting soil must stay (nearly) still"
+    assert np.abs(state.x - x0).max() < 1e-3 * dx, "settled soil must be an equilibrium, not flow"
+    assert np.linalg.norm(state.v, axis=1).max() < 1e-4, "settled soil must stay still"
+
+
+def test_settling_compacts_the_soil_like_an_elastic_layer_under_its_own_weight(tiny_sim):
+    """Mean sag of a confined layer of depth h: ρ g h² / (3 M), M = λ + 2μ the confined modulus."""
+    scene = tiny_scene()
+    soil, h = scene.soil, scene.soil.box_max[2]
+    sampled, _ = sample_box(soil.box_min, soil.box_max, scene.lattice_spacing, soil.jitter, soil.seed)
+    E0 = scene.material.youngs_modulus
+    sag = {}
+    try:
+        for E in (E0, E0 / 4):
+            tiny_sim.set_material({"youngs_modulus": E})
+            tiny_sim.reset()
+            sag[E] = sampled[:, 2].mean() - tiny_sim.particles()[:, 2].mean()
+            mu, lam = tiny_sim.scene.material.lame
+            elastic = scene.material.density * scene.time.gravity * h**2 / (3 * (lam + 2 * mu))
+            assert 0.8 * elastic < sag[E] < 2.0 * elastic, (
+                f"E = {E} Pa: sag {sag[E]:.3g} m vs {elastic:.3g} m"
+            )
+    finally:
+        tiny_sim.set_material({"youngs_modulus": E0})
+    assert sag[E0 / 4] / sag[E0] == pytest.approx(4.0, rel=0.15), f"sag must scale as 1/E: {sag}"
 
 
 def test_same_seed_same_result_and_a_new_seed_changes_it(tiny_sim):
@@ -56,7 +79,12 @@ def test_column_collapse_heap_slope_follows_friction_angle():
     scene = scene_from_dict(
         {
             "container": {"size": [0.20, 0.02, 0.08]},
-            "soil": {"box_min": [0.0, 0.0, 0.0], "box_max": [0.05, 0.02, 0.06], "particles_per_cell": 4},
+            "soil": {  # a column released at t = 0: not settled first
+                "box_min": [0.0, 0.0, 0.0],
+                "box_max": [0.05, 0.02, 0.06],
+                "particles_per_cell": 4,
+                "settle_steps": 0,
+            },
             "grid": {"dx": 0.005},
             "material": {"youngs_modulus": 2e4},
             "tool": {

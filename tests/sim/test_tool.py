@@ -100,10 +100,10 @@ def test_free_air_skip_agrees_with_full_simulation():
 
         sim = make_sim(with_overrides(scene, solver={"free_air_skip": skip}))
         try:
-            sim.run(np.zeros((30, 6)))  # settle first
             sim.run(lift)
             results[skip] = (sim.particles(), sim.stats.skipped_steps)
         finally:
             sim.close()
     assert results[True][1] == len(lift) and results[False][1] == 0
-    assert np.abs(results[True][0] - results[False][0]).max() < 2e-4, "skipping must not change the outcome"
+    # settled soil is an equilibrium: simulating the free-air steps moves it by well under a micrometre
+    assert np.abs(results[True][0] - results[False][0]).max() < 2e-6, "skipping must not change the outcome"
