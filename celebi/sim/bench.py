@@ -198,20 +198,24 @@ def free_air_saving(arch: str) -> dict:
             sim.run(controls[:2], requires_grad=True)
             sim.backward(np.ones((sim.n_particles, 3)))
         forward = {False: [], True: []}
-        for _ in range(3):  # forward runs alternate, so both see the same machine
+        gradient = {False: [], True: []}
+        for _ in range(3):  # runs alternate, so both configurations see the same machine
             for skip, sim in sims.items():
                 sim.reset(tool_pose=start)
                 t0 = time.perf_counter()
                 sim.run(controls)
                 forward[skip].append(time.perf_counter() - t0)
+        for _ in range(2):
+            for skip, sim in sims.items():
+                sim.reset(tool_pose=start)
+                t0 = time.perf_counter()
+                sim.run(controls, requires_grad=True)
+                sim.backward(np.ones((sim.n_particles, 3)))
+                gradient[skip].append(time.perf_counter() - t0)
         for skip, sim in sims.items():
-            sim.reset(tool_pose=start)
-            t0 = time.perf_counter()
-            sim.run(controls, requires_grad=True)
-            sim.backward(np.ones((sim.n_particles, 3)))
             out[skip] = {
                 "forward_s": float(np.median(forward[skip])),
-                "gradient_s": time.perf_counter() - t0,
+                "gradient_s": float(np.median(gradient[skip])),
                 "skipped": sim.stats.skipped_steps,
                 "checkpoints": sim.stats.checkpoint_bytes,
             }
@@ -372,9 +376,10 @@ def render(r: dict) -> str:
     full, skip = fa[False], fa[True]
     lines += [
         f"Free-air motion on a whole excavation (Θ = 0: approach from 6 cm above the start, the skill, "
-        f"lift and return; {fa['steps']} steps, default scene):",
+        f"lift and return; {fa['steps']} steps, default scene, settled soil; the runs of the two "
+        "configurations alternate):",
         "",
-        "| | forward (median of 3, alternating) | forward + backward | steps skipped | checkpoints |",
+        "| | forward (median of 3) | forward + backward (mean of 2) | steps skipped | checkpoints |",
         "|---|---|---|---|---|",
         f"| every step simulated | {full['forward_s']:.1f} s | {full['gradient_s']:.1f} s | 0 | "
         f"{_mb(full['checkpoints'])} |",
@@ -392,9 +397,10 @@ def render(r: dict) -> str:
     ]
     lines += [
         "",
-        "A step is skipped when the tool is far from the soil and the soil is at rest. The lift begins "
-        "with soil on the blade, and the soil it left keeps settling through the return, so those steps "
-        "are simulated until it rests.",
+        "A step is skipped when the tool is far from the soil and the soil is at rest (settled soil is "
+        "an equilibrium, so skipping its steps changes nothing). The lift begins with soil on the blade, "
+        "and the soil it left keeps settling through the return, so those steps are simulated until it "
+        "rests.",
         "",
     ]
     if "paper" in r:

@@ -70,7 +70,8 @@ def run_command(
             if steps is None:
                 raise CelebiError("give --steps (or --controls)")
             u = np.zeros((steps, 6))
-        with Simulator(cfg, arch=arch, precision=precision, deterministic=deterministic) as sim:
+        sim = Simulator(cfg, arch=arch, precision=precision, deterministic=deterministic, progress=True)
+        with sim:
             state = sim.run(u, progress=True)
             stats = sim.stats
             out.parent.mkdir(parents=True, exist_ok=True)

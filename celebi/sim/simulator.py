@@ -112,6 +112,7 @@ class Simulator:
         arch: Arch = "auto",
         precision: Precision = "f32",
         deterministic: bool = False,
+        progress: bool = False,
     ):
         self.scene = scene if scene is not None else load_scene()
         self.runtime = ensure_runtime(arch, precision, deterministic)
@@ -131,7 +132,7 @@ class Simulator:
         self._tape: _Tape | None = None
         self._closed = False
         self.set_material(self.scene.material)
-        self.reset()
+        self.reset(progress=progress)
 
     # ------------------------------------------------------------------ set-up
 
@@ -189,11 +190,14 @@ class Simulator:
         self._rest_source = None
         self._tape = None
 
-    def reset(self, particles: np.ndarray | None = None, tool_pose: ToolPose | None = None) -> None:
+    def reset(
+        self, particles: np.ndarray | None = None, tool_pose: ToolPose | None = None, progress: bool = False
+    ) -> None:
         """Settled soil from ``particles`` (default: the initial particles), the tool at ``tool_pose``.
 
-        The soil is settled once (``soil.settle_steps``) and kept: resetting to the same particles
-        under the same material restores that rest state without simulating again.
+        The soil is settled once (``soil.settle_steps``, with a progress bar if ``progress``) and
+        kept: resetting to the same particles under the same material restores that rest state
+        without simulating again.
         """
         k = self._live()
         x = self._initial_particles if particles is None else self._check_particles(particles)
@@ -203,7 +207,7 @@ class Simulator:
                 "build a new Simulator for a different particle count"
             )
         if self._rest_source is None or not np.array_equal(x, self._rest_source):
-            self._settle(x)
+            self._settle(x, progress)
         k.load_checkpoint(0, self._rest, 0)
         pose = (
             tool_pose if tool_pose is not None else ToolPose(self.scene.tool.position, self.scene.tool.rotvec)
@@ -212,7 +216,7 @@ class Simulator:
         self._rotation = pose.rotation
         self._tape = None
 
-    def _settle(self, x: np.ndarray) -> None:
+    def _settle(self, x: np.ndarray, progress: bool) -> None:
         """Unstressed particles at ``x``, simulated alone for ``soil.settle_steps`` steps and then
         stopped (v = C = 0), become the rest state that `reset` restores."""
         k, steps = self.k, self.scene.soil.settle_steps
@@ -225,19 +229,13 @@ class Simulator:
         k.F.from_numpy(eye)
         k.Jp.fill(0.0)
         if steps:
-            t0 = time.perf_counter()
             self._set_tool_poses(*self._parked_poses())
-            for _ in range(steps):
+            for _ in tqdm(range(steps), desc="settling soil", unit="step", disable=not progress, leave=False):
                 self._advance_step()
             speed = self._probe_speed(f"while the soil settled ({steps} steps)")
             k.v.fill(0.0)
             k.C.fill(0.0)
-            logger.debug(
-                "soil settled in %d steps (%.1f s); fastest particle %.2g m/s before stopping",
-                steps,
-                time.perf_counter() - t0,
-                speed,
-            )
+            logger.debug("soil settled in %d steps; fastest particle %.2g m/s before stopping", steps, speed)
         k.save_checkpoint(0, self._rest, 0)
         self._rest_source = x.copy()
 
