@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -38,3 +40,16 @@ def test_simulated_duration_matches_the_skills_control_sequence(skill_name):
         assert simulated_duration_s(path, 0.01) == pytest.approx(
             controls_from_waypoints(path, 0.01).horizon * 0.01
         )
+
+
+@pytest.mark.parametrize("skill_name", ["excavate", "level"])
+def test_every_corner_of_the_default_skills_passes_safety(skill_name, model, cell):
+    """An optimiser may propose any Θ in [-1, 1]ⁿ: the extreme ones must not be refused by the robot."""
+    skill = make_skill(default_skill_config(skill_name))
+    guard = SafetyGuard(cell, model)
+    refused = []
+    for corner in itertools.product((-1.0, 1.0), repeat=skill.n_params):
+        plan = plan_skill(skill.waypoints(np.array(corner)), cell, model=model, data=guard.data)
+        if guard.violations(plan.trajectory):
+            refused.append(corner)
+    assert refused == [], f"{skill_name}: corners refused by the safety guard: {refused}"
