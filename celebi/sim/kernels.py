@@ -42,6 +42,7 @@ from celebi.sim.shovel import ShovelGeometry
 
 GRID_PAD = 3  # cells of grid beyond each container wall: room for the B-spline stencil
 MASS_EPS = 1e-12  # (kg) grid nodes lighter than this are empty
+WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
 PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
 
@@ -62,6 +63,7 @@ class MPMKernels:
         self.size = tuple(float(s) for s in scene.container.size)
         self.grid_shape = tuple(int(np.ceil(s / self.dx - 1e-9)) + 2 * GRID_PAD + 1 for s in self.size)
         self.origin = -GRID_PAD * self.dx
+        self.wall_tol = WALL_TOL_CELLS * self.dx
         self.geometry = ShovelGeometry.from_config(scene.tool)
         self.sdf = self.geometry.make_sdf()
         lo, hi = self.geometry.bounds
@@ -215,11 +217,15 @@ class MPMKernels:
 
     @ti.func
     def container_bc(self, xi, v):
+        """Wall conditions at node position ``xi``; a node within ``wall_tol`` of a wall is on it
+        (in float32, ``origin + I·dx`` lands a rounding error short of e.g. the 0.24 m wall)."""
         for a in ti.static(range(3)):
-            lo = xi[a] <= 0.0 and v[a] < 0.0
-            hi = xi[a] >= self.size[a] and v[a] > 0.0
+            on_lo = xi[a] <= self.wall_tol
+            on_hi = xi[a] >= self.size[a] - self.wall_tol
+            lo = on_lo and v[a] < 0.0
+            hi = on_hi and v[a] > 0.0
             if ti.static(self.boundary == "sticky"):
-                v = ti.select(xi[a] <= 0.0 or xi[a] >= self.size[a], ti.Vector.zero(self.dtype, 3), v)
+                v = ti.select(on_lo or on_hi, ti.Vector.zero(self.dtype, 3), v)
             elif ti.static(self.boundary == "slip"):
                 v[a] = ti.select(lo or hi, 0.0, v[a])
             else:
