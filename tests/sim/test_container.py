@@ -47,27 +47,29 @@ def test_friction_floor_slows_sliding_by_mu_times_normal_speed(mu):
     np.testing.assert_allclose(v[:2], expected, atol=1e-12)
 
 
-@pytest.mark.parametrize("axis", [0, 1, 2], ids=["x", "y", "z"])
-def test_far_walls_hold_in_float32(axis):
+def test_far_walls_hold_in_float32():
     """The nodes on the walls at x = size (and y, and the lid) are wall nodes in float32 too, where
     origin + I·dx falls a rounding error short of the wall (0.06 m → 0.059999995)."""
     scene = tiny_scene(container={"boundary": "slip"}, soil={"settle_steps": 0})
-    sim = Simulator(scene, arch="cpu", precision="f32", deterministic=True)
+    sim = Simulator(scene, arch="cpu", precision="f32", deterministic=True)  # one build: one compile
     try:
         k = sim.k
-        k.grid_m.fill(0.0)
-        k.grid_mv.fill(0.0)
-        k.node_near.fill(0)
-        node = [GRID_PAD + 2, GRID_PAD + 2, GRID_PAD + 2]
-        node[axis] = GRID_PAD + round(scene.container.size[axis] / scene.grid.dx)  # on the far wall
-        v_out = np.array([0.1, 0.1, 0.1])
-        v_out[axis] = 0.3  # outward
-        k.grid_m[tuple(node)] = 1.0
-        k.grid_mv[tuple(node)] = v_out + np.array([0.0, 0.0, k.dt * k.gravity])
-        k.grid_velocity()
-        v = k.grid_v[tuple(node)].to_numpy()
+        for axis in range(3):
+            k.grid_m.fill(0.0)
+            k.grid_mv.fill(0.0)
+            k.node_near.fill(0)
+            node = [GRID_PAD + 2, GRID_PAD + 2, GRID_PAD + 2]
+            node[axis] = GRID_PAD + round(scene.container.size[axis] / scene.grid.dx)  # on the far wall
+            v_out = np.array([0.1, 0.1, 0.1])
+            v_out[axis] = 0.3  # outward
+            k.grid_m[tuple(node)] = 1.0
+            k.grid_mv[tuple(node)] = v_out + np.array([0.0, 0.0, k.dt * k.gravity])
+            k.grid_velocity()
+            v = k.grid_v[tuple(node)].to_numpy()
+            assert v[axis] == pytest.approx(0.0, abs=1e-6), (
+                f"the wall at {'xyz'[axis]} = size lets the node out: {v}"
+            )
+            others = [a for a in range(3) if a != axis]
+            np.testing.assert_allclose(v[others], v_out[others], atol=1e-6)
     finally:
         sim.close()
-    assert v[axis] == pytest.approx(0.0, abs=1e-6), f"the wall at {'xyz'[axis]} = size lets the node out: {v}"
-    others = [a for a in range(3) if a != axis]
-    np.testing.assert_allclose(v[others], v_out[others], atol=1e-6)
