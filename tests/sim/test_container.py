@@ -13,19 +13,23 @@ from .conftest import make_sim, tiny_scene
 V_IN = np.array([0.3, -0.1, -0.2])  # m/s at a floor node: into the floor, sliding along x and y
 
 
+def node_velocity(sim, node: tuple[int, int, int], v_in: np.ndarray) -> np.ndarray:
+    """Grid velocity that the grid update gives a loaded node moving at ``v_in`` (no tool contact)."""
+    k = sim.k
+    k.grid_m.fill(0.0)
+    k.grid_mv.fill(0.0)
+    k.node_near.fill(0)  # no node is listed as touching the tool
+    k.grid_m[node] = 1.0
+    k.grid_mv[node] = v_in + np.array([0.0, 0.0, k.dt * k.gravity])  # cancel this substep's gravity
+    k.grid_velocity()
+    return k.grid_v[node].to_numpy()
+
+
 def floor_node_velocity(boundary: str, friction: float = 0.5) -> np.ndarray:
-    """Grid velocity that the grid update gives a loaded floor node moving at V_IN (no tool contact)."""
+    """The grid velocity of a floor node moving at V_IN."""
     sim = make_sim(tiny_scene(container={"boundary": boundary, "friction": friction}))
     try:
-        k = sim.k
-        k.grid_m.fill(0.0)
-        k.grid_mv.fill(0.0)
-        k.node_near.fill(0)  # no node is listed as touching the tool
-        node = (3 + 2, 3 + 2, 3)  # x = y = 2 cm, z = 0: on the floor (3 padding cells)
-        k.grid_m[node] = 1.0
-        k.grid_mv[node] = V_IN + np.array([0.0, 0.0, k.dt * k.gravity])  # cancel this substep's gravity
-        k.grid_velocity()
-        return k.grid_v[node].to_numpy()
+        return node_velocity(sim, (GRID_PAD + 2, GRID_PAD + 2, GRID_PAD), V_IN)  # x = y = 2 cm, z = 0
     finally:
         sim.close()
 
@@ -53,19 +57,12 @@ def test_far_walls_hold_in_float32():
     scene = tiny_scene(container={"boundary": "slip"}, soil={"settle_steps": 0})
     sim = Simulator(scene, arch="cpu", precision="f32", deterministic=True)  # one build: one compile
     try:
-        k = sim.k
         for axis in range(3):
-            k.grid_m.fill(0.0)
-            k.grid_mv.fill(0.0)
-            k.node_near.fill(0)
             node = [GRID_PAD + 2, GRID_PAD + 2, GRID_PAD + 2]
             node[axis] = GRID_PAD + round(scene.container.size[axis] / scene.grid.dx)  # on the far wall
             v_out = np.array([0.1, 0.1, 0.1])
             v_out[axis] = 0.3  # outward
-            k.grid_m[tuple(node)] = 1.0
-            k.grid_mv[tuple(node)] = v_out + np.array([0.0, 0.0, k.dt * k.gravity])
-            k.grid_velocity()
-            v = k.grid_v[tuple(node)].to_numpy()
+            v = node_velocity(sim, tuple(node), v_out)
             assert v[axis] == pytest.approx(0.0, abs=1e-6), (
                 f"the wall at {'xyz'[axis]} = size lets the node out: {v}"
             )
