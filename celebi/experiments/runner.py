@@ -18,6 +18,7 @@ one simulator for all its runs) or to Ray (``ray`` or ``ray:ADDRESS``).
 from __future__ import annotations
 
 import csv
+import hashlib
 import json
 import os
 import time
@@ -33,6 +34,7 @@ from celebi.causal.ace import AceConfig
 from celebi.errors import ConfigError
 from celebi.experiments.optimise import COMPARISON, METHODS, RunSettings, optimise
 from celebi.experiments.profiles import Profile, load_profile
+from celebi.tasks.sources import CELEBI
 
 ALL_TASKS = tuple(f"excavate-{k}" for k in range(1, 5)) + tuple(f"level-{k}" for k in range(1, 5))
 _SIMULATORS: dict[tuple, object] = {}
@@ -48,9 +50,29 @@ class RunSpec:
         return Path(out) / "runs" / self.task / self.method / f"seed-{self.seed}.json"
 
 
+def method_sources() -> list[Path]:
+    """The files that decide an optimisation's steps (not its rollouts: `physics_sources`)."""
+    files = [f for package in ("optim", "causal") for f in sorted((CELEBI / package).glob("*.py"))
+             if f.name not in ("cli.py", "plots.py")]
+    return files + [CELEBI / "experiments" / "optimise.py", CELEBI / "tasks" / "estimators.py"]
+
+
+def method_fingerprint() -> str:
+    h = hashlib.sha256()
+    for f in method_sources():
+        h.update(f.read_bytes())
+    return h.hexdigest()[:12]
+
+
 def _settings_dict(profile: Profile, epochs: int, ace: AceConfig) -> dict:
+    """What a finished run must have been run with to be kept: the profile's physics and tasks, the
+    optimiser and guidance code and their configs (a changed rule reruns, never reuses, a run)."""
+    run = RunSettings(epochs=epochs)
     return {"profile": profile.name, "fingerprint": profile.fingerprint(), "epochs": epochs,
-            "ace": ace.model_dump()}
+            "ace": ace.model_dump(), "methods_fingerprint": method_fingerprint(),
+            "run": {name: getattr(run, name).model_dump()
+                    for name in ("noise", "excavation", "levelling", "estimator")}
+            | {"cma_sigma0": run.cma_sigma0}}
 
 
 def is_finished(spec: RunSpec, out: Path, settings: dict) -> bool:

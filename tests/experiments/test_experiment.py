@@ -81,3 +81,19 @@ def test_a_resumed_experiment_does_not_recompute_finished_runs(tiny, tmp_path):
     assert second == [RunSpec("excavate-1", "cma-es", 1)]
     assert kept.stat().st_mtime_ns == stamp
     assert run_experiment(out, **kw) == []
+
+
+def test_an_experiment_reruns_its_runs_when_the_optimiser_code_changes(tiny, tmp_path, monkeypatch):
+    """A finished run is kept only for the same optimiser and guidance code: an edited rule must
+    not be reported with the old rule's results."""
+    from celebi.experiments import runner
+
+    assert {"guidance.py", "rmsprop.py", "optimise.py", "estimators.py"} <= {
+        f.name for f in runner.method_sources()}
+    out = tmp_path / "exp"
+    kw = dict(profile=str(TINY), tasks=["excavate-1"], seeds=[0], methods=["cma-es"], epochs=1,
+              progress=False)
+    assert len(run_experiment(out, **kw)) == 1
+    assert run_experiment(out, **kw) == []
+    monkeypatch.setattr(runner, "method_fingerprint", lambda: "edited-rule")
+    assert run_experiment(out, **kw) == [RunSpec("excavate-1", "cma-es", 0)]
