@@ -28,6 +28,7 @@ import numpy as np
 from agents import messages as m
 from agents.client import CelebiClient
 from agents.errors import RequestRefusedError
+from agents.realtime import make_process_threads_realtime
 from agents.sim_cell import start_sim_cell
 from agents.zenoh_config import ZenohSettings, open_session
 from celebi.geometry import Pose, Waypoint, WaypointPath
@@ -95,8 +96,7 @@ def _probe(conn: Connection, settings: ZenohSettings, key: str, realtime: bool) 
     try:
         sub = session.declare_subscriber(key, store)
         if realtime:
-            for task in Path("/proc/self/task").iterdir():
-                os.sched_setscheduler(int(task.name), os.SCHED_FIFO, os.sched_param(10))
+            make_process_threads_realtime(10)
         conn.send("ready")
         while (command := conn.recv()) != "close":
             if command == "start":

@@ -17,6 +17,7 @@ import logging
 import os
 import threading
 import time
+from pathlib import Path
 
 logger = logging.getLogger(__name__)
 _warned = threading.Event()
@@ -40,6 +41,24 @@ def make_current_thread_realtime(priority: int) -> bool:
             )
         return False
     return True
+
+
+def make_process_threads_realtime(priority: int) -> int:
+    """SCHED_FIFO at ``priority`` for every thread of this process still on the normal scheduler
+    (Zenoh's own threads, which Python did not start); returns how many it raised. Without
+    SCHED_RESET_ON_FORK, so the threads they start inherit it. Threads it may not raise are left."""
+    if priority <= 0 or not hasattr(os, "sched_setscheduler"):
+        return 0
+    raised = 0
+    for task in Path("/proc/self/task").iterdir():
+        tid = int(task.name)
+        try:
+            if os.sched_getscheduler(tid) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_OTHER:
+                os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+                raised += 1
+        except OSError:  # the thread ended meanwhile, or no privilege
+            continue
+    return raised
 
 
 class Deadlines:

@@ -38,7 +38,7 @@ import zenoh
 from agents import messages as m
 from agents.config import RobotAgentConfig
 from agents.planning import PlannerProcess, WorkerCheckedGuard, camera_clear
-from agents.realtime import Deadlines
+from agents.realtime import Deadlines, make_process_threads_realtime
 from agents.robot_requests import ACK, REQUEST, RESULT, Refusal, refusal_ack, refused_result, result_msg
 from agents.serving import CDR, Agent, answer_queries, payload_of
 from hw.config import HardwareConfig
@@ -121,6 +121,8 @@ class RobotAgent(Agent):
         ):
             self._spawn(answer_queries, self._queryable(suffix, 64), answer, priority=self.service_priority)
         self._spawn(self._watch_clients, clients, priority=self.service_priority)
+        if self.rt_priority:
+            self._spawn(self._keep_zenoh_threads_realtime, priority=self.service_priority, loop=True)
         gc.freeze()  # what exists now is long-lived: later collections need not scan it
 
     def _before_close(self) -> None:
@@ -139,6 +141,17 @@ class RobotAgent(Agent):
     def close(self) -> None:
         super().close()
         self.planner.close()
+
+    def _keep_zenoh_threads_realtime(self) -> None:
+        """Zenoh's own threads SCHED_FIFO too (below the agent's), also those it starts later (its
+        runtimes start when first used): a put waits on them, and one of them preempted while it
+        holds the transmission pipeline blocks the 500 Hz publisher's put (measured at load 11: puts
+        blocked up to 10 ms with Zenoh's threads on the normal scheduler, ≤ 0.5 ms with them FIFO)."""
+        priority = max(1, self.service_priority - 1)
+        while True:
+            make_process_threads_realtime(priority)
+            if self._closing.wait(1.0):
+                return
 
     # ------------------------------------------------------------------ joint states and tf
 
