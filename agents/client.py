@@ -26,6 +26,7 @@ from celebi.perception import HeightMapGrid
 
 logger = logging.getLogger(__name__)
 CDR = zenoh.Encoding.APPLICATION_CDR
+ZENOH_TIMEOUT = "Timeout"  # Zenoh's own error reply to a query that got no reply in time (an agent's say why)
 C = "celebi_msgs/msg/"
 
 
@@ -98,22 +99,51 @@ class CelebiClient:
 
     # ------------------------------------------------------------------ queries
 
-    def _query(self, suffix: str, payload: bytes | None, reply_type: str, timeout_s: float):
-        key = self.keys(suffix)
-        replies = list(self.session.get(key, payload=payload, encoding=CDR, timeout=timeout_s))
+    def _query(
+        self, suffix: str, payload: bytes | None, reply_type: str, timeout_s: float, late: str = "",
+        again: bool = False,
+    ):
+        """The reply to one query; none within ``timeout_s`` from an agent that is alive is an
+        `AgentReplyError` (``late``: what the caller should know then), from none a missing agent.
+        A query that ends early without a reply lost its link to the agent meanwhile (Zenoh ends a
+        query whose route goes); with ``again`` (a query that changes nothing, e.g. a capture) it is
+        asked once more, in the time left, if the agent is back."""
+        key, agent = self.keys(suffix), suffix.split("/")[0]
+        t0 = time.monotonic()
+        replies = self._answers(key, payload, timeout_s)
+        waited = time.monotonic() - t0
+        lost = not replies and waited < 0.9 * timeout_s
+        if lost and again:
+            try:
+                self.wait_for((agent,), timeout_s=min(10.0, timeout_s - waited))
+            except AgentMissingError:
+                pass
+            else:
+                logger.warning("%s ended after %.1f s without a reply (its link dropped); again", key, waited)
+                replies = self._answers(key, payload, max(1.0, timeout_s - (time.monotonic() - t0)))
         if not replies:
-            agent = suffix.split("/")[0]
-            if agent in self.agents(timeout_s=1.0):  # alive, but slower than the timeout: not missing
+            if agent in self.agents(timeout_s=1.0):  # alive, but no reply: not missing
+                if lost:
+                    raise AgentReplyError(
+                        f"{key} ended after {waited:.1f} s without a reply: the link to the {agent} agent "
+                        f"dropped while it worked (it is alive again){late}"
+                    )
                 raise AgentReplyError(
-                    f"the {agent} agent did not answer {key} within {timeout_s:.0f} s (it is alive; a "
-                    "simulated camera waits until the simulated world has caught up with the robot's "
-                    "motion, which lags on a loaded machine)"
+                    f"the {agent} agent did not answer {key} within {timeout_s:g} s; it is alive, so it is "
+                    f"slow (a simulated camera waits until the simulated world has caught up with the "
+                    f"robot's motion, which lags on a loaded machine){late}"
                 )
             raise AgentMissingError(f"nothing answers {key}: is the {agent} agent running?")
         r = replies[0]
         if r.err is not None:
             raise AgentReplyError(f"{key}: {r.err.payload.to_string()}")
         return m.deserialize(r.ok.payload.to_bytes(), reply_type)
+
+    def _answers(self, key: str, payload: bytes | None, timeout_s: float) -> list:
+        """The agent's replies to a query: none when it did not answer in time (Zenoh then gives one
+        error reply of its own, "Timeout") or when the query ended without one."""
+        replies = list(self.session.get(key, payload=payload, encoding=CDR, timeout=timeout_s))
+        return [r for r in replies if r.err is None or r.err.payload.to_string() != ZENOH_TIMEOUT]
 
     def robot_status(self, timeout_s: float = 2.0):
         return self._query("robot/status", None, C + "RobotStatus", timeout_s)
@@ -142,7 +172,7 @@ class CelebiClient:
             nx=grid.shape[0],
             ny=grid.shape[1],
         )
-        cap = self._query("camera/capture", m.serialize(req), C + "Capture", timeout_s)
+        cap = self._query("camera/capture", m.serialize(req), C + "Capture", timeout_s, again=True)
         heights = m.image_heights(cap.height_map)
         return Measurement(
             heights=grid.check(heights),
@@ -191,7 +221,15 @@ class CelebiClient:
             self._results[req.request_id] = results
             if on_progress is not None:
                 self._progress[req.request_id] = on_progress
-        ack = self._query("robot/execute", m.serialize(req), C + "ExecuteAck", timeout_s)
+        late = (
+            f"; request {req.request_id} was not sent again, but the agent may still accept and execute "
+            "it: its result comes on robot/result (stop it with `stop` and its id)"
+        )
+        try:
+            ack = self._query("robot/execute", m.serialize(req), C + "ExecuteAck", timeout_s, late)
+        except BaseException:
+            self._forget(req.request_id)
+            raise
         if not ack.accepted:
             self._forget(req.request_id)
             raise RequestRefusedError(ack)

@@ -41,6 +41,10 @@ class ExecutionError(AgentError):
         super().__init__(message)
 
 
+class WorkerDiedError(AgentError):
+    """A worker process (the robot agent's planner, the loop's model) died during a call."""
+
+
 EXIT_CODES = {
     "missing agent": 3,
     "busy": 4,

@@ -7,7 +7,9 @@ causal map estimated on the loop's model); the model predicts the result with th
 the planned timing; the robot executes Θ, moves out of the camera's view, the camera measures,
 and the loss, the features and each prediction's error against the measurement are recorded.
 After the excavation rounds the loop levels: a levelling task whose start is the measured
-excavation result and whose target is the flat surface at its mean height.
+excavation result and whose target is the flat surface at its mean height. The model and its
+optimiser run in their own process (`agents.loop_model`): a Taichi compile or kernel in the
+client's process would hold its GIL past Zenoh's link lease and cut the client off the agents.
 
 Report folder: ``round-k/`` (measured and predicted height maps as .npy and PNG, ``round.json``,
 the round's bag), ``loss.png`` (loss and prediction errors per round) and ``loop.json``.
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -114,20 +117,6 @@ def level_task_from(measured: np.ndarray, particles: np.ndarray, excavation: Tas
     return Task(spec, root)
 
 
-def _phase_optimiser(config: LoopConfig, phase_task: Task, model, measured: np.ndarray, echo):
-    """The phase's optimiser; for the causal method with the phase's causal map on the loop's model."""
-    from agents.loop_optim import PhaseOptimiser
-    from celebi.causal.interventions import causal_map
-
-    cmap = initial = None
-    if config.method == "causal":
-        echo(f"causal map of {phase_task.name} on the loop's model (cached after the first estimate)")
-        cmap = causal_map(phase_task, sim=model.sim, config=config.causal)
-        if phase_task.kind == "level":
-            initial = phase_task.features(measured)
-    return PhaseOptimiser(config.method, phase_task, cmap, initial, config.cma_sigma0)
-
-
 def _prediction_error(pred: np.ndarray, measured: np.ndarray) -> float:
     return float(np.mean(np.abs(pred - measured)))
 
@@ -144,33 +133,27 @@ def run_loop(
     echo: Callable[[str], None] = print,
 ) -> Path:
     """The `celebi-agent loop` command; returns the report folder."""
+    from agents.loop_model import ModelProcess
     from agents.loop_plots import save_loss_plot, save_round_plot
-    from agents.model import SoilModel
     from celebi.sim import load_scene, with_overrides
+    from hw.config import load_hardware_config
 
     task = Task.load(task_name)
     if task.kind != "excavate":
         raise ConfigError(f"the loop starts from an excavation task; {task.name} is a {task.kind} task")
     report = _report_dir(out, f"loop-{task.name}")
     report.mkdir(parents=True, exist_ok=True)
-    from hw.config import load_hardware_config
-
     hardware = load_hardware_config(config.hardware_config)
     scene = with_overrides(load_scene(task.scene_path()), **config.model.scene_overrides)
     records: list[RoundRecord] = []
-    with CelebiClient(settings, prefix) as client:
+    # the model builds in its own process while the client finds the agents and measures
+    model = ModelProcess(config, scene, task.grid, hardware, task.spec.height_map).start(wait=False)
+    with closing(model), CelebiClient(settings, prefix) as client:
         client.wait_for(("robot", "camera"), timeout_s=wait_s)
-        echo(f"agents found under {prefix}; building the model ({scene.soil.particles_per_cell} per cell)")
-        model = SoilModel(
-            scene,
-            task.grid,
-            hardware,
-            arch=config.model.arch,
-            precision=config.model.precision,
-            tau_m=task.spec.height_map.tau_m,
-            footprint_m=task.spec.height_map.footprint_m,
-        )
+        ppc = scene.soil.particles_per_cell
+        echo(f"agents found under {prefix}; the model ({ppc} per cell) builds in its own process")
         measured = measure(client, task.grid, echo).heights
+        n_particles = model.n_particles()
         np.save(report / "measured_initial.npy", measured)
         phases = [("excavate", task, config.excavate, rounds)]
         if config.level_rounds:
@@ -183,17 +166,18 @@ def run_loop(
             skill = phase_task.skill
             theta = np.zeros(skill.n_params) if pc.theta0 is None else np.asarray(pc.theta0, dtype=float)
             skill.plan(theta)
-            optimiser = _phase_optimiser(config, phase_task, model, measured, echo)
+            if config.method == "causal":
+                echo(f"causal map of {phase_task.name} on the loop's model (cached after the first estimate)")
+            model.begin_phase(phase_task, measured)
             for _ in range(n_rounds):
                 index += 1
                 rdir = report / f"round-{index}-{phase}"
                 rdir.mkdir(parents=True, exist_ok=True)
                 model.restart_from(measured, seed=index)
                 desc = f"round {index} ({phase}): optimising Θ ({config.method})"
-                theta, losses = optimiser.optimise(model, theta, pc.iterations, seed=index, desc=desc)
+                theta, losses, reasons = model.optimise(theta, pc.iterations, seed=index, desc=desc)
                 echo(f"round {index} ({phase}): Θ = {np.round(theta, 3).tolist()}; predicting both timings")
-                ideal = model.predict(skill, theta, phase_task.target)
-                planned = model.predict_planned(skill, theta, phase_task.target)
+                ideal, planned = model.predict(theta)
                 bag = rdir / "bag" if config.record else None
                 recorder = Recorder(client.session, client.keys, bag).start() if bag is not None else None
                 try:
@@ -231,7 +215,7 @@ def run_loop(
                     execution=result_dict(ack, result),
                     bag=str(bag) if bag is not None else None,
                     method=config.method,
-                    guidance=list(optimiser.reasons),
+                    guidance=reasons,
                 )
                 records.append(rec)
                 for name, h in (
@@ -262,7 +246,7 @@ def run_loop(
                         {
                             "task": task.name,
                             "method": config.method,
-                            "model_particles": model.n,
+                            "model_particles": n_particles,
                             "rounds": [r.__dict__ for r in records],
                         },
                         indent=2,

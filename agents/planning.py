@@ -4,27 +4,25 @@ Planning a skill (Ruckig timing, IK of every 2 ms sample, the whole-solid safety
 trajectory message) is a few hundred milliseconds of Python. In the agent's own process it would
 hold the GIL against the 500 Hz joint-state and motion loops, and a planning thread preempted by
 the OS while it holds the GIL stalls them however high their priority. So requests are planned
-in one spawned worker process (spawned, not forked: a fork would copy the agent's Zenoh threads),
-which reads the request's bytes, validates and plans it from the robot's current joints, runs the
-safety guard, and sends back the joint samples and the CDR of the planned trajectory. What it
-refuses comes back as a `Refusal` with its code, reason and violations. The guard's last check
-right before the motion (`hw.SafetyGuard.execute`) runs here too, on the very samples the agent
-is about to send: the whole-solid check holds the GIL for tens of milliseconds at a time.
+in one worker process (`agents.worker`), which reads the request's bytes, validates and plans
+it from the robot's current joints, runs the safety guard, and sends back the joint samples and
+the CDR of the planned trajectory. What it refuses comes back as a `Refusal` with its code,
+reason and violations. The guard's last check right before the motion
+(`hw.SafetyGuard.execute`) runs here too, on the very samples the agent is about to send: the
+whole-solid check holds the GIL for tens of milliseconds at a time.
 """
 
 from __future__ import annotations
 
 import logging
-import multiprocessing
-import signal
-import threading
 from dataclasses import dataclass
-from multiprocessing.connection import Connection
 
 import numpy as np
 
 from agents import messages as m
+from agents.errors import WorkerDiedError
 from agents.robot_requests import ACK, REQUEST, Refusal, request_path, trajectory_msg
+from agents.worker import WorkerProcess
 from celebi.errors import ConfigError
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from hw.config import HardwareConfig
@@ -110,67 +108,26 @@ class RequestPlanner:
             raise Refusal(A.REFUSAL_UNSAFE, "unsafe: " + "; ".join(violations), violations)
         return PlannedMotion(traj.q, traj.dt_s, approach_s, simulated_s, m.serialize(trajectory_msg(traj)))
 
-
     def check(self, q: np.ndarray, dt_s: float) -> list:
         """`hw.SafetyGuard.violations` of the joint samples ``q`` (the ones about to be sent)."""
         return self.guard.violations(JointTrajectory(q, dt_s))
 
 
-def _serve(conn: Connection, hardware: HardwareConfig, clear: CameraClear) -> None:
-    """The worker process: answer ``(method, args)`` calls of `RequestPlanner` until the pipe closes."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the agent shuts the worker down itself
-    planner = RequestPlanner(hardware, clear)
-    conn.send(("ready", None))
-    while True:
-        try:
-            method, args = conn.recv()
-        except EOFError:
-            return
-        try:
-            conn.send(("ok", getattr(planner, method)(*args)))
-        except Exception as e:  # a Refusal, or a bug: the agent refuses the request with it
-            conn.send(("error", e if isinstance(e, Refusal) else RuntimeError(f"{type(e).__name__}: {e}")))
-
-
-class PlannerProcess:
-    """One spawned worker process holding a `RequestPlanner` (``start`` … ``close``).
-
-    The calling thread pickles the call and unpickles the answer itself, over a pipe: no helper
-    threads of the agent process run Python at the normal priority (a thread preempted while it
-    holds the GIL stalls the real-time ones).
-    """
+class PlannerProcess(WorkerProcess):
+    """The cell's `RequestPlanner` in a worker process (`agents.worker`); a worker that died is
+    started again and the request it was answering refused."""
 
     def __init__(self, hardware: HardwareConfig, clear: CameraClear):
-        self._args = (hardware, clear)
-        self._lock = threading.Lock()  # one call at a time on the pipe
-        self._conn: Connection | None = None
-        self._proc = None
-
-    def start(self) -> None:
-        """Start the worker and wait until it has loaded the model and the skills."""
-        ctx = multiprocessing.get_context("spawn")
-        self._conn, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_serve, args=(child, *self._args), name="celebi-planner", daemon=True)
-        self._proc.start()
-        child.close()
-        kind, value = self._conn.recv()
-        if kind != "ready":
-            raise RuntimeError(f"the planning process did not start: {value}")
+        super().__init__("celebi-planner", RequestPlanner, hardware, clear)
 
     def _call(self, method: str, *args):
-        with self._lock:
-            try:
-                self._conn.send((method, args))
-                kind, value = self._conn.recv()
-            except (EOFError, OSError):
-                logger.error("the planning process died; starting a new one")
-                self._close()
-                self.start()
-                reason = "the planning process died (restarted); send the request again"
-                raise Refusal(m.msg_class(ACK).REFUSAL_INTERNAL, reason) from None
-        if kind == "error":
-            raise value
-        return value
+        try:
+            return self.call(method, *args)
+        except WorkerDiedError:
+            logger.error("the planning process died; starting a new one")
+            self.restart()
+            reason = "the planning process died (restarted); send the request again"
+            raise Refusal(m.msg_class(ACK).REFUSAL_INTERNAL, reason) from None
 
     def plan(self, payload: bytes, q_current: np.ndarray) -> PlannedMotion:
         return self._call("plan", payload, np.asarray(q_current, dtype=float))
@@ -178,20 +135,6 @@ class PlannerProcess:
     def check(self, traj: JointTrajectory) -> list:
         """The safety guard's violations of ``traj``, computed in the worker on exactly these samples."""
         return self._call("check", traj.q, traj.dt_s)
-
-    def close(self) -> None:
-        with self._lock:
-            self._close()
-
-    def _close(self) -> None:
-        if self._conn is not None:
-            self._conn.close()
-            self._conn = None
-        if self._proc is not None:
-            self._proc.join(timeout=10)
-            if self._proc.is_alive():
-                self._proc.kill()
-            self._proc = None
 
 
 class WorkerCheckedGuard(SafetyGuard):

@@ -11,6 +11,7 @@ from pathlib import Path
 from agents.camera_agent import CameraAgent
 from agents.config import load_agent_config
 from agents.robot_agent import RobotAgent
+from agents.worker import watch_parent
 from agents.zenoh_config import ZenohSettings, open_session
 
 logger = logging.getLogger(__name__)
@@ -23,19 +24,13 @@ def _wait_for_signal(exit_with_parent: bool) -> None:
     done = threading.Event()
     previous = {s: signal.signal(s, lambda *_: done.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     if exit_with_parent:
-        threading.Thread(target=_watch_parent, args=(os.getppid(), done), daemon=True).start()
+        threading.Thread(target=watch_parent, args=(os.getppid(), done.set, done), daemon=True).start()
     try:
         print("agent ready; Ctrl-C to stop", flush=True)
         done.wait()
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
-
-
-def _watch_parent(parent: int, done: threading.Event) -> None:
-    while os.getppid() == parent and not done.wait(0.5):
-        pass
-    done.set()
 
 
 def run_agent(

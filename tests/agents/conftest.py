@@ -14,10 +14,15 @@ import pytest
 from agents.sim_cell import start_sim_cell
 
 
+def module_cell(tmp_path_factory, request, sim_extra: str = ""):
+    """The module's cell (its prefix and folder named after the module), with ``sim_extra`` laid over
+    the simulated hardware's defaults (e.g. injected faults); no camera preview."""
+    name = request.module.__name__.rsplit(".", 1)[-1].replace("_", "-")
+    folder = tmp_path_factory.mktemp(name)
+    return start_sim_cell(folder, f"celebi/{name}", camera_extra="preview_rate_hz = 0.0", sim_extra=sim_extra)
+
+
 @pytest.fixture(scope="module")
 def agent_cell(tmp_path_factory, request):
-    name = request.module.__name__.rsplit(".", 1)[-1].replace("_", "-")
-    with start_sim_cell(
-        tmp_path_factory.mktemp(name), f"celebi/test-{name}", camera_extra="preview_rate_hz = 0.0"
-    ) as cell:
+    with module_cell(tmp_path_factory, request) as cell:
         yield cell

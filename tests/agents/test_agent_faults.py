@@ -1,23 +1,24 @@
-"""Injected faults seen through the agents: a robot agent that crashes mid-motion, a dropped capture.
+"""Injected faults seen through the agents: a robot agent that crashes mid-motion (and its world and
+planning processes end with it), a dropped capture.
 
 Run: ``.venv/bin/python -m pytest tests/agents/test_agent_faults.py -q -p no:xdist``.
 """
 
 from __future__ import annotations
 
+import psutil
 import pytest
 
 from agents.errors import AgentMissingError, AgentReplyError
-from agents.sim_cell import start_sim_cell
 from celebi.perception import default_grid
+from tests.agents.conftest import module_cell
 
 FAULTS = "[robot.faults]\ncrash_after_samples = 300\n[camera.faults]\ndrop_every_n = 2\n"
 
 
 @pytest.fixture(scope="module")
-def faulty_cell(tmp_path_factory):
-    folder, no_preview = tmp_path_factory.mktemp("faults"), "preview_rate_hz = 0.0"
-    with start_sim_cell(folder, "celebi/test-faults", "", no_preview, FAULTS) as cell:
+def faulty_cell(tmp_path_factory, request):
+    with module_cell(tmp_path_factory, request, FAULTS) as cell:
         yield cell
 
 
@@ -29,7 +30,27 @@ def test_every_second_capture_is_dropped_and_reported_as_an_agent_error(faulty_c
         assert e.value.exit_code == 6
 
 
-def test_a_robot_agent_that_crashes_mid_motion_fails_the_request_at_once(faulty_cell):
+def _alive(procs: list[psutil.Process]) -> list[psutil.Process]:
+    """Those of ``procs`` still running (a zombie has ended: only its parent has not reaped it yet)."""
+    alive = []
+    for p in procs:
+        try:
+            if p.status() != psutil.STATUS_ZOMBIE:
+                alive.append(p)
+        except psutil.NoSuchProcess:
+            pass
+    return alive
+
+
+def test_a_robot_agent_that_crashes_mid_motion_fails_the_request_and_its_processes_end(faulty_cell):
+    """The crash is a dead stop of the agent process (os._exit): the client's request fails at once, and
+    the processes the agent started — the simulated world and the planning worker — see their parent
+    go and end by themselves (the world's parent watch, the worker's pipe and parent watch)."""
+    robot = psutil.Process(faulty_cell.procs["robot"].pid)
+    children = robot.children(recursive=True)
+    commands = [" ".join(c.cmdline()) for c in children]
+    assert any("sim_mocks.world_process" in c for c in commands), commands
+    assert any("multiprocessing" in c for c in commands), commands  # the planning worker (spawned)
     with faulty_cell.client() as client:
         req = client.request("excavate", [0.0, -0.5, 0.0, 0.0, 0.0])
         ack = client.submit(req)
@@ -38,3 +59,5 @@ def test_a_robot_agent_that_crashes_mid_motion_fails_the_request_at_once(faulty_
         assert e.value.exit_code == 3
         assert faulty_cell.procs["robot"].wait(timeout=10) == 70  # the injected crash's exit status
         assert "robot" not in client.agents(timeout_s=1.0)
+    psutil.wait_procs(children, timeout=10)
+    assert _alive(children) == [], [" ".join(p.cmdline()) for p in _alive(children)]

@@ -21,9 +21,11 @@ from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from agents import messages as m
-from agents.bench import UNSAFE_PATH
+from agents.bench import UNSAFE_PATH, realtime_threads
 from agents.config import CameraClearConfig
 from agents.errors import ExecutionError, RequestRefusedError
+from agents.sim_cell import free_port
+from agents.zenoh_config import ZenohSettings
 from celebi.cell import load_cell
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from celebi.perception import default_grid
@@ -37,6 +39,15 @@ LONG_LEVEL_THETA = [0.0, -1.0, 0.0, 1.0]  # the level skill's longest stroke: ~1
 
 
 WAIT_S = 30.0  # generous, bounded waits for events on a loaded machine
+# A short move over the container, the tool's tip 4 cm above the soil: the shovel's top (0.17 m) stays
+# inside the height maps' z band (≤ 0.2 m)
+OVER_THE_SOIL = WaypointPath(
+    "waypoints",
+    (Waypoint(Pose((0.10, 0.06, 0.09)), "above"), Waypoint(Pose((0.12, 0.06, 0.09)), "over the soil")),
+    0.05,
+    0.5,
+    0.01,
+)
 
 
 def _cli(*args, timeout_s: float = 300) -> subprocess.CompletedProcess:
@@ -140,6 +151,19 @@ def test_plain_zenoh_session_discovers_agents_and_reads_joint_states(agent_cell)
     assert js.velocity.shape == (6,) and np.all(np.isfinite(js.position))
 
 
+def test_every_thread_of_the_robot_agent_runs_real_time_zenohs_too(agent_cell):
+    """Zenoh's own threads of the agent (started by Zenoh, some only once a peer connects) are raised to
+    SCHED_FIFO as well: the publisher's put waits on them. Skipped where the OS grants no real-time."""
+    pid = agent_cell.procs["robot"].pid
+    if realtime_threads(pid) == 0:
+        pytest.skip("no real-time scheduling here (CAP_SYS_NICE or an rtprio limit)")
+    with agent_cell.client():  # a peer connected: Zenoh's link threads exist
+        deadline = time.monotonic() + WAIT_S
+        while (total := len(list(Path(f"/proc/{pid}/task").iterdir()))) != realtime_threads(pid):
+            assert time.monotonic() < deadline, f"{realtime_threads(pid)} of {total} threads real-time"
+            time.sleep(0.2)
+
+
 def test_execute_and_measure_records_a_bag_that_reads_back(agent_cell, tmp_path):
     """`celebi-agent execute` end to end: exit 0, a report, and a bag both readers decode."""
     out, bag = tmp_path / "report", tmp_path / "bag"
@@ -241,17 +265,9 @@ def test_a_bare_skill_is_measured_against_the_surface_before_it_without_a_loss(a
 def test_a_capture_sees_the_shovel_over_the_soil_and_measure_clears_the_view_first(agent_cell):
     """A bare capture with the tool over the container sees the shovel, as a real camera would;
     `measure` (what execute and the loop do) first moves it to the camera-clear pose."""
-    # tip 4 cm above the soil: the shovel's top (0.17 m) stays inside the height maps' z band (≤ 0.2 m)
-    over = WaypointPath(
-        "waypoints",
-        (Waypoint(Pose((0.10, 0.06, 0.09)), "above"), Waypoint(Pose((0.12, 0.06, 0.09)), "over the soil")),
-        0.05,
-        0.5,
-        0.01,
-    )
     grid = default_grid()
     with agent_cell.client() as client:
-        client.execute(client.request(path=over))
+        client.execute(client.request(path=OVER_THE_SOIL))
         seen = client.capture(grid).heights
         shovel = load_cell().shovel
         assert seen.max() > 0.09 + 0.8 * shovel.blade_length  # the top of the shovel, not soil
@@ -367,23 +383,59 @@ def test_missing_agent_gives_exit_code_3(agent_cell, tmp_path):
     assert "no camera, robot agent under celebi/nobody-here" in proc.stderr
 
 
+class ClientTokens:
+    """The liveliness events of the cell's client tokens, seen by a session that a client connects to
+    directly (its endpoint: ``endpoint``), so the client's link to it is a link like its agents'."""
+
+    def __init__(self, cell):
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.events: list[tuple[str, str]] = []
+        self.times: list[float] = []
+        self._changed = threading.Condition()
+        settings = ZenohSettings(listen=(self.endpoint,), connect=())
+        self._session = zenoh.open(settings.build())
+        self._sub = self._session.liveliness().declare_subscriber(f"{cell.prefix}/clients/**", self._on)
+
+    def _on(self, sample) -> None:
+        with self._changed:
+            kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
+            self.events.append((kind, str(sample.key_expr)))
+            self.times.append(time.monotonic())
+            self._changed.notify_all()
+
+    def until_gone(self, timeout_s: float = WAIT_S) -> list[tuple[str, str]]:
+        with self._changed:
+            self._changed.wait_for(lambda: any(k == "DELETE" for k, _ in self.events), timeout=timeout_s)
+            return list(self.events)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+        self._session.close()
+
+
 @pytest.mark.slow  # ~90 s: one gradient step of the model, both predictions, an execution and captures
 def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(agent_cell, tmp_path):
+    """One round end to end; the model computes in its own process, so the loop's client never drops off
+    Zenoh while it compiles and runs Taichi kernels (its liveliness token comes once and goes once)."""
     from agents.loop import PhaseConfig, load_loop_config, run_loop
 
     config = load_loop_config().replace(
         method="rmsprop-0.1", excavate=PhaseConfig(iterations=1), level_rounds=0
     )
-    report = run_loop(
-        agent_cell.settings,
-        agent_cell.prefix,
-        "excavate-1",
-        1,
-        config,
-        out=tmp_path / "loop",
-        wait_s=10,
-        echo=lambda _: None,
-    )
+    tokens = ClientTokens(agent_cell)
+    try:
+        settings = ZenohSettings(connect=(*agent_cell.settings.connect, tokens.endpoint))
+        said: list[tuple[float, str]] = []
+        report = run_loop(
+            settings, agent_cell.prefix, "excavate-1", 1, config, out=tmp_path / "loop",
+            echo=lambda line: said.append((time.monotonic(), line)),
+        )
+        events = tokens.until_gone()
+    finally:
+        tokens.close()
+    timeline = sorted([*said, *zip(tokens.times, map(str, events), strict=True)])
+    assert [kind for kind, _ in events] == ["PUT", "DELETE"], "\n".join(f"{t:.1f} {x}" for t, x in timeline)
+    assert events[0][1] == events[1][1]
     summary = json.loads((report / "loop.json").read_text())
     (rnd,) = summary["rounds"]
     assert rnd["execution"]["samples_sent"] == rnd["execution"]["n_samples"]
@@ -395,6 +447,7 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
         "prediction_error_planned_m",
     ):
         assert 0.0 < rnd[key] < 0.01, f"{key} = {rnd[key]}"
+    assert summary["model_particles"] > 1000 and len(rnd["optimised_losses"]) == 1
     measured = np.load(report / "round-1-excavate" / "measured.npy")
     initial = np.load(report / "measured_initial.npy")
     assert np.max(initial - measured) > 0.008  # the robot dug: a pit the camera saw

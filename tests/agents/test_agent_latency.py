@@ -1,0 +1,66 @@
+"""Agents that are alive but answer late (the injected latency of the simulated robot and camera): the
+client waits up to its timeout, says the agent is alive but slow, and sends nothing twice.
+
+Run: ``.venv/bin/python -m pytest tests/agents/test_agent_latency.py -q -p no:xdist``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from agents.errors import AgentReplyError
+from celebi.perception import default_grid
+from tests.agents.conftest import module_cell
+from tests.agents.test_agents import OVER_THE_SOIL, WAIT_S, Listener, _result_of, _results
+
+LATENCY_S = 3.0  # each status answer, each capture, and before each motion
+SLOW = f"[robot.faults]\nlatency_s = {LATENCY_S}\n[camera.faults]\nlatency_s = {LATENCY_S}\n"
+TIMEOUT_S = 0.5  # the client's, shorter than the latency
+
+
+@pytest.fixture(scope="module")
+def slow_cell(tmp_path_factory, request):
+    with module_cell(tmp_path_factory, request, SLOW) as cell:
+        yield cell
+
+
+def _late(call):
+    """The `AgentReplyError` of ``call`` and how long the client waited for it."""
+    t0 = time.monotonic()
+    with pytest.raises(AgentReplyError) as e:
+        call()
+    return e.value, time.monotonic() - t0
+
+
+def test_a_slow_capture_is_reported_after_the_timeout_and_not_captured_twice(slow_cell):
+    grid = default_grid()
+    clouds = Listener(slow_cell, "camera/points", "sensor_msgs/msg/PointCloud2")
+    with slow_cell.client() as client, clouds:
+        error, waited = _late(lambda: client.capture(grid, timeout_s=TIMEOUT_S))
+        assert TIMEOUT_S <= waited < LATENCY_S  # it waited its timeout, not the agent's latency
+        assert f"did not answer {slow_cell.prefix}/camera/capture within {TIMEOUT_S:g} s" in str(error)
+        assert "it is alive" in str(error) and error.exit_code == 6
+        # the late capture still happens, once; the next one (a timeout that covers the latency) is the second
+        assert client.capture(grid, timeout_s=WAIT_S).heights.shape == grid.shape
+        assert len(clouds.until(lambda items: len(items) >= 2, "two clouds")) == 2
+
+
+def test_a_slow_robot_is_reported_after_the_timeout_and_executes_a_request_once(slow_cell):
+    with slow_cell.client() as client, _results(slow_cell) as results:
+        error, waited = _late(lambda: client.robot_status(timeout_s=TIMEOUT_S))
+        assert TIMEOUT_S <= waited < LATENCY_S and "it is alive" in str(error)
+        assert client.robot_status(timeout_s=WAIT_S).ready  # a timeout that covers the latency
+        with Listener(slow_cell, "robot/request", "celebi_msgs/msg/ExecuteRequest") as requests:
+            req = client.request(path=OVER_THE_SOIL)
+            error, waited = _late(lambda: client.submit(req, timeout_s=TIMEOUT_S))
+            assert TIMEOUT_S <= waited < LATENCY_S
+            assert f"request {req.request_id} was not sent again" in str(error) and error.exit_code == 6
+            # the agent accepts it late (its status check is slow) and the robot moves it, once
+            late_result = WAIT_S + 4 * LATENCY_S
+            got = results.until(_result_of(req.request_id), "the late request's result", late_result)
+            sent = requests.until(lambda items: len(items) >= 1, "the request")
+        mine = [r for r in got if r.request_id == req.request_id]
+        assert len(mine) == 1 and mine[0].status == 0 and mine[0].samples_sent == mine[0].n_samples > 0
+        assert [r.request_id for r in sent] == [req.request_id]
