@@ -27,7 +27,9 @@ class WorldConfig(ConfigModel):
     arch: Literal["cpu", "cuda", "auto"] = "cpu"
     precision: Literal["f32", "f64"] = "f32"
     start_timeout_s: Positive = 600.0  # the first start compiles the kernels: minutes on a loaded machine
-    # The world yields the CPU to the agents' 500 Hz loops: it may lag, they may not.
+    # The world yields the CPU to the agents' 500 Hz loops: it may lag, they may not. Absolute: a world
+    # started by an agent that already runs at nice 5 (e.g. under `nice -n 5 pytest`) runs at 10, not
+    # 15, so it is not starved by other nice-10 jobs of the machine.
     nice: Annotated[int, Field(ge=0, le=19)] = 10
     scene_overrides: dict[str, dict] = Field(default_factory=dict)
 

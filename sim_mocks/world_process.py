@@ -23,7 +23,7 @@ def main(argv: list[str] | None = None) -> None:
     parent = os.getppid()  # now, before the kernels compile: the robot may be gone by the time they are
     try:
         config = WorldConfig.model_validate_json(args.config_json)
-        os.nice(config.nice)
+        os.nice(max(0, config.nice - os.nice(0)))  # the configured niceness, or the parent's if higher
         WorldServer(config, np.array(json.loads(args.tool_pose))).serve(parent)
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)

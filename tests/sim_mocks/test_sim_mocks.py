@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
+import psutil
 import pytest
 
 from agents.sim_cell import free_port
@@ -141,6 +144,13 @@ def robot():
         yield r
     finally:
         r.close()
+
+
+def test_the_world_runs_at_its_configured_niceness_whatever_its_parents(robot):
+    """Absolute, not added to the parent's: under `nice -n 5` the world must not sink below other nice-10
+    jobs (it lagged minutes behind the robot at load 10 when it did)."""
+    world = psutil.Process(robot._world_proc.pid)
+    assert world.nice() == max(robot.config.sim.world.nice, os.nice(0))
 
 
 def test_robot_follows_the_trajectory_in_time(robot):
