@@ -56,7 +56,9 @@ class LevellingGuidanceConfig(ConfigModel):
     hole_area_threshold_m2: float = Field(1e-4, gt=0.0, description="τa: 4 cells of 5 mm")
     same_position_m: float = Field(0.005, gt=0.0, description="≈ in Table I: within one cell")
     alpha_phase: float = Field(0.1, gt=0.0, le=1.0)
-    alpha_fine: float = Field(0.01, ge=0.0, le=1.0)
+    alpha_fine: float = Field(0.1, ge=0.0, le=1.0, description=(
+        "No Holes: every parameter along the gradient. Not the paper's small 'fine-tune' step: at "
+        "0.01 a run that fills the hole early stalls with the bumps left (docs/optimisation.md §7)"))
     travel_sign: int = Field(-1, description="+1 / −1: the levelling stroke travels along ±x")
 
 
