@@ -49,6 +49,7 @@ MASS_EPS = 1e-12  # (kg) node masses are floored at this before momentum is divi
 WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
 PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
+SLAB_CELLS = 2  # (cells along x) slabs of the G2P adjoint's scatter: every other slab has disjoint stencils
 
 
 @ti.data_oriented
@@ -81,6 +82,7 @@ class MPMKernels:
         self.boundary = scene.container.boundary
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
         self.window = min(scene.solver.replay_window, self.n_sub)
+        self.n_slabs = -(-self.grid_shape[0] // SLAB_CELLS)
 
         f, N, n_sub, W = dtype, self.N, self.n_sub, self.window
         self.x = ti.Vector.field(3, f, needs_grad=True)  # position
@@ -124,6 +126,8 @@ class MPMKernels:
         self.near_ids = ti.field(ti.i32)  # the tool list of particles ...
         self.near_nodes = ti.Vector.field(3, ti.i32)  # ... and of grid nodes
         self.n_near = ti.field(ti.i32)  # lengths of the two lists: particles, nodes
+        self.slab_ids = ti.field(ti.i32)  # particles by the x-slab of their stencil's base node ...
+        self.slab_count = ti.field(ti.i32)  # ... and how many in each slab
         self.max_speed2 = ti.field(f)
         self.min_dist = ti.field(f)
 
@@ -136,6 +140,8 @@ class MPMKernels:
         fb.dense(ti.ijk, self.grid_shape).place(self.node_near)
         fb.dense(ti.i, int(np.prod(self.grid_shape))).place(self.near_nodes)
         fb.dense(ti.i, 2).place(self.n_near)
+        fb.dense(ti.ij, (self.n_slabs, N)).place(self.slab_ids)
+        fb.dense(ti.i, self.n_slabs).place(self.slab_count)
         fb.dense(ti.i, n_sub + 1).place(self.tool_p, self.tool_R)
         fb.place(self.p_start, self.R_start, self.p_end, self.R_end)
         fb.dense(ti.i, len(scene.material.parameter_names())).place(self.params)
@@ -165,7 +171,7 @@ class MPMKernels:
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
         replay = self.window * (self.N * (STATE_WIDTH + 21 + 6) + nodes * 7)
-        lists = 4 * (2 * self.N + 4 * nodes + 2)  # int32 tool lists and flags
+        lists = 4 * (2 * self.N + 4 * nodes + 2 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
         return per * (2 * (grad_particle + grid + tool) + replay + 9 * self.N) + lists
 
     # ------------------------------------------------------------------ helpers (ti.func)
@@ -492,6 +498,8 @@ class MPMKernels:
         self.R_start.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
         self.p_end.grad[None] = ti.Vector.zero(self.dtype, 3)
         self.R_end.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
+        for i in range(self.n_slabs):
+            self.slab_count[i] = 0
         for p in range(self.N):
             self.unpack(a, p, self.buf, slot)
             self.zero_frame_grad(a, p)
@@ -519,6 +527,9 @@ class MPMKernels:
             self.tool_near[p] = ti.cast(near, ti.i32)
             if near:
                 self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
+            base, _ = self.stencil(self.x[a, p])
+            i = ti.min(ti.max(base[0] // SLAB_CELLS, 0), self.n_slabs - 1)
+            self.slab_ids[i, ti.atomic_add(self.slab_count[i], 1)] = p
         for i in range(self.n_near[1]):
             self.contact_listed_node(i)
         for i in range(self.n_near[0]):
@@ -560,30 +571,46 @@ class MPMKernels:
     def g2p_gather_adjoint(self, a: ti.i32):
         """Hand-written adjoint of the gather (Taichi 1.7 mis-differentiates stencils in non-unrolled
         loops, and differentiating the unrolled ones takes minutes to compile). The x-derivative of
-        dpos in C_pic sums to −(4/Δx²) gCᵀ v_pic (Σᵢ wᵢ vᵢ = v_pic), so it is taken once, not per node."""
-        for p in range(self.N):
-            base, fx = self.stencil(self.x[a, p])
-            w, dw = self.weights(fx), self.dweights(fx)
-            gv_pic, gC_pic = self.v_pic.grad[p], self.C_pic.grad[p]
-            k = 4.0 * self.inv_dx * self.inv_dx
-            g_w = ti.Vector.zero(self.dtype, 3)  # dL/dfx through the weights
-            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-                dpos = (offset - fx) * self.dx
-                weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
-                g_v = self.grid_v[base + offset]
-                g_node = gv_pic + k * (gC_pic @ dpos)
-                self.grid_v.grad[base + offset] += weight * g_node
-                g_w += dweight * g_v.dot(g_node)
-            self.x.grad[a, p] += self.inv_dx * g_w - k * (gC_pic.transpose() @ self.v_pic[p])
+        dpos in C_pic sums to −(4/Δx²) gCᵀ v_pic (Σᵢ wᵢ vᵢ = v_pic), so it is taken once, not per node.
+
+        Its scatter into grid_v.grad runs without atomics (an atomic float add costs more than the
+        rest of the stencil on a CPU): the particles are listed by the x-slab of their stencil
+        (`adjoint_inputs`), slabs in parallel, every other slab at a time — their stencils are
+        disjoint — and each slab's particles in order."""
+        for colour in ti.static(range(2)):
+            ti.loop_config(block_dim=1)
+            for j in range((self.n_slabs - colour + 1) // 2):
+                slab = 2 * j + colour
+                for q in range(self.slab_count[slab]):
+                    self.gather_adjoint_particle(a, self.slab_ids[slab, q])
+
+    @ti.func
+    def gather_adjoint_particle(self, a, p):
+        base, fx = self.stencil(self.x[a, p])
+        w, dw = self.weights(fx), self.dweights(fx)
+        gv_pic, gC_pic = self.v_pic.grad[p], self.C_pic.grad[p]
+        k = 4.0 * self.inv_dx * self.inv_dx
+        g_w = ti.Vector.zero(self.dtype, 3)  # dL/dfx through the weights
+        for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+            dpos = (offset - fx) * self.dx
+            weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
+            node = base + offset
+            g_node = gv_pic + k * (gC_pic @ dpos)
+            self.grid_v.grad[node] = self.grid_v.grad[node] + weight * g_node  # no other thread's node
+            g_w += dweight * self.grid_v[node].dot(g_node)
+        self.x.grad[a, p] += self.inv_dx * g_w - k * (gC_pic.transpose() @ self.v_pic[p])
 
     @ti.kernel
     def grid_velocity(self):
-        """The grid update with the tool contact taken from the listed nodes (differentiated by Taichi)."""
+        """The grid update with the tool contact taken from the listed nodes (differentiated by Taichi).
+        Empty nodes are left alone: no particle reads them, so their adjoint is zero (most of the
+        grid is empty, and Taichi's derived adjoint would otherwise pay for every node)."""
         for I in ti.grouped(self.grid_m):
-            v = self.free_velocity(I)
-            if self.node_near[I]:
-                v = self.grid_v_tool[I]
-            self.node_output(I, self.origin + I * self.dx, v)
+            if self.grid_m[I] > 0.0:
+                v = self.free_velocity(I)
+                if self.node_near[I]:
+                    v = self.grid_v_tool[I]
+                self.node_output(I, self.origin + I * self.dx, v)
 
     @ti.kernel
     def tool_contact_nodes(self):
