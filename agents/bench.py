@@ -7,9 +7,11 @@ back to back (in its planning process) and while it executes (the world simulati
 its own process): the rate, the largest gap between the publisher's own stamps, the deadlines
 it missed by its own count, and the largest gap between arrivals at two subscriber processes (one
 of the normal scheduler, one real-time); the time from an execute request to the first motion;
-and the rosbag2 (MCAP) write throughput of the recorder's writer. The joint-state windows run
-twice, with the robot agent's threads on SCHED_FIFO and on the normal scheduler, at the same
-machine load, which the block reports (1-minute load average before and after).
+and the rosbag2 (MCAP) write throughput of the recorder's writer; and first, as the floor under
+the joint-state figures, the lateness of a bare 500 Hz SCHED_FIFO sleep loop (the OS's wake-up
+latency on this machine). The joint-state windows run twice, with the robot agent's threads on
+SCHED_FIFO and on the normal scheduler, at the same machine load, which the block reports
+(1-minute load average before and after).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ import numpy as np
 from agents import messages as m
 from agents.client import CelebiClient
 from agents.errors import RequestRefusedError
-from agents.realtime import make_process_threads_realtime
+from agents.realtime import Deadlines, make_current_thread_realtime, make_process_threads_realtime
 from agents.sim_cell import start_sim_cell
 from agents.zenoh_config import ZenohSettings, open_session
 from celebi.geometry import Pose, Waypoint, WaypointPath
@@ -174,6 +176,24 @@ def bag_throughput(folder: Path) -> dict[str, float]:
     return out
 
 
+def bare_loop(seconds: float, priority: int = 10) -> dict:
+    """A 500 Hz loop on absolute deadlines that does nothing else, in a SCHED_FIFO thread of the bench
+    before any agent starts: the OS's own wake-up latency, the floor under the publisher's gaps."""
+    out: dict = {}
+
+    def run() -> None:
+        out["realtime"] = make_current_thread_realtime(priority)
+        clock, t_end = Deadlines(0.002), time.perf_counter() + seconds
+        while time.perf_counter() < t_end:
+            clock.wait()
+        out.update(cycles=clock.cycles, missed=clock.missed, max_late_ms=1e3 * clock.max_late_s)
+
+    t = threading.Thread(target=run)
+    t.start()
+    t.join()
+    return out
+
+
 def realtime_threads(pid: int) -> int:
     """How many threads of process ``pid`` run SCHED_FIFO (policy field of /proc/<pid>/task/*/stat)."""
     count = 0
@@ -241,13 +261,14 @@ def measure_cell(folder: Path, realtime_priority: int, window_s: float, n_status
 
 def run(n_status: int = 1000, n_capture: int = 10, window_s: float = 5.0) -> dict:
     load_before = os.getloadavg()[0]
+    floor = bare_loop(window_s)
     with tempfile.TemporaryDirectory(prefix="celebi-bench-") as tmp:
         folder = Path(tmp)
         rt = measure_cell(folder / "rt", 10, window_s, n_status, n_capture)
         normal = measure_cell(folder / "normal", 0, window_s, 0, 0)
         bag = bag_throughput(folder)
-    return {"load": (load_before, os.getloadavg()[0]), "cpus": os.cpu_count(), "rt": rt, "normal": normal,
-            "bag": bag}
+    return {"load": (load_before, os.getloadavg()[0]), "cpus": os.cpu_count(), "floor": floor, "rt": rt,
+            "normal": normal, "bag": bag}
 
 
 def _stream_row(name: str, w: dict) -> str:
@@ -277,6 +298,9 @@ def markdown(r: dict) -> str:
         "more than a period late, so it skipped them); the largest gap between arrivals at a subscriber",
         "process of the normal scheduler / one whose threads (Zenoh's receiving ones too) run SCHED_FIFO;",
         f"the number of gaps over {GAP_MS:.0f} ms at the publisher / the normal / the real-time subscriber.",
+        f"A gap over {GAP_MS:.0f} ms at the publisher means it woke more than a period late; the bare loop's",
+        "largest lateness (measured first, in the same run) is what the OS alone gives a real-time thread on",
+        "this machine at this load, so only what a row shows beyond it is the agent's own.",
         "",
         "| quantity | value | target |",
         "|---|---|---|",
@@ -285,6 +309,12 @@ def markdown(r: dict) -> str:
         f"| capture round trip (cloud + height map), median / p99 ({len(cap)}) | {1e3 * _pct(cap, 50):.0f} / "
         f"{1e3 * _pct(cap, 99):.0f} ms | |",
     ]
+    f = r["floor"]
+    rows.append(
+        f"| bare 500 Hz sleep loop, {'SCHED_FIFO' if f['realtime'] else 'normal scheduler'}, nothing else "
+        f"(the OS's wake-up latency) | largest lateness {f['max_late_ms']:.1f} ms, {f['missed']} deadlines "
+        f"missed of {f['cycles']} | the floor under the rows below |"
+    )
     for label, cell in (("SCHED_FIFO", rt), ("normal scheduler", normal)):
         rows.append(_stream_row(f"idle ({label})", cell["idle"]))
         planning = f"while planning {cell['planned_requests']} requests ({label})"
