@@ -117,8 +117,9 @@ class WorkerProcess:
         try:
             return self._conn.recv()
         except (EOFError, OSError):
-            code = self._proc.exitcode if self._proc is not None else None
-            raise WorkerDiedError(f"the {self.name} process died (exit status {code})") from None
+            self._proc.join(timeout=5)  # it closed its end as it died: its status follows
+            status = self._proc.exitcode
+            raise WorkerDiedError(f"the {self.name} process died (exit status {status})") from None
 
     def call(self, method: str, *args):
         """``method(*args)`` of the worker's object, computed in the worker."""
