@@ -157,8 +157,20 @@ class CelebiClient:
 
     def measure(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:
         """Move the tool to the robot's camera-clear pose (planned and checked like any motion), then
-        capture: a measurement of the soil, not of the shovel."""
-        self.execute(self.request(clear=True))
+        capture: a measurement of the soil, not of the shovel.
+
+        The move changes nothing but where the tool waits, so when this client's link to the robot
+        agent dropped during it (the robot stopped: its client vanished; or the client lost the
+        robot's token) and the agent is back, it is asked once more, planned from where the arm
+        stopped. A skill is never sent again."""
+        try:
+            self.execute(self.request(clear=True))
+        except (AgentMissingError, ExecutionError) as e:
+            if "vanished" not in str(e):
+                raise
+            self.wait_for(("robot",), timeout_s=10.0)  # an agent that is gone stays an AgentMissingError
+            logger.warning("the move to the camera-clear pose was cut off (%s); moving again", e)
+            self.execute(self.request(clear=True))
         return self.capture(grid, timeout_s)
 
     def capture(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:

@@ -6,16 +6,21 @@ Run: ``.venv/bin/python -m pytest tests/agents/test_agent_latency.py -q -p no:xd
 
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
 import time
 
 import pytest
 
+from agents import messages as m
 from agents.errors import AgentReplyError
 from celebi.perception import default_grid
 from tests.agents.conftest import module_cell
 from tests.agents.test_agents import OVER_THE_SOIL, WAIT_S, Listener, _result_of, _results
 
 LATENCY_S = 3.0  # each status answer, each capture, and before each motion
+RESULT = m.msg_class("celebi_msgs/msg/ExecuteResult")
 SLOW = f"[robot.faults]\nlatency_s = {LATENCY_S}\n[camera.faults]\nlatency_s = {LATENCY_S}\n"
 TIMEOUT_S = 0.5  # the client's, shorter than the latency
 
@@ -64,3 +69,44 @@ def test_a_slow_robot_is_reported_after_the_timeout_and_executes_a_request_once(
         mine = [r for r in got if r.request_id == req.request_id]
         assert len(mine) == 1 and mine[0].status == 0 and mine[0].samples_sent == mine[0].n_samples > 0
         assert [r.request_id for r in sent] == [req.request_id]
+
+
+MEASURE_SCRIPT = """
+import sys
+from agents.client import CelebiClient
+from agents.zenoh_config import ZenohSettings
+from celebi.perception import default_grid
+with CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1]) as c:
+    print("measured", c.measure(default_grid()).heights.shape, flush=True)
+"""
+
+
+def test_a_clear_move_cut_off_by_a_frozen_client_is_made_again_and_measure_completes(slow_cell, tmp_path):
+    """The client freezes (SIGSTOP) for longer than the 2 s lease once the robot accepted its move to the
+    camera-clear pose (the injected latency holds the motion back): the robot stops it (its client
+    vanished); once the client runs again it asks for the move once more — a move that changes nothing
+    but where the tool waits — and captures."""
+    script = tmp_path / "measure.py"
+    script.write_text(MEASURE_SCRIPT)
+    plans = Listener(slow_cell, "robot/trajectory", "trajectory_msgs/msg/JointTrajectory")
+    with plans, _results(slow_cell) as results:
+        proc = subprocess.Popen(
+            [sys.executable, str(script), slow_cell.prefix, *slow_cell.endpoints.values()],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            plans.until(lambda items: len(items) >= 1, "the plan of the clear move", WAIT_S + 2 * LATENCY_S)
+            proc.send_signal(signal.SIGSTOP)
+            results.until(lambda items: len(items) >= 1, "the stop", WAIT_S + 2 * LATENCY_S)
+            proc.send_signal(signal.SIGCONT)
+            out, _ = proc.communicate(timeout=120)
+        finally:
+            proc.kill()
+            proc.wait()
+        got = results.until(lambda items: len(items) >= 2, "the second clear move")
+    assert proc.returncode == 0 and "measured (48, 24)" in out, out
+    stopped, again = got[:2]
+    assert stopped.status == RESULT.STATUS_ABORTED and "vanished" in stopped.reason
+    assert again.status == RESULT.STATUS_COMPLETED and again.request_id != stopped.request_id
+    assert len(plans.items) == 2  # the clear move twice, nothing else

@@ -389,8 +389,7 @@ class ClientTokens:
 
     def __init__(self, cell):
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
-        self.events: list[tuple[str, str]] = []
-        self.times: list[float] = []
+        self.events: list[tuple[float, str, str]] = []  # (time.monotonic(), PUT or DELETE, key)
         self._changed = threading.Condition()
         settings = ZenohSettings(listen=(self.endpoint,), connect=())
         self._session = zenoh.open(settings.build())
@@ -399,13 +398,13 @@ class ClientTokens:
     def _on(self, sample) -> None:
         with self._changed:
             kind = "PUT" if sample.kind == zenoh.SampleKind.PUT else "DELETE"
-            self.events.append((kind, str(sample.key_expr)))
-            self.times.append(time.monotonic())
+            self.events.append((time.monotonic(), kind, str(sample.key_expr)))
             self._changed.notify_all()
 
-    def until_gone(self, timeout_s: float = WAIT_S) -> list[tuple[str, str]]:
+    def until_gone(self, timeout_s: float = WAIT_S) -> list[tuple[float, str, str]]:
+        """The events so far, once a token went (or after ``timeout_s``)."""
         with self._changed:
-            self._changed.wait_for(lambda: any(k == "DELETE" for k, _ in self.events), timeout=timeout_s)
+            self._changed.wait_for(lambda: any(k == "DELETE" for _, k, _ in self.events), timeout=timeout_s)
             return list(self.events)
 
     def close(self) -> None:
@@ -413,7 +412,7 @@ class ClientTokens:
         self._session.close()
 
 
-@pytest.mark.slow  # ~90 s: one gradient step of the model, both predictions, an execution and captures
+@pytest.mark.slow  # ~2 min: one gradient step of the model, both predictions, an execution and captures
 def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(agent_cell, tmp_path):
     """One round end to end; the model computes in its own process, so the loop's client never drops off
     Zenoh while it compiles and runs Taichi kernels (its liveliness token comes once and goes once)."""
@@ -433,9 +432,10 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
         events = tokens.until_gone()
     finally:
         tokens.close()
-    timeline = sorted([*said, *zip(tokens.times, map(str, events), strict=True)])
-    assert [kind for kind, _ in events] == ["PUT", "DELETE"], "\n".join(f"{t:.1f} {x}" for t, x in timeline)
-    assert events[0][1] == events[1][1]
+    timeline = sorted([*said, *((t, f"token {kind} {key}") for t, kind, key in events)])
+    said_when = "\n".join(f"{t:.1f} {x}" for t, x in timeline)
+    assert [kind for _, kind, _ in events] == ["PUT", "DELETE"], said_when
+    assert events[0][2] == events[1][2]
     summary = json.loads((report / "loop.json").read_text())
     (rnd,) = summary["rounds"]
     assert rnd["execution"]["samples_sent"] == rnd["execution"]["n_samples"]
