@@ -182,10 +182,28 @@ def _straight(delta, speed: float = 0.1, dt: float = 0.01) -> np.ndarray:
     return np.tile(np.concatenate([delta / steps, np.zeros(3)]), (steps, 1))
 
 
+CONFIGS = {  # free-air / sleeping configurations of the whole-excavation case
+    "full": {"free_air_skip": False},
+    "skip": {"free_air_skip": True},
+    "sleep": {"free_air_skip": True, "sleep": True},
+}
+
+
+def _surface(x: np.ndarray, size, cell: float = 0.005) -> np.ndarray:
+    """Highest particle per (x, y) cell of ``cell`` m; NaN where a cell is empty."""
+    n = [int(round(size[a] / cell)) for a in (0, 1)]
+    ij = [np.clip((x[:, a] / cell).astype(int), 0, n[a] - 1) for a in (0, 1)]
+    h = np.full(n[0] * n[1], np.nan)
+    np.fmax.at(h, ij[0] * n[1] + ij[1], x[:, 2])
+    return h
+
+
 def free_air_saving(arch: str) -> dict:
     """A whole excavation (Θ = 0) on the default scene — approach from 6 cm above the start, the
-    skill, lift and return — with and without free-air skipping; which phase's steps were skipped,
-    and how many particles were still moving faster than the rest speed when each phase ended."""
+    skill, lift and return — with every step simulated, with free-air skipping, and with sleeping
+    particles as well (`CONFIGS`); which phase's steps were skipped, how many particle-steps were
+    simulated, how many particles were still moving faster than the rest speed when each phase
+    ended, and how far the final surface is from the full simulation's."""
     from celebi.geometry import Pose
     from celebi.sim import Simulator
     from celebi.skills import default_skill_config, make_skill
@@ -203,48 +221,58 @@ def free_air_saving(arch: str) -> dict:
         "return": _straight([park[0] - end[0], park[1] - end[1], 0.0]),
     }
     controls = np.vstack(list(phases.values()))
-    bounds = np.cumsum([0] + [len(u) for u in phases.values()])
     start = Pose(tuple(park), start.rotvec)
-    out = {"steps": len(controls), "phases": {}, False: {}, True: {}}
-    sims = {skip: Simulator(_scene(solver={"free_air_skip": skip}), arch=arch) for skip in (False, True)}
+    out = {"steps": len(controls), "phases": {}}
+    sims = {name: Simulator(_scene(solver=solver), arch=arch) for name, solver in CONFIGS.items()}
     try:
-        for sim in sims.values():  # compile
+        recorded = [name for name, sim in sims.items() if not sim.scene.solver.sleep]  # sleep: forward only
+        for name, sim in sims.items():  # compile
             sim.reset(tool_pose=start)
-            sim.run(controls[:2], requires_grad=True)
-            sim.backward(np.ones((sim.n_particles, 3)))
-        forward = {False: [], True: []}
-        gradient = {False: [], True: []}
-        for _ in range(3):  # runs alternate, so both configurations see the same machine
-            for skip, sim in sims.items():
+            sim.run(controls[:2], requires_grad=name in recorded)
+            if name in recorded:
+                sim.backward(np.ones((sim.n_particles, 3)))
+        forward = {name: [] for name in sims}
+        gradient = {name: [] for name in sims}
+        final = {}
+        for _ in range(3):  # runs alternate, so every configuration sees the same machine
+            for name, sim in sims.items():
                 sim.reset(tool_pose=start)
                 t0 = time.perf_counter()
-                sim.run(controls)
-                forward[skip].append(time.perf_counter() - t0)
+                final[name] = sim.run(controls).x
+                forward[name].append(time.perf_counter() - t0)
         for _ in range(2):
-            for skip, sim in sims.items():
+            for name in recorded:
+                sim = sims[name]
                 sim.reset(tool_pose=start)
                 t0 = time.perf_counter()
                 sim.run(controls, requires_grad=True)
                 sim.backward(np.ones((sim.n_particles, 3)))
-                gradient[skip].append(time.perf_counter() - t0)
-        for skip, sim in sims.items():
-            out[skip] = {
-                "forward_s": float(np.median(forward[skip])),
-                "gradient_s": float(np.median(gradient[skip])),
+                gradient[name].append(time.perf_counter() - t0)
+        size = sims["full"].scene.container.size
+        h_full = _surface(final["full"], size)
+        for name, sim in sims.items():
+            out[name] = {
+                "forward_s": float(np.median(forward[name])),
+                "gradient_s": float(np.mean(gradient[name])) if gradient[name] else None,
                 "skipped": sim.stats.skipped_steps,
-                "checkpoints": sim.stats.checkpoint_bytes,
+                "particle_steps": sim.stats.awake_particle_steps,
+                "checkpoints": sim.stats.checkpoint_bytes if name in recorded else None,
+                "surface_diff": float(np.nanmax(np.abs(_surface(final[name], size) - h_full))),
+                "max_displacement_diff": float(np.abs(final[name] - final["full"]).max()),
             }
-        skipped = np.array(sims[True].stats.skipped_at, dtype=int)
-        sim = sims[True]
-        rest = sim.scene.solver.rest_speed
-        sim.reset(tool_pose=start)
-        for i, (name, u) in enumerate(phases.items()):
-            speed = np.linalg.norm(sim.run(u).v, axis=1)
-            out["phases"][name] = {
-                "steps": len(u),
-                "skipped": int(np.sum((skipped >= bounds[i]) & (skipped < bounds[i + 1]))),
-                "moving_at_end": int(np.sum(speed > rest)),
-            }
+        out["particles"] = sims["full"].n_particles
+        rest = sims["skip"].scene.solver.rest_speed
+        for name in ("skip", "sleep"):
+            sim = sims[name]
+            sim.reset(tool_pose=start)
+            for phase, u in phases.items():
+                speed = np.linalg.norm(sim.run(u).v, axis=1)
+                row = out["phases"].setdefault(phase, {"steps": len(u)})
+                row[name] = {
+                    "skipped": sim.stats.skipped_steps,
+                    "particle_steps": sim.stats.awake_particle_steps,
+                    "moving_at_end": int(np.sum(speed > rest)),
+                }
         out["rest_speed"] = rest
     finally:
         for sim in sims.values():
@@ -390,26 +418,42 @@ def render(r: dict) -> str:
         "",
     ]
     fa = r["free_air"]
-    full, skip = fa[False], fa[True]
+    full, n = fa["full"], fa["particles"]
+    labels = {"full": "every step simulated", "skip": "free-air steps skipped",
+              "sleep": "free-air steps skipped + sleeping particles"}
     lines += [
         f"Free-air motion on a whole excavation (Θ = 0: approach from 6 cm above the start, the skill, "
-        f"lift and return; {fa['steps']} steps, default scene, settled soil; the runs of the two "
-        "configurations alternate):",
+        f"lift and return; {fa['steps']} steps, default scene, {n} particles, settled soil; the runs of "
+        "the three configurations alternate; surface: highest particle per 5 mm cell, against every step "
+        "simulated):",
         "",
-        "| | forward (median of 3) | forward + backward (mean of 2) | steps skipped | checkpoints |",
-        "|---|---|---|---|---|",
-        f"| every step simulated | {full['forward_s']:.1f} s | {full['gradient_s']:.1f} s | 0 | "
-        f"{_mb(full['checkpoints'])} |",
-        f"| free-air steps skipped | {skip['forward_s']:.1f} s | {skip['gradient_s']:.1f} s | "
-        f"{skip['skipped']} | {_mb(skip['checkpoints'])} |",
-        f"| saving | {full['forward_s'] / skip['forward_s']:.2f}× | "
-        f"{full['gradient_s'] / skip['gradient_s']:.2f}× | | |",
+        "| | forward (median of 3) | forward + backward (mean of 2) | steps skipped | particle-steps "
+        "simulated | checkpoints | final surface: largest difference | largest particle displacement "
+        "difference |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, label in labels.items():
+        c = fa[name]
+        gradient = (
+            f"{c['gradient_s']:.1f} s ({full['gradient_s'] / c['gradient_s']:.2f}×)"
+            if c["gradient_s"] is not None
+            else "forward only"
+        )
+        lines.append(
+            f"| {label} | {c['forward_s']:.1f} s ({full['forward_s'] / c['forward_s']:.2f}×) | "
+            f"{gradient} | {c['skipped']} | {c['particle_steps'] / (n * fa['steps']):.0%} | "
+            f"{_mb(c['checkpoints']) if c['checkpoints'] is not None else '—'} | "
+            f"{c['surface_diff'] * 1e3:.2f} mm | {c['max_displacement_diff'] * 1e3:.2f} mm |"
+        )
+    lines += [
         "",
-        f"| phase | steps | skipped | particles faster than {fa['rest_speed'] * 100:g} cm/s at its end |",
-        "|---|---|---|---|",
+        f"| phase | steps | skipped (free air) | skipped (sleeping) | particle-steps simulated (sleeping) | "
+        f"particles faster than {fa['rest_speed'] * 100:g} cm/s at its end |",
+        "|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {name} | {ph['steps']} | {ph['skipped']} | {ph['moving_at_end']} |"
+        f"| {name} | {ph['steps']} | {ph['skip']['skipped']} | {ph['sleep']['skipped']} | "
+        f"{ph['sleep']['particle_steps'] / (n * ph['steps']):.0%} | {ph['skip']['moving_at_end']} |"
         for name, ph in fa["phases"].items()
     ]
     lines += [
@@ -417,7 +461,9 @@ def render(r: dict) -> str:
         "A step is skipped when the tool is far from the soil and the soil is at rest (settled soil is "
         "an equilibrium, so skipping its steps changes nothing). The lift begins with soil on the blade, "
         "and the soil it left keeps settling through the return, so those steps are simulated until it "
-        "rests.",
+        "rests. With sleeping particles (`solver.sleep`), soil that stayed at rest through a simulated "
+        "step away from the tool and from moving soil is frozen: only the disturbed soil is simulated, "
+        "and a step in which every particle sleeps is skipped.",
         "",
     ]
     if "paper" in r:

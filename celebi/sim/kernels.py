@@ -83,6 +83,7 @@ class MPMKernels:
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
         self.window = min(scene.solver.replay_window, self.n_sub)
         self.n_slabs = -(-self.grid_shape[0] // SLAB_CELLS)
+        self.sleep = scene.solver.sleep  # compiled in: without it the substep has no sleeping code
 
         f, N, n_sub, W = dtype, self.N, self.n_sub, self.window
         self.x = ti.Vector.field(3, f, needs_grad=True)  # position
@@ -128,6 +129,12 @@ class MPMKernels:
         self.n_near = ti.field(ti.i32)  # lengths of the two lists: particles, nodes
         self.slab_ids = ti.field(ti.i32)  # particles by the x-slab of their stencil's base node ...
         self.slab_count = ti.field(ti.i32)  # ... and how many in each slab
+        self.asleep = ti.field(ti.i32)  # 1: the particle sleeps through the current step (see `update_sleep`)
+        self.calm = ti.field(ti.i32)  # step boundaries in a row at which it and its stencil were calm (≤ 2)
+        self.node_hot = ti.field(ti.i32)  # 1: a particle faster than the rest speed scatters to this node
+        self.sleep_mv = ti.Vector.field(3, f)  # the sleeping particles' (constant) share of grid_mv ...
+        self.sleep_m = ti.field(f)  # ... and of grid_m, scattered once per step
+        self.n_awake = ti.field(ti.i32)
         self.max_speed2 = ti.field(f)
         self.min_dist = ti.field(f)
 
@@ -148,6 +155,9 @@ class MPMKernels:
         fb.place(self.p_vol, self.max_speed2, self.min_dist)
         fb.lazy_grad()
         fb.dense(ti.i, N).place(self.affine)
+        fb.dense(ti.i, N).place(self.asleep, self.calm)
+        fb.dense(ti.ijk, self.grid_shape).place(self.node_hot, self.sleep_mv, self.sleep_m)
+        fb.place(self.n_awake)
         fb.dense(ti.ijk, (W, N, STATE_WIDTH)).place(self.buf)
         fb.dense(ti.ij, (W, N)).place(self.buf_U, self.buf_V, self.buf_sig)
         fb.dense(ti.ij, (W, N)).place(self.buf_eps, self.buf_stress)
@@ -171,8 +181,8 @@ class MPMKernels:
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
         replay = self.window * (self.N * (STATE_WIDTH + 21 + 6) + nodes * 7)
-        lists = 4 * (2 * self.N + 4 * nodes + 2 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
-        return per * (2 * (grad_particle + grid + tool) + replay + 9 * self.N) + lists
+        lists = 4 * (4 * self.N + 5 * nodes + 3 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
+        return per * (2 * (grad_particle + grid + tool) + replay + 9 * self.N + 4 * nodes) + lists
 
     # ------------------------------------------------------------------ helpers (ti.func)
 
@@ -330,8 +340,9 @@ class MPMKernels:
         return eps_new, d
 
     @ti.func
-    def scatter(self, a, p):
-        """P2G of particle p: momentum (with the stress and APIC terms of ``affine``) and mass."""
+    def scatter(self, a, p, grid_mv: ti.template(), grid_m: ti.template()):
+        """P2G of particle p into grid_mv, grid_m: momentum (with the stress and APIC terms of
+        ``affine``) and mass."""
         p_mass = self.params[DENSITY] * self.p_vol[None]
         base, fx = self.stencil(self.x[a, p])
         w = self.weights(fx)
@@ -340,8 +351,8 @@ class MPMKernels:
         for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
             dpos = (offset - fx) * self.dx
             weight = w[offset[0]][0] * w[offset[1]][1] * w[offset[2]][2]
-            self.grid_mv[base + offset] += weight * (mv + A @ dpos)
-            self.grid_m[base + offset] += weight * p_mass
+            grid_mv[base + offset] += weight * (mv + A @ dpos)
+            grid_m[base + offset] += weight * p_mass
 
     @ti.func
     def free_velocity(self, I):
@@ -442,21 +453,26 @@ class MPMKernels:
         that replay slot for `substep_grad`."""
         self.set_pose(s)
         for I in ti.grouped(self.grid_m):
-            self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
-            self.grid_m[I] = 0.0
+            if ti.static(self.sleep):  # the sleeping particles' share, scattered once per step
+                self.grid_mv[I] = self.sleep_mv[I]
+                self.grid_m[I] = self.sleep_m[I]
+            else:
+                self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
+                self.grid_m[I] = 0.0
         for p in range(self.N):
-            self.store_svd(p, self.trial_F(a, p))
-            if slot >= 0:
-                self.pack(a, p, self.buf, slot)
-                self.buf_U[slot, p] = self.U[p]
-                self.buf_V[slot, p] = self.V[p]
-                self.buf_sig[slot, p] = self.sig[p]
-            eps_new, d = self.return_map_and_stress(a, p)
-            if slot >= 0:
-                self.buf_eps[slot, p] = eps_new
-                self.buf_stress[slot, p] = d
+            if ti.static(self.sleep):
+                if self.asleep[p]:
+                    self.sleeping_particle(a, p, slot)
+                else:
+                    self.stress_update(a, p, slot)
+            else:
+                self.stress_update(a, p, slot)
         for p in range(self.N):
-            self.scatter(a, p)
+            if ti.static(self.sleep):
+                if not self.asleep[p]:
+                    self.scatter(a, p, self.grid_mv, self.grid_m)
+            else:
+                self.scatter(a, p, self.grid_mv, self.grid_m)
         for I in ti.grouped(self.grid_m):
             v = self.free_velocity(I)
             xi = self.origin + I * self.dx
@@ -468,11 +484,46 @@ class MPMKernels:
                 self.buf_grid_m[slot, I[0], I[1], I[2]] = self.grid_m[I]
                 self.buf_grid_v[slot, I[0], I[1], I[2]] = self.grid_v[I]
         for p in range(self.N):
-            new_v, new_C = self.gather(a, p)
-            xp = self.x[a, p]
-            if self.particle_near_tool(xp, new_v):
-                new_v = self.particle_contact(xp, new_v)
-            self.advect(a, p, new_v, new_C)
+            if ti.static(self.sleep):
+                if not self.asleep[p]:
+                    self.g2p(a, p)
+            else:
+                self.g2p(a, p)
+
+    @ti.func
+    def stress_update(self, a, p, slot):
+        """Trial F, its SVD, the return map and stress of particle p (kept in replay ``slot`` if ≥ 0)."""
+        self.store_svd(p, self.trial_F(a, p))
+        if slot >= 0:
+            self.pack(a, p, self.buf, slot)
+            self.buf_U[slot, p] = self.U[p]
+            self.buf_V[slot, p] = self.V[p]
+            self.buf_sig[slot, p] = self.sig[p]
+        eps_new, d = self.return_map_and_stress(a, p)
+        if slot >= 0:
+            self.buf_eps[slot, p] = eps_new
+            self.buf_stress[slot, p] = d
+
+    @ti.func
+    def sleeping_particle(self, a, p, slot):
+        """A sleeping particle stays as it is; its SVD, ε', τ and affine are `refresh_sleep`'s."""
+        self.copy_particle(a, 1 - a, p)
+        if slot >= 0:
+            self.pack(a, p, self.buf, slot)
+            self.buf_U[slot, p] = self.U[p]
+            self.buf_V[slot, p] = self.V[p]
+            self.buf_sig[slot, p] = self.sig[p]
+            self.buf_eps[slot, p] = self.eps_new[p]
+            self.buf_stress[slot, p] = self.stress[p]
+
+    @ti.func
+    def g2p(self, a, p):
+        """G2P, tool projection and advection of particle p."""
+        new_v, new_C = self.gather(a, p)
+        xp = self.x[a, p]
+        if self.particle_near_tool(xp, new_v):
+            new_v = self.particle_contact(xp, new_v)
+        self.advect(a, p, new_v, new_C)
 
     def substep(self, a: int, s: int, slot: int | None = None) -> None:
         """One substep from frame a to frame b; with ``slot`` it is recorded for `substep_grad`."""
@@ -701,6 +752,56 @@ class MPMKernels:
         self.material_kernel.grad(a)
         self.trial_F_adjoint(a, s)
 
+    # ------------------------------------------------------------------ sleeping particles
+
+    @ti.kernel
+    def update_sleep(self, reach: float, rest_speed: float):
+        """Which particles sleep through the step that starts now (frame 0, tool pose 0).
+
+        A particle is calm when it is slower than ``rest_speed`` (m/s), farther than ``reach`` (m)
+        from the tool, and no particle faster than ``rest_speed`` shares a node of its stencil; it
+        sleeps once it has been calm at two step boundaries in a row, i.e. stayed calm through a
+        whole simulated step (sampled soil at v = 0 is not calm after its first step: it falls).
+        A sleeping particle wakes as soon as it is not calm."""
+        for I in ti.grouped(self.node_hot):
+            self.node_hot[I] = 0
+        for p in range(self.N):
+            v = self.v[0, p]
+            if v.dot(v) >= rest_speed * rest_speed:
+                base, _ = self.stencil(self.x[0, p])
+                for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+                    self.node_hot[base + offset] = 1
+        self.n_awake[None] = 0
+        for p in range(self.N):
+            v = self.v[0, p]
+            d, _ = self.tool_distance(self.x[0, p], self.tool_p[0], self.tool_R[0])
+            base, _ = self.stencil(self.x[0, p])
+            hot = 0
+            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+                hot = ti.max(hot, self.node_hot[base + offset])
+            calm = v.dot(v) < rest_speed * rest_speed and d > reach and hot == 0
+            count = ti.select(calm, ti.min(self.calm[p] + 1, 2), 0)
+            self.calm[p] = count
+            self.asleep[p] = ti.cast(count >= 2, ti.i32)
+            self.n_awake[None] += 1 - self.asleep[p]
+
+    @ti.kernel
+    def refresh_sleep(self):
+        """The sleeping particles' SVD, stress, APIC matrix and share of the grid, from their frozen
+        state in frame 0: constant through the step, so computed once instead of every substep."""
+        for I in ti.grouped(self.sleep_m):
+            self.sleep_mv[I] = ti.Vector.zero(self.dtype, 3)
+            self.sleep_m[I] = 0.0
+        for p in range(self.N):
+            if self.asleep[p]:
+                self.store_svd(p, self.trial_F(0, p))
+                eps_new, d = self.return_map_and_stress(0, p)  # (its F', Jp' in frame 1 are overwritten)
+                self.eps_new[p] = eps_new
+                self.stress[p] = d
+        for p in range(self.N):
+            if self.asleep[p]:
+                self.scatter(0, p, self.sleep_mv, self.sleep_m)
+
     # ------------------------------------------------------------------ state movement
 
     @ti.func
@@ -744,11 +845,15 @@ class MPMKernels:
     @ti.kernel
     def copy_frame(self, src: ti.i32, dst: ti.i32):
         for p in range(self.N):
-            self.x[dst, p] = self.x[src, p]
-            self.v[dst, p] = self.v[src, p]
-            self.C[dst, p] = self.C[src, p]
-            self.F[dst, p] = self.F[src, p]
-            self.Jp[dst, p] = self.Jp[src, p]
+            self.copy_particle(src, dst, p)
+
+    @ti.func
+    def copy_particle(self, src, dst, p):
+        self.x[dst, p] = self.x[src, p]
+        self.v[dst, p] = self.v[src, p]
+        self.C[dst, p] = self.C[src, p]
+        self.F[dst, p] = self.F[src, p]
+        self.Jp[dst, p] = self.Jp[src, p]
 
     @ti.kernel
     def move_grad(self, src: ti.i32, dst: ti.i32):

@@ -10,6 +10,9 @@ the checkpoints plus the window, so it grows with the horizon, not with the subs
 Steps that the tool spends in free air above resting soil are not simulated at all: their
 Jacobian is the identity and they need no checkpoint. Soil is settled under gravity before it
 is used (``soil.settle_steps``), so that resting soil is an equilibrium, not a sampled lattice.
+With ``solver.sleep``, particles that stayed at rest through a simulated step, away from the
+tool and from moving soil, sleep (`MPMKernels.update_sleep`): frozen, and scattered once per step;
+a step in which every particle sleeps is skipped like a free-air step.
 """
 
 from __future__ import annotations
@@ -66,11 +69,13 @@ class SimGradients:
 
 @dataclass
 class RunStats:
-    """What the last `run` did: steps simulated and skipped (free air, with their indices), states
+    """What the last `run` did: steps simulated and skipped (free air or all asleep, with their
+    indices), particle-steps simulated (awake particles summed over simulated steps), states
     checkpointed, wall time, bytes allocated for checkpoints."""
 
     steps: int = 0
     simulated_steps: int = 0
+    awake_particle_steps: int = 0
     skipped_at: list[int] = field(default_factory=list)
     checkpoints: int = 0
     wall_s: float = 0.0
@@ -217,6 +222,7 @@ class Simulator:
             self._settle(x, progress)
         k.load_checkpoint(0, self._rest, 0)
         self._at_rest = self._rest_is_equilibrium
+        self._wake_all(calm=self._at_rest)
         pose = (
             tool_pose if tool_pose is not None else Pose(self.scene.tool.position, self.scene.tool.rotvec)
         )
@@ -228,6 +234,7 @@ class Simulator:
         """Unstressed particles at ``x``, simulated alone for ``soil.settle_steps`` steps and then
         stopped (v = C = 0), become the rest state that `reset` restores."""
         k, steps = self.k, self.scene.soil.settle_steps
+        self._wake_all(calm=False)
         frames = np.zeros((2, self.n_particles, 3), dtype=self._np_dtype)
         frames[0] = x
         k.x.from_numpy(frames)
@@ -250,6 +257,14 @@ class Simulator:
         # Settled soil that had come to rest is an equilibrium; sampled soil (F = I) is not, however
         # still: under gravity it moves on its first step.
         self._rest_is_equilibrium = steps > 0 and speed < self.scene.solver.rest_speed
+
+    def _wake_all(self, calm: bool) -> None:
+        """Every particle awake; soil known to be an equilibrium counts as calm at this step boundary
+        (it sleeps after its first simulated step away from the tool and from moving soil)."""
+        self.k.asleep.fill(0)
+        self.k.calm.fill(1 if calm else 0)
+        self.k.sleep_mv.fill(0.0)
+        self.k.sleep_m.fill(0.0)
 
     def _parked_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """Tool poses of one step with the tool held above the container, out of every node's reach."""
@@ -293,16 +308,17 @@ class Simulator:
             )
         return speed
 
-    def _probe_step(self, step: int, control: np.ndarray) -> tuple[bool, bool]:
+    def _probe_step(self, step: int, control: np.ndarray) -> tuple[bool, bool, float]:
         """Probe the soil before a step: (the tool stays out of the soil's reach during the step, every
-        particle is slower than ``rest_speed``). Raises on divergence."""
+        particle is slower than ``rest_speed``, that reach in m: the free-air margin plus the tool's
+        sweep over the step). Raises on divergence."""
         solver = self.scene.solver
         speed = self._probe_speed(f"before step {step}")
         sweep = float(
             np.linalg.norm(control[:3]) + np.linalg.norm(control[3:]) * self.k.geometry.bounding_radius
         )
-        margin = solver.free_air_margin_cells * self.scene.grid.dx
-        return float(self.k.min_dist[None]) > margin + sweep, speed < solver.rest_speed
+        reach = solver.free_air_margin_cells * self.scene.grid.dx + sweep
+        return float(self.k.min_dist[None]) > reach, speed < solver.rest_speed, reach
 
     def _save_checkpoint(self, tape: _Tape) -> None:
         """Store the state at the start of a simulated step (every ``checkpoint_every``-th of them)."""
@@ -324,9 +340,15 @@ class Simulator:
     def run(self, controls: np.ndarray, requires_grad: bool = False, progress: bool = False) -> SimState:
         """Advance one control step per row of ``controls`` (T×6) from the current state.
 
-        With ``requires_grad`` the run is recorded for one following `backward`.
+        With ``requires_grad`` the run is recorded for one following `backward` (not with
+        ``solver.sleep``: sleeping particles have no adjoint yet).
         """
         k = self._live()
+        if requires_grad and self.scene.solver.sleep:
+            raise ConfigError(
+                "solver.sleep = true runs forward only: gradients through sleeping particles are not "
+                "implemented; build the simulator with solver.sleep = false for run(requires_grad=True)"
+            )
         controls = np.asarray(controls, dtype=float)
         if controls.ndim != 2 or controls.shape[1] != 6:
             raise ConfigError(f"controls must have shape (T, 6), got {controls.shape}")
@@ -347,14 +369,22 @@ class Simulator:
             range(len(controls)), desc="simulating", unit="step", disable=not progress, leave=False
         ):
             self._set_tool_poses(P[step * n : step * n + n + 1], R[step * n : step * n + n + 1])
-            far, slow = self._probe_step(step, controls[step])
+            far, slow, reach = self._probe_step(step, controls[step])
             self._at_rest = far and slow and (self._at_rest or on_trial)
             skipped = self.scene.solver.free_air_skip and self._at_rest
             on_trial = far and slow and not skipped
+            awake = self.n_particles
+            if self.scene.solver.sleep and not skipped:
+                k.update_sleep(reach, self.scene.solver.rest_speed)
+                awake = int(k.n_awake[None])
+                skipped = awake == 0  # every particle sleeps: nothing moves but the tool
             if not skipped:
                 if tape is not None and stats.simulated_steps % self.scene.solver.checkpoint_every == 0:
                     self._save_checkpoint(tape)
+                if self.scene.solver.sleep:
+                    k.refresh_sleep()
                 stats.simulated_steps += 1
+                stats.awake_particle_steps += awake
                 self._advance_step()
             if tape is not None:
                 tape.skipped.append(skipped)
