@@ -342,10 +342,10 @@ CLIENT_SCRIPT = """
 import sys
 from agents.client import CelebiClient
 from agents.zenoh_config import ZenohSettings
-c = CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1])
-ack = c.submit(c.request("level", [0.0, -1.0, 0.0, 1.0]))
-print(ack.request_id, flush=True)
-sys.stdin.read()  # until the test ends it
+with CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1]) as c:  # closed on an error:
+    ack = c.submit(c.request("level", [0.0, -1.0, 0.0, 1.0]))  # an open session hangs the exit
+    print(ack.request_id, flush=True)
+    sys.stdin.read()  # until the test ends it
 """
 
 
@@ -364,6 +364,7 @@ def test_the_robot_stops_when_its_client_freezes(agent_cell, tmp_path):
         )
         try:
             request_id = proc.stdout.readline().strip()
+            assert request_id, "the client script failed before its request was accepted"
             progress.until(_progress_of(request_id), "progress of the client's request")
             proc.send_signal(signal.SIGSTOP)
             got = results.until(_result_of(request_id), "the result")
