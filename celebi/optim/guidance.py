@@ -206,4 +206,14 @@ def levelling_guidance(causal_map, current, initial,
     if not lr.any():  # no parameter is known to cause what the phase needs: let the gradient decide
         lr[:] = config.alpha_phase
         reasons.append(f"no strong cause of {[g[0] for g in goals]}: all parameters along the gradient")
+    elif theta is not None and all(_at_bound(theta[n], signs[n]) for n in np.flatnonzero(lr)):
+        # the phase's causes are at the end of their range: a step would change nothing, ever
+        lr[:], signs[:] = config.alpha_phase, 0
+        reasons.append(f"the causes of {[g[0] for g in goals]} are at their bounds: all parameters along "
+                       "the gradient")
     return Guidance(lr=lr, signs=signs, reasons=reasons, phase=phase.value)
+
+
+def _at_bound(theta_n: float, sign: int) -> bool:
+    """Whether a step of θn (kept in [−1, 1]) in direction ``sign`` cannot move it."""
+    return (sign > 0 and theta_n >= 1.0) or (sign < 0 and theta_n <= -1.0)

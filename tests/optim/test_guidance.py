@@ -144,6 +144,16 @@ def test_a_phase_without_known_causes_falls_back_to_the_gradient():
     assert np.all(g.lr == LevellingGuidanceConfig().alpha_phase) and not g.signs.any()
 
 
+def test_a_phase_whose_causes_are_at_their_bounds_falls_back_to_the_gradient():
+    """Seen on level-3: the one cause of the phase's feature pinned at +1 froze a run for 16 epochs."""
+    hole_left = feats(surface(hole=(0.06, 0.11)))
+    free = levelling_guidance(LV_MAP, hole_left, INITIAL, theta=np.array([0.0, 0.0, 0.5, 0.0]))
+    assert free.lr.tolist() == [0, 0, 0.1, 0] and free.signs[2] == 1
+    pinned = levelling_guidance(LV_MAP, hole_left, INITIAL, theta=np.array([0.0, 0.0, 1.0, 0.0]))
+    assert np.all(pinned.lr == LevellingGuidanceConfig().alpha_phase) and not pinned.signs.any()
+    assert "bounds" in pinned.reasons[-1]
+
+
 def test_direction_follows_the_local_slope_of_a_non_monotone_response():
     # hole area against descend: smallest at β = 0 (U-shaped), as measured on level-1
     cmap = make_map(["rot", "move", "descend", "level"], LV_FEATURES,
