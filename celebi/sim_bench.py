@@ -257,7 +257,8 @@ def free_air_saving(arch: str) -> dict:
                 "skipped": sim.stats.skipped_steps,
                 "particle_steps": sim.stats.awake_particle_steps,
                 "checkpoints": sim.stats.checkpoint_bytes if name in recorded else None,
-                "surface_diff": float(np.nanmax(np.abs(_surface(final[name], size) - h_full))),
+                "surface_diff": float(np.nanmean(np.abs(_surface(final[name], size) - h_full))),
+                "surface_diff_max": float(np.nanmax(np.abs(_surface(final[name], size) - h_full))),
                 "max_displacement_diff": float(np.abs(final[name] - final["full"]).max()),
             }
         out["particles"] = sims["full"].n_particles
@@ -428,8 +429,8 @@ def render(r: dict) -> str:
         "simulated):",
         "",
         "| | forward (median of 3) | forward + backward (mean of 2) | steps skipped | particle-steps "
-        "simulated | checkpoints | final surface: largest difference | largest particle displacement "
-        "difference |",
+        "simulated | checkpoints | final surface: mean (largest) difference | largest particle "
+        "displacement difference |",
         "|---|---|---|---|---|---|---|---|",
     ]
     for name, label in labels.items():
@@ -443,7 +444,8 @@ def render(r: dict) -> str:
             f"| {label} | {c['forward_s']:.1f} s ({full['forward_s'] / c['forward_s']:.2f}×) | "
             f"{gradient} | {c['skipped']} | {c['particle_steps'] / (n * fa['steps']):.0%} | "
             f"{_mb(c['checkpoints']) if c['checkpoints'] is not None else '—'} | "
-            f"{c['surface_diff'] * 1e3:.2f} mm | {c['max_displacement_diff'] * 1e3:.2f} mm |"
+            f"{c['surface_diff'] * 1e3:.2f} ({c['surface_diff_max'] * 1e3:.1f}) mm | "
+            f"{c['max_displacement_diff'] * 1e3:.2f} mm |"
         )
     lines += [
         "",
