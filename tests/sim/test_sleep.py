@@ -1,48 +1,21 @@
 """Sleeping particles (`solver.sleep`): soil that stayed at rest through a simulated step, away from
 the tool and from moving soil, is frozen and costs nothing; the outcome stays that of a full
-simulation within a stated tolerance, and unsettled soil still falls. Forward only (no adjoint yet)."""
+simulation within a stated tolerance (a released column still collapses: tests/sim/test_tool.py).
+Forward only (no adjoint yet)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from celebi.sim import scene_from_dict
-
 from .conftest import make_sim, surface_heights
+from .test_tool import SIZE, moves, trench_scene
 
-SIZE = (0.16, 0.08, 0.06)
-SPEED = 0.1  # m/s
-DT = 0.01
 # The stated tolerance: a sleeping dig's surface (highest particle per 1 cm cell) differs from the full
 # simulation's by under 0.05 dx on average and nowhere by more than a quarter of dx (measured: 0.2 mm
 # and 1.6 mm, the largest at the pile's edge, where a grain rolls or not).
 MEAN_TOL = 5e-4  # m
 MAX_TOL = 2.5e-3  # m
-
-
-def moves(direction, distance: float) -> np.ndarray:
-    steps = int(round(distance / (SPEED * DT)))
-    row = np.zeros(6)
-    row[:3] = np.asarray(direction, float) * SPEED * DT
-    return np.tile(row, (steps, 1))
-
-
-def trench_scene(sleep: bool):
-    """The scene of tests/sim/test_tool.py's trench (its kernels are in Taichi's cache)."""
-    return scene_from_dict(
-        {
-            "container": {"size": list(SIZE)},
-            "soil": {"box_min": [0, 0, 0], "box_max": [SIZE[0], SIZE[1], 0.03], "particles_per_cell": 4},
-            "tool": {
-                "position": [0.03, 0.04, 0.04],
-                "blade_width": 0.03,
-                "blade_length": 0.04,
-                "wall_height": 0.01,
-            },
-            "solver": {"free_air_skip": True, "sleep": sleep},
-        }
-    )
 
 
 DIG = [moves([0, 0, -1], 0.025), moves([1, 0, 0], 0.05), moves([0, 0, 1], 0.03), np.zeros((30, 6))]
@@ -92,31 +65,6 @@ def test_sleeping_skips_most_of_the_particle_work_of_a_dig(digs):
     assert sleep["awake"] < 0.75 * full["awake"], (
         f"sleeping simulated {sleep['awake']} of {full['awake']} particle-steps"
     )
-
-
-def test_released_column_still_collapses_with_sleeping():
-    """A column released at t = 0 (v = 0, not an equilibrium) is not calm: every particle is simulated
-    on its first step, and it falls into a heap as in a full simulation."""
-    scene = scene_from_dict(
-        {
-            "container": {"size": [0.08, 0.04, 0.08]},
-            "soil": {"box_min": [0.03, 0.01, 0.0], "box_max": [0.05, 0.03, 0.04], "particles_per_cell": 4,
-                     "settle_steps": 0},
-            "tool": {"position": [0.02, 0.02, 0.075], "blade_width": 0.02, "blade_length": 0.04,
-                     "wall_height": 0.0},
-            "solver": {"sleep": True},
-        }
-    )
-    sim = make_sim(scene)
-    try:
-        x0 = sim.particles()
-        first = sim.run(np.zeros((1, 6))).x
-        assert sim.stats.awake_particle_steps == sim.n_particles, "unsettled soil must not sleep"
-        assert np.abs(first - x0).max() > 1e-4, "unsettled soil under gravity must move on its first step"
-        x = sim.run(np.zeros((29, 6))).x
-    finally:
-        sim.close()
-    assert x[:, 2].max() < x0[:, 2].max() - 0.01, "the column must collapse by more than 1 cm in 0.3 s"
 
 
 def test_a_recorded_run_with_sleeping_particles_is_refused(sleeping):

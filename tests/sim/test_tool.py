@@ -21,10 +21,9 @@ def moves(direction, distance: float) -> np.ndarray:
     return np.tile(row, (steps, 1))
 
 
-@pytest.fixture(scope="module")
-def trench():
-    """Insert the blade 1.5 cm, push it 5 cm along x, lift it, let the soil settle."""
-    scene = scene_from_dict(
+def trench_scene(sleep: bool = False):
+    """16 × 8 cm of 3 cm deep soil and a 3 cm wide blade above it (free-air skipping on)."""
+    return scene_from_dict(
         {
             "container": {"size": list(SIZE)},
             "soil": {"box_min": [0, 0, 0], "box_max": [SIZE[0], SIZE[1], 0.03], "particles_per_cell": 4},
@@ -34,10 +33,15 @@ def trench():
                 "blade_length": 0.04,
                 "wall_height": 0.01,
             },
-            "solver": {"free_air_skip": True},
+            "solver": {"free_air_skip": True, "sleep": sleep},
         }
     )
-    sim = make_sim(scene)
+
+
+@pytest.fixture(scope="module")
+def trench():
+    """Insert the blade 1.5 cm, push it 5 cm along x, lift it, let the soil settle."""
+    sim = make_sim(trench_scene())
     x0 = sim.particles()
     inserted = sim.run(np.vstack([moves([0, 0, -1], 0.025), moves([1, 0, 0], 0.05)]))
     pose = inserted.tool_pose
@@ -111,7 +115,8 @@ def test_free_air_skip_agrees_with_full_simulation():
 
 def test_unsettled_soil_is_never_frozen_as_at_rest():
     """A column released at t = 0 (not settled: v = 0 but no equilibrium) with the tool parked far
-    above: free-air skipping must simulate it exactly as a full simulation does, and it falls."""
+    above: free-air skipping must simulate it exactly as a full simulation does, and it falls; with
+    sleeping particles (`solver.sleep`) no particle sleeps on the first step, and it falls too."""
     from celebi.sim import with_overrides
 
     scene = scene_from_dict(
@@ -123,17 +128,19 @@ def test_unsettled_soil_is_never_frozen_as_at_rest():
                      "wall_height": 0.0},
         }
     )
+    configs = {"skip": {"free_air_skip": True}, "full": {"free_air_skip": False}, "sleep": {"sleep": True}}
     results = {}
-    for skip in (True, False):
-        sim = make_sim(with_overrides(scene, solver={"free_air_skip": skip}))
+    for name, solver in configs.items():
+        sim = make_sim(with_overrides(scene, solver=solver))
         try:
             x0 = sim.particles()
             first = sim.run(np.zeros((1, 6))).x
             assert sim.stats.skipped_steps == 0, "soil at v = 0 that is not in equilibrium must be simulated"
+            assert sim.stats.awake_particle_steps == sim.n_particles, "unsettled soil must not sleep"
             assert np.abs(first - x0).max() > 1e-4, "unsettled soil under gravity must move on its first step"
-            results[skip] = (sim.run(np.zeros((29, 6))).x, x0)
+            results[name] = (sim.run(np.zeros((29, 6))).x, x0)
         finally:
             sim.close()
-    np.testing.assert_array_equal(results[True][0], results[False][0])
-    x, x0 = results[True]
-    assert x[:, 2].max() < x0[:, 2].max() - 0.01, "the column must collapse by more than 1 cm in 0.3 s"
+    np.testing.assert_array_equal(results["skip"][0], results["full"][0])
+    for name, (x, x0) in results.items():
+        assert x[:, 2].max() < x0[:, 2].max() - 0.01, f"{name}: the column must collapse by > 1 cm in 0.3 s"
