@@ -34,7 +34,7 @@ from celebi.causal.ace import AceConfig
 from celebi.errors import ConfigError
 from celebi.experiments.optimise import COMPARISON, METHODS, RunSettings, optimise
 from celebi.experiments.profiles import Profile, load_profile
-from celebi.tasks.sources import CELEBI
+from celebi.tasks.sources import CELEBI, update_with_files
 
 ALL_TASKS = tuple(f"excavate-{k}" for k in range(1, 5)) + tuple(f"level-{k}" for k in range(1, 5))
 _SIMULATORS: dict[tuple, object] = {}
@@ -59,8 +59,7 @@ def method_sources() -> list[Path]:
 
 def method_fingerprint() -> str:
     h = hashlib.sha256()
-    for f in method_sources():
-        h.update(f.read_bytes())
+    update_with_files(h, method_sources())
     return h.hexdigest()[:12]
 
 

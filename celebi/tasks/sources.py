@@ -28,7 +28,12 @@ def physics_sources() -> list[Path]:
     return files + [CELEBI / "tasks" / name for name in _TASK_MODULES]
 
 
+def update_with_files(h: hashlib._Hash, files: list[Path]) -> None:
+    """Feed the content of ``files``, in order, into the hash ``h``."""
+    for f in files:
+        h.update(f.read_bytes())
+
+
 def update_with_physics_sources(h: hashlib._Hash) -> None:
     """Feed the content of every physics source file into the hash ``h``."""
-    for f in physics_sources():
-        h.update(f.read_bytes())
+    update_with_files(h, physics_sources())
