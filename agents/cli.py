@@ -37,7 +37,12 @@ Listen = Annotated[
 Connect = Annotated[
     list[str] | None, typer.Option("--connect", "-e", help="Zenoh connect endpoint (repeatable).")
 ]
-ZENOH_FLAGS = {"zenoh_config": ZenohFile, "mode": Mode, "listen": Listen, "connect": Connect}
+LeaseMs = Annotated[
+    int | None, typer.Option("--lease-ms", help="Zenoh link lease, ms (default 5000; same on every process).")
+]
+ZENOH_FLAGS = {
+    "zenoh_config": ZenohFile, "mode": Mode, "listen": Listen, "connect": Connect, "lease_ms": LeaseMs
+}
 Prefix = Annotated[str, typer.Option("--prefix", help="Key-expression prefix of the cell.")]
 WaitS = Annotated[float, typer.Option(help="Wait this long for agents.")]
 Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="Log what the agent does.")]
@@ -55,7 +60,7 @@ def exit_codes():
 
 
 def zenoh_command(**defaults: tuple[str, ...]):
-    """A command with Zenoh's flags (--zenoh-config, --mode, --listen/-l, --connect/-e), which it
+    """A command with Zenoh's flags (--zenoh-config, --mode, --listen/-l, --connect/-e, --lease-ms), which it
     receives as one ``zenoh: ZenohSettings`` (``defaults``: the role's listen/connect endpoints,
     used where neither the file nor a flag sets them). Errors of the command exit with their code."""
 
@@ -69,9 +74,9 @@ def zenoh_command(**defaults: tuple[str, ...]):
         def command(**kwargs) -> None:
             f = {n: kwargs.pop(n) for n in ZENOH_FLAGS}
             listen, connect = (tuple(f[n]) if f[n] else None for n in ("listen", "connect"))
-            settings = ZenohSettings(f["zenoh_config"], f["mode"], listen, connect).with_defaults(**defaults)
             with exit_codes():
-                fn(zenoh=settings, **kwargs)
+                settings = ZenohSettings(f["zenoh_config"], f["mode"], listen, connect, f["lease_ms"])
+                fn(zenoh=settings.with_defaults(**defaults), **kwargs)
 
         command.__signature__ = signature.replace(parameters=own + flags)
         return command

@@ -1,7 +1,7 @@
 """The loop's model in its own process, so that the client's Zenoh session stays responsive.
 
 A Taichi compile or kernel holds the GIL for seconds, and a process that holds it longer than
-Zenoh's 2 s link lease loses its links: its peers see its liveliness token go, and a robot it
+Zenoh's link lease loses its links: its peers see its liveliness token go, and a robot it
 drives stops (docs/protocol.md, "Known limits"). So the loop's client computes nothing heavy
 itself: `ModelProcess` runs a `LoopModel` — the model of the soil (`agents.model.SoilModel`),
 the causal map of the running phase and its optimiser (`agents.loop_optim`) — in a worker process

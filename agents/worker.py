@@ -2,7 +2,7 @@
 
 Two processes need it. The robot agent plans in one (its 500 Hz threads need the GIL within a
 fraction of their period), and the loop's client runs its model in one (a Taichi compile or
-kernel holds the GIL for seconds, and a process that holds it longer than Zenoh's 2 s link lease
+kernel holds the GIL for seconds, and a process that holds it longer than Zenoh's link lease
 loses its links). The worker is spawned, not forked (a fork would copy the parent's Zenoh
 threads); it builds its object from a picklable factory and arguments, answers ``(method, args)``
 calls one at a time, and ends when the pipe closes — when the parent closes it, or when the

@@ -1,12 +1,12 @@
 """Zenoh session configuration: Zenoh's own json5 file and/or a few flags, over a loopback default.
 
 The embedded default needs nothing installed and no router: peer mode, multicast and gossip
-scouting off, every endpoint on 127.0.0.1, a 2 s link lease (a frozen peer is dropped after 2 s,
-not Zenoh's default 10 s). Each agent listens on its own port (robot 7447,
+scouting off, every endpoint on 127.0.0.1, a 5 s link lease (a frozen peer is dropped after 5 s,
+not Zenoh's default 10 s; a killed one at once). Each agent listens on its own port (robot 7447,
 camera 7448) and a client connects to both, so the graph is explicit and starts in
 milliseconds (multicast discovery can take seconds and is broken in many containers). A lab
 passes its own file (``--zenoh-config lab.json5``: routers, TLS, access control, …) and/or
-overrides the mode and endpoints with flags; flags win over the file.
+overrides the mode, endpoints and lease with flags; flags win over the file.
 """
 
 from __future__ import annotations
@@ -22,10 +22,15 @@ from celebi.errors import ConfigError
 
 ROBOT_ENDPOINT = "tcp/127.0.0.1:7447"
 CAMERA_ENDPOINT = "tcp/127.0.0.1:7448"
-# How long a peer may stay silent before its link (and its liveliness tokens) is dropped. Zenoh's
-# default is 10 s; a robot must stop sooner when the client of its motion freezes or its network
-# goes, so the embedded default is 2 s (keep-alives every 0.5 s, sent by Zenoh's own threads).
-LEASE_MS = 2000
+# How long a peer may stay silent before its link (and its liveliness tokens) is dropped; a process
+# announces its own, and each end of a link expires the other by the other's. Zenoh's default is
+# 10 s; a robot should stop sooner when the client of its motion freezes or its network goes. 2 s
+# was too short: on a loaded 2-core machine (load >= 9) normal-priority processes stall for up to
+# ~2 s, and a client that stalls longer than the AGENT's lease drops the link itself when it runs
+# again (measured: agent 2 s / client 6 s, client frozen 3 s: the client closes the link on
+# resuming), so one lease serves every role. 5 s is 2.5x the worst stall measured there.
+LEASE_MS = 5000
+LEASE_RANGE_MS = (500, 60_000)
 Mode = Literal["peer", "client", "router"]
 
 
@@ -34,14 +39,24 @@ class ZenohSettings:
     """What a Celebi process needs to open its Zenoh session.
 
     ``config_file``: a Zenoh json5 configuration (None: the embedded loopback default).
-    ``mode``, ``listen``, ``connect``: override the file's (None: keep the file's / default's).
+    ``mode``, ``listen``, ``connect``, ``lease_ms``: override the file's (None: keep the file's /
+    default's). Every process of a cell should use the same lease (see ``LEASE_MS``).
     """
 
     config_file: Path | None = None
     mode: Mode | None = None
     listen: tuple[str, ...] | None = None
     connect: tuple[str, ...] | None = None
+    lease_ms: int | None = None
     extra: dict[str, object] = field(default_factory=dict)  # json5 key path → value
+
+    def __post_init__(self) -> None:
+        lo, hi = LEASE_RANGE_MS
+        if self.lease_ms is not None and not (isinstance(self.lease_ms, int) and lo <= self.lease_ms <= hi):
+            raise ConfigError(
+                f"Zenoh lease (--lease-ms, lease_ms) must be an integer in [{lo}, {hi}] ms, "
+                f"got {self.lease_ms!r}"
+            )
 
     def build(self) -> zenoh.Config:
         """The `zenoh.Config`; a bad file or key raises `ConfigError` naming it."""
@@ -67,6 +82,8 @@ class ZenohSettings:
             _insert(conf, "listen/endpoints", list(self.listen))
         if self.connect is not None:
             _insert(conf, "connect/endpoints", list(self.connect))
+        if self.lease_ms is not None:
+            _insert(conf, "transport/link/tx/lease", self.lease_ms)
         for key, value in self.extra.items():
             _insert(conf, key, value)
         return conf
@@ -80,6 +97,7 @@ class ZenohSettings:
             self.mode,
             self.listen if self.listen is not None else listen,
             self.connect if self.connect is not None else connect,
+            self.lease_ms,
             dict(self.extra),
         )
 

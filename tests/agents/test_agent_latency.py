@@ -82,7 +82,7 @@ with CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1]) as c
 
 
 def test_a_clear_move_cut_off_by_a_frozen_client_is_made_again_and_measure_completes(slow_cell, tmp_path):
-    """The client freezes (SIGSTOP) for longer than the 2 s lease once the robot accepted its move to the
+    """The client freezes (SIGSTOP) for longer than the lease once the robot accepted its move to the
     camera-clear pose (the injected latency holds the motion back): the robot stops it (its client
     vanished); once the client runs again it asks for the move once more — a move that changes nothing
     but where the tool waits — and captures."""

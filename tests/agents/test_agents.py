@@ -6,6 +6,7 @@ pair of agents; the last one shuts the robot agent down while it moves.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import signal
 import subprocess
@@ -25,7 +26,7 @@ from agents.bench import UNSAFE_PATH, realtime_threads
 from agents.config import CameraClearConfig
 from agents.errors import ExecutionError, RequestRefusedError
 from agents.sim_cell import free_port
-from agents.zenoh_config import ZenohSettings
+from agents.zenoh_config import LEASE_MS, ZenohSettings
 from celebi.cell import load_cell
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from celebi.perception import default_grid
@@ -341,7 +342,7 @@ def test_a_second_request_while_busy_is_refused_and_stop_ends_the_first(agent_ce
 CLIENT_SCRIPT = """
 import sys
 from agents.client import CelebiClient
-from agents.zenoh_config import ZenohSettings
+from agents.zenoh_config import LEASE_MS, ZenohSettings
 with CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1]) as c:  # closed on an error:
     ack = c.submit(c.request("level", [0.0, -1.0, 0.0, 1.0]))  # an open session hangs the exit
     print(ack.request_id, flush=True)
@@ -349,15 +350,14 @@ with CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1]) as c
 """
 
 
-def test_the_robot_stops_when_its_client_freezes(agent_cell, tmp_path):
-    """A frozen client (SIGSTOP: its process and socket stay, it just says nothing) is dropped by its
-    2 s link lease (`agents.zenoh_config.LEASE_MS`); its liveliness token goes and the robot stops.
-    A killed client is noticed at once, when the OS closes its socket."""
+@contextlib.contextmanager
+def _client_process(cell, tmp_path):
+    """CLIENT_SCRIPT in its own process, its request accepted and moving: yields (process, request id)."""
     script = tmp_path / "client.py"
     script.write_text(CLIENT_SCRIPT)
-    with _results(agent_cell) as results, _progress(agent_cell) as progress:
+    with _progress(cell) as progress:
         proc = subprocess.Popen(
-            [sys.executable, str(script), agent_cell.prefix, *agent_cell.endpoints.values()],
+            [sys.executable, str(script), cell.prefix, *cell.endpoints.values()],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             text=True,
@@ -366,15 +366,39 @@ def test_the_robot_stops_when_its_client_freezes(agent_cell, tmp_path):
             request_id = proc.stdout.readline().strip()
             assert request_id, "the client script failed before its request was accepted"
             progress.until(_progress_of(request_id), "progress of the client's request")
-            proc.send_signal(signal.SIGSTOP)
-            got = results.until(_result_of(request_id), "the result")
-            mine = [r for r in got if r.request_id == request_id]
+            yield proc, request_id
         finally:
             proc.kill()
             proc.wait()
+
+
+def test_the_robot_stops_when_its_client_freezes(agent_cell, tmp_path):
+    """A frozen client (SIGSTOP: its process and socket stay, it just says nothing) is dropped by its
+    link lease (`agents.zenoh_config.LEASE_MS`, 5 s); its liveliness token goes and the robot stops.
+    A killed client is noticed at once, when the OS closes its socket."""
+    with _results(agent_cell) as results, _client_process(agent_cell, tmp_path) as (proc, request_id):
+        proc.send_signal(signal.SIGSTOP)
+        got = results.until(_result_of(request_id), "the result")
+    mine = [r for r in got if r.request_id == request_id]
     assert len(mine) == 1, f"expected one result for {request_id}, got {mine}"
     assert mine[0].status == RESULT.STATUS_ABORTED and "vanished" in mine[0].reason
     assert mine[0].samples_sent < mine[0].n_samples
+
+
+def test_a_client_that_stalls_for_less_than_the_lease_keeps_its_motion(agent_cell, tmp_path):
+    """A client process that does not run for 3 s (what a loaded machine does to normal processes; the
+    former 2 s lease dropped it, and the robot stopped a motion whose client was only slow) stays
+    linked: neither end drops the link, and the motion (~10 s) completes."""
+    stall_s = 3.0
+    assert stall_s < LEASE_MS / 1000.0 - 1.0
+    with _results(agent_cell) as results, _client_process(agent_cell, tmp_path) as (proc, request_id):
+        proc.send_signal(signal.SIGSTOP)
+        time.sleep(stall_s)
+        proc.send_signal(signal.SIGCONT)
+        got = results.until(_result_of(request_id), "the result")
+    (mine,) = [r for r in got if r.request_id == request_id]
+    assert mine.status == RESULT.STATUS_COMPLETED, mine.reason
+    assert mine.samples_sent == mine.n_samples
 
 
 def test_missing_agent_gives_exit_code_3(agent_cell, tmp_path):
