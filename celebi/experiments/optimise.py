@@ -25,9 +25,11 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import asdict, dataclass, field
+from typing import get_type_hints
 
 import numpy as np
 
+from celebi.config_io import validate_config
 from celebi.errors import ConfigError
 from celebi.optim import RMSprop
 from celebi.optim.cmaes import cma_es
@@ -87,6 +89,21 @@ class RunSettings:
     levelling: LevellingGuidanceConfig = field(default_factory=LevellingGuidanceConfig)
     cma_sigma0: float = 0.5
     estimator: GradientEstimator = field(default_factory=lambda: GradientEstimator(method="smoothed"))
+
+    CONFIGS = ("noise", "excavation", "levelling", "estimator")
+
+    def to_dict(self) -> dict:
+        """Everything but the epochs, as plain data (what an experiment records with its runs)."""
+        return {name: getattr(self, name).model_dump(mode="json") for name in self.CONFIGS} | {
+            "cma_sigma0": self.cma_sigma0}
+
+    @classmethod
+    def from_dict(cls, epochs: int, data: dict) -> RunSettings:
+        """The settings `to_dict` recorded (a run is made with what its experiment recorded)."""
+        types = get_type_hints(cls)
+        return cls(epochs=epochs, cma_sigma0=data["cma_sigma0"],
+                   **{name: validate_config(types[name], data[name], f"run setting {name}")
+                      for name in cls.CONFIGS})
 
 
 def _features(result) -> dict:

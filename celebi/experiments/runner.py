@@ -66,12 +66,9 @@ def method_fingerprint() -> str:
 def _settings_dict(profile: Profile, epochs: int, ace: AceConfig) -> dict:
     """What a finished run must have been run with to be kept: the profile's physics and tasks, the
     optimiser and guidance code and their configs (a changed rule reruns, never reuses, a run)."""
-    run = RunSettings(epochs=epochs)
     return {"profile": profile.name, "fingerprint": profile.fingerprint(), "epochs": epochs,
             "ace": ace.model_dump(), "methods_fingerprint": method_fingerprint(),
-            "run": {name: getattr(run, name).model_dump()
-                    for name in ("noise", "excavation", "levelling", "estimator")}
-            | {"cma_sigma0": run.cma_sigma0}}
+            "run": RunSettings(epochs=epochs).to_dict()}
 
 
 def is_finished(spec: RunSpec, out: Path, settings: dict) -> bool:
@@ -161,8 +158,8 @@ def run_one(task_dir: str, spec: RunSpec, out: str, settings: dict) -> dict:
         records.append(rec.to_dict())
         write_run(path, spec, settings, records, complete=False)
 
-    optimise(task, spec.method, spec.seed, sim, RunSettings(epochs=settings["epochs"]), causal_map=cmap,
-             on_epoch=on_epoch)
+    run_settings = RunSettings.from_dict(settings["epochs"], settings["run"])
+    optimise(task, spec.method, spec.seed, sim, run_settings, causal_map=cmap, on_epoch=on_epoch)
     meta = {"wall_time_s": time.perf_counter() - t0, "causal_map": None if cmap is None else cmap.key,
             "target_features": task.target_features().to_dict(), "n_particles": sim.n_particles}
     write_run(path, spec, settings, records, complete=True, meta=meta)

@@ -97,3 +97,25 @@ def test_an_experiment_reruns_its_runs_when_the_optimiser_code_changes(tiny, tmp
     assert run_experiment(out, **kw) == []
     monkeypatch.setattr(runner, "method_fingerprint", lambda: "edited-rule")
     assert run_experiment(out, **kw) == [RunSpec("excavate-1", "cma-es", 0)]
+
+
+def test_a_run_is_made_with_the_settings_its_experiment_recorded(tiny, tmp_path, monkeypatch):
+    """`run_one` builds its `RunSettings` from the settings recorded when the experiment started (the
+    ones a finished run is kept by), not from the defaults of the code that happens to run it."""
+    from celebi.errors import ConfigError
+    from celebi.experiments import runner
+
+    profile, task, sim = tiny
+    settings = runner._settings_dict(profile, 1, ACE)
+    settings["run"]["cma_sigma0"] = 0.2
+    settings["run"]["estimator"]["directions"] = 3
+    seen = []
+    real = runner.optimise
+    monkeypatch.setattr(runner, "optimise", lambda *a, **k: seen.append(a[4]) or real(*a, **k))
+    runner.run_one(str(profile.task_dir()), RunSpec("excavate-1", "cma-es", 0), str(tmp_path), settings)
+    (used,) = seen
+    assert used.epochs == 1 and used.cma_sigma0 == 0.2 and used.estimator.directions == 3
+    assert used.noise == RunSettings().noise
+    settings["run"]["estimator"]["directions"] = 99
+    with pytest.raises(ConfigError, match="directions"):
+        RunSettings.from_dict(1, settings["run"])
