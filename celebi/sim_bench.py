@@ -198,12 +198,23 @@ def _surface(x: np.ndarray, size, cell: float = 0.005) -> np.ndarray:
     return h
 
 
+def _differences(x: np.ndarray, reference: np.ndarray, size) -> dict:
+    """How far the final particles ``x`` are from ``reference``: surface mean / largest, particles."""
+    h, h_ref = _surface(x, size), _surface(reference, size)
+    return {
+        "surface_diff": float(np.nanmean(np.abs(h - h_ref))),
+        "surface_diff_max": float(np.nanmax(np.abs(h - h_ref))),
+        "max_displacement_diff": float(np.abs(x - reference).max()),
+    }
+
+
 def free_air_saving(arch: str) -> dict:
     """A whole excavation (Θ = 0) on the default scene — approach from 6 cm above the start, the
     skill, lift and return — with every step simulated, with free-air skipping, and with sleeping
     particles as well (`CONFIGS`); which phase's steps were skipped, how many particle-steps were
     simulated, how many particles were still moving faster than the rest speed when each phase
-    ended, and how far the final surface is from the full simulation's."""
+    ended, and how far the final surface is from the full simulation's — beside how far two runs of
+    the full simulation are from each other (parallel float32 sums in a varying order: the floor)."""
     from celebi.geometry import Pose
     from celebi.sim import Simulator
     from celebi.skills import default_skill_config, make_skill
@@ -233,12 +244,12 @@ def free_air_saving(arch: str) -> dict:
                 sim.backward(np.ones((sim.n_particles, 3)))
         forward = {name: [] for name in sims}
         gradient = {name: [] for name in sims}
-        final = {}
+        finals = {name: [] for name in sims}
         for _ in range(3):  # runs alternate, so every configuration sees the same machine
             for name, sim in sims.items():
                 sim.reset(tool_pose=start)
                 t0 = time.perf_counter()
-                final[name] = sim.run(controls).x
+                finals[name].append(sim.run(controls).x)
                 forward[name].append(time.perf_counter() - t0)
         for _ in range(2):
             for name in recorded:
@@ -249,7 +260,8 @@ def free_air_saving(arch: str) -> dict:
                 sim.backward(np.ones((sim.n_particles, 3)))
                 gradient[name].append(time.perf_counter() - t0)
         size = sims["full"].scene.container.size
-        h_full = _surface(final["full"], size)
+        reference = finals["full"][-1]
+        out["run_to_run"] = _differences(finals["full"][0], reference, size)
         for name, sim in sims.items():
             out[name] = {
                 "forward_s": float(np.median(forward[name])),
@@ -257,9 +269,7 @@ def free_air_saving(arch: str) -> dict:
                 "skipped": sim.stats.skipped_steps,
                 "particle_steps": sim.stats.awake_particle_steps,
                 "checkpoints": sim.stats.checkpoint_bytes if name in recorded else None,
-                "surface_diff": float(np.nanmean(np.abs(_surface(final[name], size) - h_full))),
-                "surface_diff_max": float(np.nanmax(np.abs(_surface(final[name], size) - h_full))),
-                "max_displacement_diff": float(np.abs(final[name] - final["full"]).max()),
+                **_differences(finals[name][-1], reference, size),
             }
         out["particles"] = sims["full"].n_particles
         rest = sims["skip"].scene.solver.rest_speed
@@ -425,8 +435,9 @@ def render(r: dict) -> str:
     lines += [
         f"Free-air motion on a whole excavation (Θ = 0: approach from 6 cm above the start, the skill, "
         f"lift and return; {fa['steps']} steps, default scene, {n} particles, settled soil; the runs of "
-        "the three configurations alternate; surface: highest particle per 5 mm cell, against every step "
-        "simulated):",
+        "the three configurations alternate; surface: highest particle per 5 mm cell, against the last run "
+        "with every step simulated; the last row is the first such run against it, the run-to-run floor "
+        "of parallel float32 sums):",
         "",
         "| | forward (median of 3) | forward + backward (mean of 2) | steps skipped | particle-steps "
         "simulated | checkpoints | final surface: mean (largest) difference | largest particle "
@@ -447,6 +458,11 @@ def render(r: dict) -> str:
             f"{c['surface_diff'] * 1e3:.2f} ({c['surface_diff_max'] * 1e3:.1f}) mm | "
             f"{c['max_displacement_diff'] * 1e3:.2f} mm |"
         )
+    floor = fa["run_to_run"]
+    lines.append(
+        f"| every step simulated, run to run | | | | | | {floor['surface_diff'] * 1e3:.2f} "
+        f"({floor['surface_diff_max'] * 1e3:.1f}) mm | {floor['max_displacement_diff'] * 1e3:.2f} mm |"
+    )
     lines += [
         "",
         f"| phase | steps | skipped (free air) | skipped (sleeping) | particle-steps simulated (sleeping) | "
