@@ -393,7 +393,7 @@ def render(r: dict) -> str:
         f"{m3['rate'] / 1e6:.2f} M particle-substeps/s | |",
         f"| Celebi, full sand model + tool pushing, {ours['particles']} particles | "
         f"{ours['rate'] / 1e6:.2f} M particle-substeps/s | |",
-        f"| **throughput ratio Celebi / mpm3d** | **{ours['rate'] / m3['rate']:.2f}** | ≥ 0.5 |",
+        f"| **throughput ratio Celebi / mpm3d** | **{ours['rate'] / m3['rate']:.2f}** | ≥ 0.8 (issue 9) |",
         f"| gradient cost (recorded forward {g['recorded_s']:.2f} s + backward {g['backward_s']:.2f} s) / "
         f"forward {g['forward_s']:.2f} s, {g['substeps']} substeps, replay window {g['window']}; median of "
         f"{', '.join(f'{x:.2f}' for x in g['ratios'])} | **{g['ratio']:.2f}** | ≤ 3 |",
