@@ -1,0 +1,55 @@
+"""`celebi bench sim`'s measurement helpers and its report, on synthetic results (no Taichi)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from celebi.sim_bench import _differences, render
+
+SIZE = (0.24, 0.12, 0.10)
+
+
+def test_differences_are_zero_for_the_same_particles_and_see_one_moved_grain():
+    x = np.random.default_rng(0).uniform([0, 0, 0], [0.24, 0.12, 0.05], size=(2000, 3))
+    same = _differences(x, x.copy(), SIZE)
+    assert same == {"surface_diff": 0.0, "surface_diff_max": 0.0, "max_displacement_diff": 0.0}
+    moved = x.copy()
+    top = np.argmax(x[:, 2])
+    moved[top, 2] += 0.01  # the highest grain of its cell, 1 cm higher
+    d = _differences(moved, x, SIZE)
+    assert d["max_displacement_diff"] == pytest.approx(0.01)
+    assert d["surface_diff_max"] == pytest.approx(0.01)
+    assert 0.0 < d["surface_diff"] < 0.01 / 100  # one cell of 48 × 24
+
+
+def _free_air_row(t: float, gradient: float | None) -> dict:
+    return {"forward_s": t, "gradient_s": gradient, "skipped": 10, "particle_steps": 500,
+            "checkpoints": 1e6 if gradient else None, "surface_diff": 1e-4, "surface_diff_max": 2e-3,
+            "max_displacement_diff": 3e-3}
+
+
+def test_the_report_has_every_figure_and_the_run_to_run_floor():
+    memory = [{"steps": s, "substeps": 20, "window": 20, "particles": 100, "fields": 1e6,
+               "checkpoints": 1e5 * s, "rss_peak": 3e8, "rss_before": 2e8} for s in (50, 100, 200)]
+    results = {
+        "mpm3d": {"particles": 8192, "rate": 2e6, "arch": "cpu"},
+        "celebi": {"particles": 8192, "rate": 1e6, "arch": "cpu"},
+        "grad": {"recorded_s": 1.0, "backward_s": 2.0, "forward_s": 1.0, "substeps": 20, "window": 20,
+                 "ratios": [3.0], "ratio": 3.0, "cpu_ratios": [2.9], "cpu_ratio": 2.9},
+        "memory_steps": memory,
+        "memory_substeps": memory,
+        "free_air": {
+            "steps": 10, "particles": 100, "rest_speed": 0.01,
+            "full": _free_air_row(2.0, 6.0),
+            "skip": _free_air_row(1.0, 3.0),
+            "sleep": _free_air_row(0.5, None),
+            "run_to_run": {"surface_diff": 5e-5, "surface_diff_max": 1e-3, "max_displacement_diff": 2e-3},
+            "phases": {"skill": {"steps": 10, "skip": {"skipped": 0, "moving_at_end": 3},
+                                 "sleep": {"skipped": 0, "particle_steps": 400}}},
+        },
+    }
+    text = render(results)
+    assert "**0.50** | ≥ 0.8" in text
+    assert "| every step simulated, run to run | | | | | | 0.05 (1.0) mm | 2.00 mm |" in text
+    assert "forward only" in text and "Paper-scale" not in text
