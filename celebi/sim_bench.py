@@ -477,7 +477,8 @@ def render(r: dict) -> str:
     lines += [
         "",
         "A step is skipped when the tool is far from the soil and the soil is at rest (settled soil is "
-        "an equilibrium, so skipping its steps changes nothing). The lift begins with soil on the blade, "
+        "an equilibrium; the surface difference above is what freezing its resting jitter costs). The "
+        "lift begins with soil on the blade, "
         "and the soil it left keeps settling through the return, so those steps are simulated until it "
         "rests. With sleeping particles (`solver.sleep`), soil that stayed at rest through a simulated "
         "step away from the tool and from moving soil is frozen: only the disturbed soil is simulated, "
