@@ -162,16 +162,26 @@ class CelebiClient:
         The move changes nothing but where the tool waits, so when this client's link to the robot
         agent dropped during it (the robot stopped: its client vanished; or the client lost the
         robot's token) and the agent is back, it is asked once more, planned from where the arm
-        stopped. A skill is never sent again."""
+        stopped. The same when its acknowledgement never came (the link dropped while this client was
+        stalled): once the robot is idle, the move is asked again. A skill is never sent again."""
         try:
             self.execute(self.request(clear=True))
-        except (AgentMissingError, ExecutionError) as e:
-            if "vanished" not in str(e):
+        except (AgentMissingError, AgentReplyError, ExecutionError) as e:
+            if not isinstance(e, AgentReplyError) and "vanished" not in str(e):
                 raise
             self.wait_for(("robot",), timeout_s=10.0)  # an agent that is gone stays an AgentMissingError
+            self._wait_until_idle(timeout_s=60.0)  # an unacknowledged move may still be running
             logger.warning("the move to the camera-clear pose was cut off (%s); moving again", e)
             self.execute(self.request(clear=True))
         return self.capture(grid, timeout_s)
+
+    def _wait_until_idle(self, timeout_s: float) -> None:
+        """Until the robot executes nothing (polls `robot/status`); AgentReplyError after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while self.robot_status(timeout_s=5.0).executing:
+            if time.monotonic() > deadline:
+                raise AgentReplyError(f"the robot agent is still executing after {timeout_s:g} s")
+            time.sleep(0.2)
 
     def capture(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:
         req = m.make(
