@@ -19,7 +19,13 @@ import numpy as np
 import zenoh
 
 from agents import messages as m
-from agents.errors import AgentMissingError, AgentReplyError, ExecutionError, RequestRefusedError
+from agents.errors import (
+    AgentMissingError,
+    AgentReplyError,
+    ExecutionError,
+    NoReplyError,
+    RequestRefusedError,
+)
 from agents.keys import CellKeys
 from agents.zenoh_config import ZenohSettings, open_session
 from celebi.perception import HeightMapGrid
@@ -103,8 +109,8 @@ class CelebiClient:
         self, suffix: str, payload: bytes | None, reply_type: str, timeout_s: float, late: str = "",
         again: bool = False,
     ):
-        """The reply to one query; none within ``timeout_s`` from an agent that is alive is an
-        `AgentReplyError` (``late``: what the caller should know then), from none a missing agent.
+        """The reply to one query; none within ``timeout_s`` from an agent that is alive is a
+        `NoReplyError` (``late``: what the caller should know then), from none a missing agent.
         A query that ends early without a reply lost its link to the agent meanwhile (Zenoh ends a
         query whose route goes); with ``again`` (a query that changes nothing, e.g. a capture) it is
         asked once more, in the time left, if the agent is back."""
@@ -124,11 +130,11 @@ class CelebiClient:
         if not replies:
             if agent in self.agents(timeout_s=1.0):  # alive, but no reply: not missing
                 if lost:
-                    raise AgentReplyError(
+                    raise NoReplyError(
                         f"{key} ended after {waited:.1f} s without a reply: the link to the {agent} agent "
                         f"dropped while it worked (it is alive again){late}"
                     )
-                raise AgentReplyError(
+                raise NoReplyError(
                     f"the {agent} agent did not answer {key} within {timeout_s:g} s; it is alive, so it is "
                     f"slow (a simulated camera waits until the simulated world has caught up with the "
                     f"robot's motion, which lags on a loaded machine){late}"
@@ -166,8 +172,8 @@ class CelebiClient:
         stalled): once the robot is idle, the move is asked again. A skill is never sent again."""
         try:
             self.execute(self.request(clear=True))
-        except (AgentMissingError, AgentReplyError, ExecutionError) as e:
-            if not isinstance(e, AgentReplyError) and "vanished" not in str(e):
+        except (AgentMissingError, NoReplyError, ExecutionError) as e:
+            if not isinstance(e, NoReplyError) and "vanished" not in str(e):
                 raise
             self.wait_for(("robot",), timeout_s=10.0)  # an agent that is gone stays an AgentMissingError
             self._wait_until_idle(timeout_s=60.0)  # an unacknowledged move may still be running

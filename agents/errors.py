@@ -21,6 +21,11 @@ class AgentReplyError(AgentError):
     exit_code = 6
 
 
+class NoReplyError(AgentReplyError):
+    """An agent that is alive did not answer a query: not in time, or its link dropped meanwhile
+    (what was asked may still be done)."""
+
+
 class RequestRefusedError(AgentError):
     """The robot agent refused an execute request; ``ack`` says why (``refusal``, ``reason``)."""
 

@@ -342,7 +342,7 @@ def test_a_second_request_while_busy_is_refused_and_stop_ends_the_first(agent_ce
 CLIENT_SCRIPT = """
 import sys
 from agents.client import CelebiClient
-from agents.zenoh_config import LEASE_MS, ZenohSettings
+from agents.zenoh_config import ZenohSettings
 with CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1]) as c:  # closed on an error:
     ack = c.submit(c.request("level", [0.0, -1.0, 0.0, 1.0]))  # an open session hangs the exit
     print(ack.request_id, flush=True)
