@@ -477,7 +477,7 @@ def render(r: dict) -> str:
     lines += [
         "",
         "A step is skipped when the tool is far from the soil and the soil is at rest (settled soil is "
-        "an equilibrium; the surface difference above is what freezing its resting jitter costs). The "
+        "an equilibrium; the surface difference above is what skipping costs on this dig). The "
         "lift begins with soil on the blade, "
         "and the soil it left keeps settling through the return, so those steps are simulated until it "
         "rests. With sleeping particles (`solver.sleep`), soil that stayed at rest through a simulated "
