@@ -49,7 +49,7 @@ MASS_EPS = 1e-12  # (kg) node masses are floored at this before momentum is divi
 WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
 PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
-SLAB_CELLS = 2  # (cells along x) slabs of the G2P adjoint's scatter: every other slab has disjoint stencils
+SLAB_CELLS = 2  # (cells along x) slabs of the atomic-free scatters: alternate slabs have disjoint stencils
 
 
 @ti.data_oriented
@@ -340,9 +340,10 @@ class MPMKernels:
         return eps_new, d
 
     @ti.func
-    def scatter(self, a, p, grid_mv: ti.template(), grid_m: ti.template()):
+    def scatter(self, a, p, grid_mv: ti.template(), grid_m: ti.template(), exclusive: ti.template()):
         """P2G of particle p into grid_mv, grid_m: momentum (with the stress and APIC terms of
-        ``affine``) and mass."""
+        ``affine``) and mass. ``exclusive``: no other thread writes these nodes now (the slab
+        loops), so plain adds; otherwise atomic ones."""
         p_mass = self.params[DENSITY] * self.p_vol[None]
         base, fx = self.stencil(self.x[a, p])
         w = self.weights(fx)
@@ -351,8 +352,20 @@ class MPMKernels:
         for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
             dpos = (offset - fx) * self.dx
             weight = w[offset[0]][0] * w[offset[1]][1] * w[offset[2]][2]
-            grid_mv[base + offset] += weight * (mv + A @ dpos)
-            grid_m[base + offset] += weight * p_mass
+            node = base + offset
+            if ti.static(exclusive):
+                grid_mv[node] = grid_mv[node] + weight * (mv + A @ dpos)
+                grid_m[node] = grid_m[node] + weight * p_mass
+            else:
+                grid_mv[node] += weight * (mv + A @ dpos)
+                grid_m[node] += weight * p_mass
+
+    @ti.func
+    def list_by_slab(self, a, p):
+        """List particle p under the x-slab of its stencil's base node (`slab_count` zeroed first)."""
+        base, _ = self.stencil(self.x[a, p])
+        i = ti.min(ti.max(base[0] // SLAB_CELLS, 0), self.n_slabs - 1)
+        self.slab_ids[i, ti.atomic_add(self.slab_count[i], 1)] = p
 
     @ti.func
     def free_velocity(self, I):
@@ -459,20 +472,27 @@ class MPMKernels:
             else:
                 self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
                 self.grid_m[I] = 0.0
+        for i in range(self.n_slabs):
+            self.slab_count[i] = 0
         for p in range(self.N):
             if ti.static(self.sleep):
                 if self.asleep[p]:
                     self.sleeping_particle(a, p, slot)
                 else:
                     self.stress_update(a, p, slot)
+                    self.list_by_slab(a, p)
             else:
                 self.stress_update(a, p, slot)
-        for p in range(self.N):
-            if ti.static(self.sleep):
-                if not self.asleep[p]:
-                    self.scatter(a, p, self.grid_mv, self.grid_m)
-            else:
-                self.scatter(a, p, self.grid_mv, self.grid_m)
+                self.list_by_slab(a, p)
+        # P2G without atomics (a CPU's atomic float add costs more than the rest of the stencil):
+        # slabs in parallel, every other slab at a time (their stencils are disjoint), each slab's
+        # particles in order
+        for colour in ti.static(range(2)):
+            ti.loop_config(block_dim=1)
+            for j in range((self.n_slabs - colour + 1) // 2):
+                slab = 2 * j + colour
+                for q in range(self.slab_count[slab]):
+                    self.scatter(a, self.slab_ids[slab, q], self.grid_mv, self.grid_m, True)
         for I in ti.grouped(self.grid_m):
             v = self.free_velocity(I)
             xi = self.origin + I * self.dx
@@ -578,9 +598,7 @@ class MPMKernels:
             self.tool_near[p] = ti.cast(near, ti.i32)
             if near:
                 self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
-            base, _ = self.stencil(self.x[a, p])
-            i = ti.min(ti.max(base[0] // SLAB_CELLS, 0), self.n_slabs - 1)
-            self.slab_ids[i, ti.atomic_add(self.slab_count[i], 1)] = p
+            self.list_by_slab(a, p)
         for i in range(self.n_near[1]):
             self.contact_listed_node(i)
         for i in range(self.n_near[0]):
@@ -800,7 +818,7 @@ class MPMKernels:
                 self.stress[p] = d
         for p in range(self.N):
             if self.asleep[p]:
-                self.scatter(0, p, self.sleep_mv, self.sleep_m)
+                self.scatter(0, p, self.sleep_mv, self.sleep_m, False)
 
     # ------------------------------------------------------------------ state movement
 
