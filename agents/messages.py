@@ -41,6 +41,27 @@ def typestore():
     return ts
 
 
+def generate_codecs(msgtypes) -> int:
+    """Generate now the CDR codecs of ``msgtypes`` and of every type they contain; returns how many
+    types that is. rosbags generates a type's (de)serialisers on its first use and compiles them
+    (`compile` of generated source: one C call that holds the GIL throughout, milliseconds per type);
+    a serving thread meeting a type for the first time stalled the 500 Hz publisher for up to 3 ms
+    waiting for the GIL (measured with py-spy). An agent calls this before its real-time threads start."""
+    ts, seen, todo = typestore(), set(), [t for t in msgtypes if t]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        ts.get_msgdef(name)
+        for _, (node, detail) in ts.fielddefs[name][1]:
+            while node in (Nodetype.ARRAY, Nodetype.SEQUENCE):  # (element desc, length)
+                node, detail = detail[0]
+            if node == Nodetype.NAME:
+                todo.append(detail)
+    return len(seen)
+
+
 def msg_class(msgtype: str):
     """The message class of ``msgtype`` (e.g. ``sensor_msgs/msg/JointState``)."""
     try:

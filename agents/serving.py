@@ -15,7 +15,8 @@ from collections.abc import Callable
 
 import zenoh
 
-from agents.keys import CellKeys
+from agents import messages as m
+from agents.keys import KEYS, CellKeys
 from agents.realtime import make_current_thread_realtime
 from celebi.errors import CelebiError
 from hw.config import HardwareConfig
@@ -54,9 +55,11 @@ def payload_of(query: zenoh.Query) -> bytes:
 class Agent:
     """Entities on a session and the threads serving them (``start`` … ``close``, or ``with``).
 
-    A subclass declares in `declare` (through `_declare` and `_spawn`); `start` then announces the
-    agent by its liveliness token ``agents/<kind>``. `close` first runs `_before_close` (the robot
-    stops there), joins the periodic loops (they end on ``_closing``), then withdraws the token,
+    A subclass declares in `declare` (through `_declare` and `_spawn`); `start` first generates the
+    codecs of every message type of the cell (`agents.messages.generate_codecs`: not on first use in a
+    serving thread, where their compile would hold the GIL against the real-time ones), then
+    announces the agent by its liveliness token ``agents/<kind>``. `close` first runs `_before_close`
+    (the robot stops there), joins the periodic loops (they end on ``_closing``), then withdraws the token,
     undeclares everything and joins the serving threads (they end when their entity goes). The
     session is the caller's.
     """
@@ -77,6 +80,7 @@ class Agent:
         raise NotImplementedError
 
     def start(self) -> None:
+        m.generate_codecs(t for k in KEYS.values() for t in (k.msgtype, k.reply_type))
         self.declare()
         self._token = self.session.liveliness().declare_token(self.keys(f"agents/{self.kind}"))
         logger.info("%s agent up under %s", self.kind, self.keys.prefix)

@@ -51,6 +51,15 @@ def test_every_celebi_message_round_trips_through_cdr_and_checks_its_version():
         m.deserialize(b"\x00\x01\x00", m.celebi_type("ExecuteRequest"))
 
 
+def test_generating_the_codecs_of_a_type_generates_those_of_every_type_inside_it():
+    ts = m.typestore()
+    n = m.generate_codecs(["trajectory_msgs/msg/JointTrajectory", ""])
+    # JointTrajectory, Header, Time, JointTrajectoryPoint, Duration: none left to compile on first use
+    assert n == 5
+    for name in ("trajectory_msgs/msg/JointTrajectoryPoint", "builtin_interfaces/msg/Duration"):
+        assert name in ts.cache
+
+
 def test_height_map_image_and_point_cloud_round_trip():
     h = np.arange(48 * 24, dtype=float).reshape(48, 24) * 1e-4
     img = m.height_image(h)
