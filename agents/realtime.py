@@ -9,6 +9,15 @@ and runs normally.
 
 Real-time threads fork normal children (SCHED_RESET_ON_FORK): a process they spawn (the planning
 worker, restarted after a crash) never inherits their priority.
+
+Even SCHED_FIFO cannot help when the CPU itself is gone: on a virtual machine the host deschedules
+a virtual CPU now and then (measured on this 2-core one: a bare SCHED_FIFO 500 Hz loop alone in its
+process woke ~6 ms late about once a second, 3–10 missed deadlines per 10 s, at load 1 and load 4
+alike; perf sched showed the timer wake late with the CPU "running" one task throughout). A
+sleeping thread wakes on its own CPU, so `Deadlines` can be served by a primary and a standby
+thread pinned to another CPU (`standby_cpus`): the standby wakes a little after each deadline and
+serves the ones its primary slept through (the same loop as a pinned pair: 0.2 ms largest lateness
+beside a single thread's 5.5 ms in the same 20 s).
 """
 
 from __future__ import annotations
@@ -62,38 +71,73 @@ def make_process_threads_realtime(priority: int) -> int:
 
 
 class Deadlines:
-    """A periodic schedule on absolute deadlines ``t0 + k·period`` (`time.perf_counter`).
+    """A periodic schedule on absolute deadlines ``t0 + k·period`` (`time.perf_counter`), served by one
+    thread or by several (a primary and standbys, see `standby_cpus`).
 
-    `wait` sleeps until the next deadline still ahead. A cycle that starts more than a period late
-    skips the deadlines already past (counted in ``missed``) instead of making them up in a burst:
-    a state stream should carry the latest state on time, not old ones late. ``max_late_s`` is the
-    largest lateness against a deadline, of a cycle's start or of the end of its work (measured
-    when the next `wait` begins) — the publisher's own account of the gaps a subscriber may see.
+    `wait` sleeps until the next deadline not yet served, plus the caller's ``offset_s``, and claims
+    it: it returns the deadline's index k when the caller is to do that cycle's work, None when
+    another thread has claimed it meanwhile (a standby woken after its primary). A cycle claimed
+    more than a period late skips the deadlines already past (counted in ``missed``) instead of
+    making them up in a burst: a state stream should carry the latest state on time, not old ones
+    late. ``max_late_s`` is the largest
+    lateness against a deadline, of a cycle's claim or of the end of its work (measured when its
+    thread next calls `wait`) — the publisher's own account of the gaps a subscriber may see.
     """
 
     def __init__(self, period_s: float):
         self.period_s = period_s
         self.cycles = self.missed = 0
         self.max_late_s = 0.0
+        self._lock = threading.Lock()
+        self._mine = threading.local()  # the deadline this thread claimed last, until its work is done
+        self._epoch = 0
         self.restart()
 
-    def wait(self) -> None:
-        """Until the next deadline still ahead; the lateness of the last cycle and this one is accounted."""
-        if self._k:
-            self.max_late_s = max(self.max_late_s, time.perf_counter() - self._deadline)
-        self._k += 1
-        self._deadline = self._t0 + self._k * self.period_s
-        ahead = self._deadline - time.perf_counter()
+    def wait(self, offset_s: float = 0.0) -> int | None:
+        """Sleep until the next deadline not yet served (+ ``offset_s``); its index if this call claims it."""
+        with self._lock:
+            claimed = getattr(self._mine, "deadline", None)
+            if claimed is not None:
+                self.max_late_s = max(self.max_late_s, time.perf_counter() - claimed)
+                self._mine.deadline = None
+            epoch, k = self._epoch, self._served + 1
+            deadline = self._t0 + k * self.period_s
+        ahead = deadline + offset_s - time.perf_counter()
         if ahead > 0:
             time.sleep(ahead)
-        late = time.perf_counter() - self._deadline
-        self.cycles += 1
-        self.max_late_s = max(self.max_late_s, late)
-        if late >= self.period_s:  # the next deadlines are past too: skip them
-            skipped = int(late // self.period_s)
-            self._k += skipped
-            self.missed += skipped
+        with self._lock:
+            if epoch != self._epoch or k <= self._served:
+                return None  # restarted meanwhile, or another thread served it
+            late = time.perf_counter() - deadline
+            self.cycles += 1
+            self._served = k
+            self.max_late_s = max(self.max_late_s, late)
+            if late >= self.period_s:  # the next deadlines are past too: skip them
+                skipped = int(late // self.period_s)
+                self._served += skipped
+                self.missed += skipped
+            self._mine.deadline = deadline
+            return k
 
     def restart(self) -> None:
         """Deadlines from now on (after a pause that is no lateness, e.g. a reconnect)."""
-        self._t0, self._k, self._deadline = time.perf_counter(), 0, 0.0
+        with self._lock:
+            self._t0, self._served = time.perf_counter(), 0
+            self._epoch += 1
+            self._mine = threading.local()
+
+
+def standby_cpus(n: int = 2) -> list[int | None]:
+    """CPUs for a real-time loop served by up to ``n`` threads, one pinned to each (the first is the
+    primary): a virtual machine's host preempts one virtual CPU at a time for milliseconds (measured
+    here: ~6 ms stalls about once a second in a bare SCHED_FIFO loop), and a sleeping thread wakes on
+    the CPU it slept on, so a standby on another CPU serves the deadline meanwhile. ``[None]`` (one
+    thread, not pinned) where the process may use a single CPU."""
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    return list(cpus[:n]) if len(cpus) > 1 else [None]
+
+
+def pin_current_thread(cpu: int | None) -> None:
+    """Run the calling thread on ``cpu`` only (None: leave it)."""
+    if cpu is not None:
+        os.sched_setaffinity(0, {cpu})  # 0: the calling thread

@@ -12,14 +12,16 @@ token, and before the agent shuts down.
 
 Threads: Zenoh's threads only enqueue (channel handlers, also for the clients' liveliness); one
 thread answers execute requests (it waits for the planning process), one each answers status,
-stop and tf_static queries, one watches the clients, one runs the motion, and one publishes joint
+stop and tf_static queries, one watches the clients, one runs the motion, and two publish joint
 states on absolute deadlines (default 500 Hz, `agents.realtime.Deadlines`) for as long as the
-agent runs. Every one of them runs SCHED_FIFO where allowed — the motion and joint-state threads
-at ``realtime_priority``, the others one below — because a thread of the normal scheduler that
-the OS preempts while it holds the GIL stalls the real-time ones for as long as it waits for a
-CPU (tens of milliseconds on a loaded machine). What holds the GIL for long runs in the planning
-process instead: planning, and the safety guard's last check of the samples before they move.
-The 500 Hz threads do little Python per sample (joint states are patched CDR templates).
+agent runs: a primary and, pinned to another CPU, a standby that serves the deadlines its
+primary's CPU slept through (a virtual machine's host stalls one CPU at a time). Every one of them
+runs SCHED_FIFO where allowed — the motion and joint-state threads at ``realtime_priority``, the
+others one below — because a thread of the normal scheduler that the OS preempts while it holds
+the GIL stalls the real-time ones for as long as it waits for a CPU (tens of milliseconds on a
+loaded machine). What holds the GIL for long runs elsewhere: planning and the safety guard's
+checks in the planning process, the message codecs' compile at start (`Agent.start`). The 500 Hz
+threads do little Python per sample (joint states are patched CDR templates).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ import zenoh
 from agents import messages as m
 from agents.config import RobotAgentConfig
 from agents.planning import PlannerProcess, WorkerCheckedGuard, camera_clear
-from agents.realtime import Deadlines, make_process_threads_realtime
+from agents.realtime import Deadlines, make_process_threads_realtime, pin_current_thread, standby_cpus
 from agents.robot_requests import ACK, REQUEST, RESULT, Refusal, refusal_ack, refused_result, result_msg
 from agents.serving import CDR, Agent, answer_queries, payload_of
 from hw.config import HardwareConfig
@@ -49,10 +51,28 @@ from hw.trajectory import JointTrajectory
 from hw.ur5e_description import JOINT_NAMES
 
 logger = logging.getLogger(__name__)
-STREAMS = ("joint_states", "tf")  # express, and dropped rather than queued under congestion
+STREAMS = ("joint_states", "tf")  # on a priority of their own, dropped rather than queued under congestion
 # Python hands the GIL over every 5 ms by default; the 500 Hz joint-state and control loops need
-# it back within a fraction of their 2 ms period.
-GIL_SWITCH_INTERVAL_S = 0.0005
+# it back within a fraction of their 2 ms period. Measured while planning (the serving thread's
+# Python holds the GIL): the publisher waited up to 1.1 ms for it at 0.5 ms, 0.5-0.7 ms at 0.1 ms,
+# no less at 0.05 ms (the rest is the holder's C calls and the hand-over).
+GIL_SWITCH_INTERVAL_S = 0.0001
+# A standby joint-state thread wakes this fraction of a period after each deadline and serves it
+# when the primary has not (its CPU stalled): late by this much instead of by the stall.
+STANDBY_OFFSET = 0.25
+
+
+def _qos(topic: str) -> dict:
+    """Zenoh QoS of a robot topic. Streams: REAL_TIME priority — Zenoh queues each priority apart, so
+    a sample never waits behind the fragments of a plan — and DROP, never blocking the 500 Hz
+    publisher; not express, so samples a stalled link holds back share a batch (express: one batch
+    each, and with Zenoh's 2 batches per priority queue the third waits 1 ms and is dropped — measured:
+    a sample lost at both subscribers in each window while the publisher had no gap). Requests,
+    plans, progress and results: default priority, BLOCK (never shed)."""
+    cc = zenoh.CongestionControl
+    if topic in STREAMS:
+        return {"priority": zenoh.Priority.REAL_TIME, "congestion_control": cc.DROP, "express": False}
+    return {"congestion_control": cc.BLOCK}
 
 
 @dataclass
@@ -95,21 +115,14 @@ class RobotAgent(Agent):
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         self.planner.start()
         s, k = self.session, self.keys
-        # Streams shed samples under congestion; requests, plans, progress and results never do.
-        cc = zenoh.CongestionControl
         self.pub = {
-            name: self._declare(
-                s.declare_publisher(
-                    k(f"robot/{name}"),
-                    encoding=CDR,
-                    express=name in STREAMS,
-                    congestion_control=cc.DROP if name in STREAMS else cc.BLOCK,
-                )
-            )
+            name: self._declare(s.declare_publisher(k(f"robot/{name}"), encoding=CDR, **_qos(name)))
             for name in ("joint_states", "tf", "request", "trajectory", "progress", "result")
         }
         clients = self._declare(s.liveliness().declare_subscriber(k.clients, zenoh.handlers.FifoChannel(64)))
-        self._spawn(self._publish_joint_states, priority=self.rt_priority, loop=True)
+        for i, cpu in enumerate(standby_cpus()):
+            offset_s = i * STANDBY_OFFSET * self.joint_states.period_s
+            self._spawn(self._publish_joint_states, cpu, offset_s, priority=self.rt_priority, loop=True)
         self._execute_q = self._queryable("robot/execute")
         self._execute_thread = self._spawn(
             answer_queries, self._execute_q, self._execute, priority=self.service_priority
@@ -155,13 +168,18 @@ class RobotAgent(Agent):
 
     # ------------------------------------------------------------------ joint states and tf
 
-    def _publish_joint_states(self) -> None:
+    def _publish_joint_states(self, cpu: int | None, offset_s: float) -> None:
+        """One of the joint-state threads, pinned to ``cpu``: it serves each deadline it wakes for
+        first (the primary at the deadline, a standby ``offset_s`` after it) with the robot's joints
+        read then, and tf every ``tf_rate_hz``. Each thread has its own CDR templates."""
+        pin_current_thread(cpu)
         clock = self.joint_states
         tf_every = max(1, round(self.config.joint_state_rate_hz / self.config.tf_rate_hz))
         joint_states = m.joint_state_template(list(JOINT_NAMES))
         flange = m.transform_template("base", "flange")
         while not self._closing.is_set():
-            clock.wait()
+            if (cycle := clock.wait(offset_s)) is None:
+                continue
             try:
                 q, qd = self.robot.joint_positions(), self.robot.joint_velocities()
             except (ConnectionError, HardwareError) as e:
@@ -171,7 +189,7 @@ class RobotAgent(Agent):
                 continue
             now = time.time()
             self.pub["joint_states"].put(joint_states.encode(now, position=q, velocity=qd))
-            if clock.cycles % tf_every == 0:
+            if cycle % tf_every == 0:
                 T = self.kin.base_T_flange(q)
                 xyzw = pin.Quaternion(T[:3, :3]).coeffs()
                 self.pub["tf"].put(flange.encode(now, translation=T[:3, 3], rotation=xyzw))

@@ -1,6 +1,9 @@
-"""The joint-state publisher's schedule (`agents.realtime.Deadlines`) on a simulated clock."""
+"""The joint-state publisher's schedule (`agents.realtime.Deadlines`) on a simulated clock, served by
+one thread or by a primary and a standby."""
 
 from __future__ import annotations
+
+import threading
 
 import pytest
 
@@ -13,13 +16,27 @@ class FakeClock:
     def __init__(self):
         self.now = 100.0
         self.sleeps: list[float] = []
+        self.during_sleep = None  # what happens meanwhile, once (another thread's cycle)
 
     def perf_counter(self) -> float:
         return self.now
 
     def sleep(self, s: float) -> None:
         self.sleeps.append(s)
-        self.now += s
+        until = self.now + s
+        meanwhile, self.during_sleep = self.during_sleep, None
+        if meanwhile is not None:
+            meanwhile()
+        self.now = max(self.now, until)
+
+
+def in_thread(fn):
+    """``fn()`` in a thread of its own (a thread of the publisher), to completion; its result."""
+    out = []
+    t = threading.Thread(target=lambda: out.append(fn()))
+    t.start()
+    t.join()
+    return out[0]
 
 
 @pytest.fixture
@@ -59,3 +76,23 @@ def test_restart_starts_a_fresh_schedule_without_counting_the_pause(clock):
     d.restart()
     d.wait()
     assert d.missed == 0 and d.max_late_s == 0.0 and clock.now == pytest.approx(105.004)
+
+
+def test_a_standby_serves_the_deadline_its_primary_slept_through_late_by_its_offset_only(clock):
+    d = realtime.Deadlines(0.002)
+    assert in_thread(d.wait) == 1  # the primary, on time at 100.002
+    # the primary's CPU stalls: the standby wakes 0.5 ms after the next deadline and serves it
+    assert in_thread(lambda: d.wait(0.0005)) == 2
+    assert clock.now == pytest.approx(100.0045)
+    assert d.cycles == 2 and d.missed == 0 and d.max_late_s == pytest.approx(0.0005)
+
+
+def test_a_standby_leaves_a_deadline_its_primary_served_and_no_deadline_is_served_twice(clock):
+    d = realtime.Deadlines(0.002)
+    served = []
+    # while the standby sleeps towards deadline 1 + 0.5 ms, the primary serves deadline 1 on time
+    clock.during_sleep = lambda: served.append(in_thread(d.wait))
+    assert in_thread(lambda: d.wait(0.0005)) is None
+    assert served == [1] and d.cycles == 1
+    assert in_thread(lambda: d.wait(0.0005)) == 2  # the next one, which no primary served
+    assert d.cycles == 2 and d.missed == 0
