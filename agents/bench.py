@@ -7,9 +7,11 @@ back to back (in its planning process) and while it executes (the world simulati
 its own process): the rate, the largest gap between the publisher's own stamps, the deadlines
 it missed by its own count, and the largest gap between arrivals at two subscriber processes (one
 of the normal scheduler, one real-time); the time from an execute request to the first motion;
-and the rosbag2 (MCAP) write throughput of the recorder's writer; and first, as the floor under
-the joint-state figures, the lateness of a bare 500 Hz SCHED_FIFO sleep loop (the OS's wake-up
-latency on this machine). The joint-state windows run twice, with the robot agent's threads on
+and the rosbag2 (MCAP) write throughput of the recorder's writer. Beside each joint-state window,
+as its floor, a bare 500 Hz SCHED_FIFO sleep loop in a process of its own (the OS's and the
+virtual machine host's wake-up latency at that moment: on this machine the host stalls one
+virtual CPU for ~6 ms about once a second, so a floor measured at another time says little about
+a window). The joint-state windows run twice, with the robot agent's threads on
 SCHED_FIFO and on the normal scheduler, at the same machine load, which the block reports
 (1-minute load average before and after).
 """
@@ -39,6 +41,7 @@ from celebi.report import update_benchmarks_doc
 
 PREFIX = "celebi/bench"
 GAP_MS = 4.0  # two periods of the default 500 Hz
+FLOOR_PRIORITY = 10  # the bare loop's, as the robot agent's default realtime_priority
 # Through the container's back wall: planned in full, then refused by the safety guard (the tests'
 # unsafe request; here it loads the planning process without moving the robot).
 UNSAFE_PATH = WaypointPath(
@@ -113,23 +116,43 @@ def _probe(conn: Connection, settings: ZenohSettings, key: str, realtime: bool) 
         session.close()
 
 
-class JointStateProbes:
-    """Joint-state subscribers in processes of their own, a normal one and a real-time one."""
+def _floor(conn: Connection, priority: int, period_s: float) -> None:
+    """A bare loop on the joint states' deadlines in a process of its own and nothing else, SCHED_FIFO
+    at the publisher's priority, between "start" and "stop": what the OS (and a virtual machine's
+    host) alone gives a real-time thread on this machine at that moment."""
+    realtime = make_current_thread_realtime(priority)
+    conn.send("ready")
+    while conn.recv() != "close":  # "start"
+        clock = Deadlines(period_s)
+        while not conn.poll():
+            clock.wait()
+        assert conn.recv() == "stop"
+        conn.send({"realtime": realtime, "cycles": clock.cycles, "missed": clock.missed,
+                   "max_late_ms": 1e3 * clock.max_late_s})
 
-    def __init__(self, settings: ZenohSettings, key: str):
+
+class JointStateProbes:
+    """Joint-state subscribers in processes of their own, a normal one and a real-time one, and the
+    bare loop beside them (the floor)."""
+
+    def __init__(self, settings: ZenohSettings, key: str, priority: int = FLOOR_PRIORITY):
         ctx = multiprocessing.get_context("spawn")
         self._conns, self._procs = {}, []
-        for name in ("normal", "realtime"):
+        for name in ("normal", "realtime", "floor"):
             self._conns[name], child = ctx.Pipe()
-            proc = ctx.Process(target=_probe, args=(child, settings, key, name == "realtime"), daemon=True)
+            if name == "floor":
+                target, args = _floor, (child, priority, 0.002)
+            else:
+                target, args = _probe, (child, settings, key, name == "realtime")
+            proc = ctx.Process(target=target, args=args, daemon=True)
             proc.start()
             self._procs.append(proc)
         for conn in self._conns.values():
             assert conn.recv() == "ready"
 
     def window(self, client: CelebiClient, seconds: float, during=None) -> dict:
-        """``seconds`` of joint states at both subscribers, the publisher's own count of missed
-        deadlines meanwhile; ``during`` (a callable taking the end time) runs meanwhile."""
+        """``seconds`` of joint states at both subscribers and of the bare loop, the publisher's own
+        count of missed deadlines meanwhile; ``during`` (a callable taking the end time) runs meanwhile."""
         before = client.robot_status()
         for conn in self._conns.values():
             conn.send("start")
@@ -173,24 +196,6 @@ def bag_throughput(folder: Path) -> dict[str, float]:
                 w.write(conn, k, data)
         dt = time.perf_counter() - t0
         out[name] = {"msgs_per_s": n / dt, "mb_per_s": n * len(data) / dt / 1e6, "bytes": len(data)}
-    return out
-
-
-def bare_loop(seconds: float, priority: int = 10) -> dict:
-    """A 500 Hz loop on absolute deadlines that does nothing else, in a SCHED_FIFO thread of the bench
-    before any agent starts: the OS's own wake-up latency, the floor under the publisher's gaps."""
-    out: dict = {}
-
-    def run() -> None:
-        out["realtime"] = make_current_thread_realtime(priority)
-        clock, t_end = Deadlines(0.002), time.perf_counter() + seconds
-        while time.perf_counter() < t_end:
-            clock.wait()
-        out.update(cycles=clock.cycles, missed=clock.missed, max_late_ms=1e3 * clock.max_late_s)
-
-    t = threading.Thread(target=run)
-    t.start()
-    t.join()
     return out
 
 
@@ -261,22 +266,22 @@ def measure_cell(folder: Path, realtime_priority: int, window_s: float, n_status
 
 def run(n_status: int = 1000, n_capture: int = 10, window_s: float = 5.0) -> dict:
     load_before = os.getloadavg()[0]
-    floor = bare_loop(window_s)
     with tempfile.TemporaryDirectory(prefix="celebi-bench-") as tmp:
         folder = Path(tmp)
         rt = measure_cell(folder / "rt", 10, window_s, n_status, n_capture)
         normal = measure_cell(folder / "normal", 0, window_s, 0, 0)
         bag = bag_throughput(folder)
-    return {"load": (load_before, os.getloadavg()[0]), "cpus": os.cpu_count(), "floor": floor, "rt": rt,
+    return {"load": (load_before, os.getloadavg()[0]), "cpus": os.cpu_count(), "rt": rt,
             "normal": normal, "bag": bag}
 
 
 def _stream_row(name: str, w: dict) -> str:
-    n, rt = w["normal"], w["realtime"]
+    n, rt, f = w["normal"], w["realtime"], w["floor"]
     return (
         f"| joint states {name} | {n['rate_hz']:.1f} Hz, {n['publisher_max_gap_ms']:.1f} ms, "
         f"{w['missed']}, {n['max_gap_ms']:.1f} / {rt['max_gap_ms']:.1f} ms, "
-        f"{n['publisher_gaps_over']} / {n['gaps_over']} / {rt['gaps_over']} of {n['n']} | 500 Hz, no gaps |"
+        f"{n['publisher_gaps_over']} / {n['gaps_over']} / {rt['gaps_over']} of {n['n']}; "
+        f"bare loop beside it: {f['max_late_ms']:.1f} ms, {f['missed']} | 500 Hz, no gaps |"
     )
 
 
@@ -297,10 +302,11 @@ def markdown(r: dict) -> str:
         "the deadlines the publisher missed by its own count (`RobotStatus.joint_states_missed`: it was",
         "more than a period late, so it skipped them); the largest gap between arrivals at a subscriber",
         "process of the normal scheduler / one whose threads (Zenoh's receiving ones too) run SCHED_FIFO;",
-        f"the number of gaps over {GAP_MS:.0f} ms at the publisher / the normal / the real-time subscriber.",
-        f"A gap over {GAP_MS:.0f} ms at the publisher means it woke more than a period late; the bare loop's",
-        "largest lateness (measured first, in the same run) is what the OS alone gives a real-time thread on",
-        "this machine at this load, so only what a row shows beyond it is the agent's own.",
+        f"the number of gaps over {GAP_MS:.0f} ms at the publisher / the normal / the real-time subscriber;",
+        "then the floor, measured in the same window: a bare 500 Hz loop in a process of its own that does",
+        f"nothing else, SCHED_FIFO at priority {FLOOR_PRIORITY}, one thread — its largest lateness and its",
+        "missed deadlines. That is what the OS and the virtual machine's host alone give one real-time",
+        "thread here at that moment; a publisher gap of g ms is a lateness of about g − 2 ms.",
         "",
         "| quantity | value | target |",
         "|---|---|---|",
@@ -309,12 +315,6 @@ def markdown(r: dict) -> str:
         f"| capture round trip (cloud + height map), median / p99 ({len(cap)}) | {1e3 * _pct(cap, 50):.0f} / "
         f"{1e3 * _pct(cap, 99):.0f} ms | |",
     ]
-    f = r["floor"]
-    rows.append(
-        f"| bare 500 Hz sleep loop, {'SCHED_FIFO' if f['realtime'] else 'normal scheduler'}, nothing else "
-        f"(the OS's wake-up latency) | largest lateness {f['max_late_ms']:.1f} ms, {f['missed']} deadlines "
-        f"missed of {f['cycles']} | the floor under the rows below |"
-    )
     for label, cell in (("SCHED_FIFO", rt), ("normal scheduler", normal)):
         rows.append(_stream_row(f"idle ({label})", cell["idle"]))
         planning = f"while planning {cell['planned_requests']} requests ({label})"
