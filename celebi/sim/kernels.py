@@ -115,8 +115,8 @@ class MPMKernels:
         self.buf_V = ti.Matrix.field(3, 3, f)
         self.buf_sig = ti.Vector.field(3, f)
         self.buf_eps = ti.Vector.field(3, f)  # ... the return map's strain and stress ...
-        self.buf_stress = ti.Vector.field(3, f)  # (the forward stays bit-identical with these stores;
-        # a store of the gathered velocity changed how LLVM rounds the gather, so the adjoint recomputes it)
+        self.buf_stress = ti.Vector.field(3, f)  # ... the gathered velocity (before the tool) ...
+        self.buf_vpic = ti.Vector.field(3, f)
         self.buf_grid_mv = ti.Vector.field(3, f)  # ... and their grids
         self.buf_grid_m = ti.field(f)
         self.buf_grid_v = ti.Vector.field(3, f)
@@ -160,7 +160,7 @@ class MPMKernels:
         fb.place(self.n_awake)
         fb.dense(ti.ijk, (W, N, STATE_WIDTH)).place(self.buf)
         fb.dense(ti.ij, (W, N)).place(self.buf_U, self.buf_V, self.buf_sig)
-        fb.dense(ti.ij, (W, N)).place(self.buf_eps, self.buf_stress)
+        fb.dense(ti.ij, (W, N)).place(self.buf_eps, self.buf_stress, self.buf_vpic)
         fb.dense(ti.axes(0, 1, 2, 3), (W, *self.grid_shape)).place(
             self.buf_grid_mv, self.buf_grid_m, self.buf_grid_v
         )
@@ -410,16 +410,6 @@ class MPMKernels:
         return new_v, new_C
 
     @ti.func
-    def gather_velocity(self, a, p):
-        """The velocity part of `gather` alone (what the adjoint needs of it)."""
-        base, fx = self.stencil(self.x[a, p])
-        w = self.weights(fx)
-        new_v = ti.Vector.zero(self.dtype, 3)
-        for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-            new_v += w[offset[0]][0] * w[offset[1]][1] * w[offset[2]][2] * self.grid_v[base + offset]
-        return new_v
-
-    @ti.func
     def particle_near_tool(self, xp, new_v):
         return self.near_tool(xp + self.dt * new_v, self.dx)
 
@@ -506,9 +496,9 @@ class MPMKernels:
         for p in range(self.N):
             if ti.static(self.sleep):
                 if not self.asleep[p]:
-                    self.g2p(a, p)
+                    self.g2p(a, p, slot)
             else:
-                self.g2p(a, p)
+                self.g2p(a, p, slot)
 
     @ti.func
     def stress_update(self, a, p, slot):
@@ -537,9 +527,12 @@ class MPMKernels:
             self.buf_stress[slot, p] = self.stress[p]
 
     @ti.func
-    def g2p(self, a, p):
-        """G2P, tool projection and advection of particle p."""
+    def g2p(self, a, p, slot):
+        """G2P, tool projection and advection of particle p (its gathered velocity kept in replay
+        ``slot`` if ≥ 0)."""
         new_v, new_C = self.gather(a, p)
+        if slot >= 0:
+            self.buf_vpic[slot, p] = new_v
         xp = self.x[a, p]
         if self.particle_near_tool(xp, new_v):
             new_v = self.particle_contact(xp, new_v)
@@ -557,8 +550,8 @@ class MPMKernels:
         the adjoint of the last stage (container clamp and advection), which is plain enough to
         write here.
 
-        Restores frame a, the SVD, the material's strain and stress and the grid from replay slot
-        ``slot``; recomputes the gathered velocity, the tool lists and their contact velocities;
+        Restores frame a, the SVD, the material's strain and stress, the gathered velocity and the
+        grid from replay slot ``slot``; recomputes the tool lists and their contact velocities;
         zeroes the accumulated temporaries; leaves dL/d(v after contact) and dL/dC_pic from
         dL/d(frame b).
         """
@@ -593,7 +586,7 @@ class MPMKernels:
             if near:
                 self.near_nodes[ti.atomic_add(self.n_near[1], 1)] = I
         for p in range(self.N):
-            self.v_pic[p] = self.gather_velocity(a, p)
+            self.v_pic[p] = self.buf_vpic[slot, p]
             near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
             self.tool_near[p] = ti.cast(near, ti.i32)
             if near:
@@ -654,17 +647,30 @@ class MPMKernels:
                     self.gather_adjoint_particle(a, self.slab_ids[slab, q])
 
     @ti.func
+    def at_offset(self, c, M, offset: ti.template()):
+        """c + M @ offset at a compile-time stencil offset (entries 0, 1, 2), by additions only: the
+        adjoints' stencils evaluate affine functions of dpos = (offset − fx) Δx this way, with the
+        fx part folded into c once per particle instead of a matrix product per node."""
+        r = c
+        for d in ti.static(range(3)):
+            if ti.static(offset[d] > 0):
+                col = ti.Vector([M[0, d], M[1, d], M[2, d]])
+                r += col if ti.static(offset[d] == 1) else 2.0 * col
+        return r
+
+    @ti.func
     def gather_adjoint_particle(self, a, p):
         base, fx = self.stencil(self.x[a, p])
         w, dw = self.weights(fx), self.dweights(fx)
         gv_pic, gC_pic = self.v_pic.grad[p], self.C_pic.grad[p]
         k = 4.0 * self.inv_dx * self.inv_dx
+        kG = k * self.dx * gC_pic  # dL/d(node velocity) = gv_pic + kG (offset − fx)
+        g0 = gv_pic - kG @ fx
         g_w = ti.Vector.zero(self.dtype, 3)  # dL/dfx through the weights
         for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-            dpos = (offset - fx) * self.dx
             weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
             node = base + offset
-            g_node = gv_pic + k * (gC_pic @ dpos)
+            g_node = self.at_offset(g0, kG, offset)
             self.grid_v.grad[node] = self.grid_v.grad[node] + weight * g_node  # no other thread's node
             g_w += dweight * self.grid_v[node].dot(g_node)
         self.x.grad[a, p] += self.inv_dx * g_w - k * (gC_pic.transpose() @ self.v_pic[p])
@@ -704,16 +710,22 @@ class MPMKernels:
             g_w = ti.Vector.zero(self.dtype, 3)  # dL/dfx through the weights
             g_mv_sum = ti.Vector.zero(self.dtype, 3)  # Σᵢ wᵢ dL/d(mv)ᵢ
             g_m_sum = 0.0  # Σᵢ wᵢ dL/dmᵢ
-            g_A = ti.Matrix.zero(self.dtype, 3, 3)
+            A_dx = A * self.dx  # the node's momentum p_mass vp + A dpos = mv0 + A_dx offset
+            mv0 = p_mass * vp - A_dx @ fx
+            g_A_offset = ti.Matrix.zero(self.dtype, 3, 3)  # Σᵢ wᵢ dL/d(mv)ᵢ ⊗ offsetᵢ
             for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-                dpos = (offset - fx) * self.dx
                 weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
                 g_mv = self.grid_mv.grad[base + offset]
                 g_m = self.grid_m.grad[base + offset]
-                g_w += dweight * ((p_mass * vp + A @ dpos).dot(g_mv) + p_mass * g_m)
-                g_mv_sum += weight * g_mv
+                g_w += dweight * (self.at_offset(mv0, A_dx, offset).dot(g_mv) + p_mass * g_m)
+                w_g_mv = weight * g_mv
+                g_mv_sum += w_g_mv
                 g_m_sum += weight * g_m
-                g_A += weight * g_mv.outer_product(dpos)
+                for d in ti.static(range(3)):
+                    if ti.static(offset[d] > 0):
+                        for r in ti.static(range(3)):
+                            g_A_offset[r, d] += w_g_mv[r] if ti.static(offset[d] == 1) else 2.0 * w_g_mv[r]
+            g_A = self.dx * (g_A_offset - g_mv_sum.outer_product(fx))  # Σᵢ wᵢ dL/d(mv)ᵢ ⊗ dposᵢ
             # dpos = (offset − fx) Δx moves with x: −Aᵀ Σᵢ wᵢ dL/d(mv)ᵢ
             self.x.grad[a, p] += self.inv_dx * g_w - A.transpose() @ g_mv_sum
             self.v.grad[a, p] += p_mass * g_mv_sum
