@@ -285,6 +285,11 @@ def free_air_saving(arch: str) -> dict:
                     "moving_at_end": int(np.sum(speed > rest)),
                 }
         out["rest_speed"] = rest
+        # the sensitivity floor: the same dig from soil sampled up to 1 µm away (settled anew)
+        sim = sims["full"]
+        jitter = np.random.default_rng(0).uniform(-1e-6, 1e-6, (sim.n_particles, 3))
+        sim.reset(particles=sim.initial_particles + jitter, tool_pose=start)
+        out["perturbed"] = _differences(sim.run(controls).x, reference, size)
     finally:
         for sim in sims.values():
             sim.close()
@@ -436,8 +441,9 @@ def render(r: dict) -> str:
         f"Free-air motion on a whole excavation (Θ = 0: approach from 6 cm above the start, the skill, "
         f"lift and return; {fa['steps']} steps, default scene, {n} particles, settled soil; the runs of "
         "the three configurations alternate; surface: highest particle per 5 mm cell, against the last run "
-        "with every step simulated; the last row is the first such run against it, the run-to-run floor "
-        "of parallel float32 sums):",
+        "with every step simulated; the next row is the first such run against it, the run-to-run floor "
+        "of parallel float32 sums; the last row is the same dig from soil sampled up to 1 µm away, how "
+        "much a dig this long amplifies a tiny change: differences of that size are not the method's):",
         "",
         "| | forward (median of 3) | forward + backward (mean of 2) | steps skipped | particle-steps "
         "simulated | checkpoints | final surface: mean (largest) difference | largest particle "
@@ -462,6 +468,11 @@ def render(r: dict) -> str:
     lines.append(
         f"| every step simulated, run to run | | | | | | {floor['surface_diff'] * 1e3:.2f} "
         f"({floor['surface_diff_max'] * 1e3:.1f}) mm | {floor['max_displacement_diff'] * 1e3:.2f} mm |"
+    )
+    jit = fa["perturbed"]
+    lines.append(
+        f"| every step simulated, soil sampled up to 1 µm away | | | | | | {jit['surface_diff'] * 1e3:.2f} "
+        f"({jit['surface_diff_max'] * 1e3:.1f}) mm | {jit['max_displacement_diff'] * 1e3:.2f} mm |"
     )
     lines += [
         "",

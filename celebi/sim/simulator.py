@@ -277,6 +277,11 @@ class Simulator:
     # ------------------------------------------------------------------ state
 
     @property
+    def initial_particles(self) -> np.ndarray:
+        """The particles (m, container frame) that `reset` settles by default (a copy)."""
+        return self._initial_particles.copy()
+
+    @property
     def tool_pose(self) -> Pose:
         return Pose(tuple(self._position), tuple(Rotation.from_matrix(self._rotation).as_rotvec()))
 

@@ -29,7 +29,7 @@ def _free_air_row(t: float, gradient: float | None) -> dict:
             "max_displacement_diff": 3e-3}
 
 
-def test_the_report_has_every_figure_and_the_run_to_run_floor():
+def test_the_report_has_every_figure_and_both_floors():
     memory = [{"steps": s, "substeps": 20, "window": 20, "particles": 100, "fields": 1e6,
                "checkpoints": 1e5 * s, "rss_peak": 3e8, "rss_before": 2e8} for s in (50, 100, 200)]
     results = {
@@ -45,6 +45,7 @@ def test_the_report_has_every_figure_and_the_run_to_run_floor():
             "skip": _free_air_row(1.0, 3.0),
             "sleep": _free_air_row(0.5, None),
             "run_to_run": {"surface_diff": 5e-5, "surface_diff_max": 1e-3, "max_displacement_diff": 2e-3},
+            "perturbed": {"surface_diff": 4e-4, "surface_diff_max": 9e-3, "max_displacement_diff": 7e-3},
             "phases": {"skill": {"steps": 10, "skip": {"skipped": 0, "moving_at_end": 3},
                                  "sleep": {"skipped": 0, "particle_steps": 400}}},
         },
@@ -52,4 +53,5 @@ def test_the_report_has_every_figure_and_the_run_to_run_floor():
     text = render(results)
     assert "**0.50** | ≥ 0.8" in text
     assert "| every step simulated, run to run | | | | | | 0.05 (1.0) mm | 2.00 mm |" in text
+    assert "| every step simulated, soil sampled up to 1 µm away | | | | | | 0.40 (9.0) mm | 7.00 mm |" in text
     assert "forward only" in text and "Paper-scale" not in text
