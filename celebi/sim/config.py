@@ -133,8 +133,10 @@ class SolverConfig(ConfigModel):
     from every particle while all particles move slower than ``rest_speed`` (m/s) moves only the
     tool; the soil is left exactly as it was (its Jacobian is the identity). ``sleep``: particles
     that stayed slower than ``rest_speed`` through a simulated step, with the tool beyond that
-    margin and no faster particle sharing a grid node, sleep (frozen, their share of the grid
-    scattered once per step) until that changes; compiled in only when on. ``max_cfl``: the
+    margin plus ``sleep_margin_cells`` cells and no faster particle sharing a grid node, sleep
+    (frozen, their share of the grid scattered once per step) until that changes; compiled in
+    only when on. The extra margin trades speed for accuracy: soil beside the blade heaves slower
+    than ``rest_speed`` and would be frozen (docs/simulator.md measures the trade). ``max_cfl``: the
     largest allowed p-wave Courant number c·dt_sub/dx. ``max_speed``: a particle faster than
     this (m/s) means the simulation diverged.
     """
@@ -144,6 +146,7 @@ class SolverConfig(ConfigModel):
     free_air_skip: bool = True
     free_air_margin_cells: Annotated[float, Field(ge=1.0)] = 3.0
     sleep: bool = False
+    sleep_margin_cells: Annotated[float, Field(ge=0.0)] = 0.0
     rest_speed: NonNegFloat = 1e-2
     max_cfl: Annotated[float, Field(gt=0.0, le=1.0)] = 0.6
     max_speed: PositiveFloat = 50.0

@@ -380,7 +380,8 @@ class Simulator:
             on_trial = far and slow and not skipped
             awake = self.n_particles
             if self.scene.solver.sleep and not skipped:
-                k.update_sleep(reach, self.scene.solver.rest_speed)
+                sleep_reach = reach + self.scene.solver.sleep_margin_cells * self.scene.grid.dx
+                k.update_sleep(sleep_reach, self.scene.solver.rest_speed)
                 awake = int(k.n_awake[None])
                 skipped = awake == 0  # every particle sleeps: nothing moves but the tool
             if not skipped:

@@ -30,11 +30,13 @@ def sleeping():
 
 @pytest.fixture(scope="module")
 def digs(sleeping):
-    """Insert, push 5 cm, lift, let settle: with and without sleeping."""
+    """Insert, push 5 cm, lift, let settle: without sleeping, with it, and with it kept 3 more cells
+    from the tool ("margin")."""
     out = {}
     full = make_sim(trench_scene(False))
+    margin = make_sim(trench_scene(True, sleep_margin_cells=3.0))
     try:
-        for sleep, sim in ((False, full), (True, sleeping)):
+        for sleep, sim in ((False, full), (True, sleeping), ("margin", margin)):
             sim.reset()
             x0 = sim.particles()
             awake = simulated = 0
@@ -45,6 +47,7 @@ def digs(sleeping):
             out[sleep] = dict(x0=x0, x=state.x, awake=awake, simulated=simulated, n=sim.n_particles)
     finally:
         full.close()
+        margin.close()
     return out
 
 
@@ -65,6 +68,17 @@ def test_sleeping_skips_most_of_the_particle_work_of_a_dig(digs):
     assert sleep["awake"] < 0.75 * full["awake"], (
         f"sleeping simulated {sleep['awake']} of {full['awake']} particle-steps"
     )
+
+
+def test_a_sleep_margin_keeps_more_soil_near_the_tool_awake(digs):
+    """`solver.sleep_margin_cells` keeps the soil beside the tool awake: more particle-steps are
+    simulated, and the dug surface stays as close to the full simulation's on average (on this small
+    dig a single grain at the pile's edge decides the largest difference either way; the accuracy
+    gained on a whole excavation is measured in docs/simulator.md)."""
+    assert digs["margin"]["awake"] > digs[True]["awake"], "the margin must keep more particles awake"
+    h_full = surface_heights(digs[False]["x"], SIZE[:2], 0.01)
+    dh = np.abs(surface_heights(digs["margin"]["x"], SIZE[:2], 0.01) - h_full)
+    assert dh.mean() < MEAN_TOL, f"{dh.mean() * 1e3:.3f} mm on average"
 
 
 def test_a_recorded_run_with_sleeping_particles_is_refused(sleeping):

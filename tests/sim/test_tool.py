@@ -21,7 +21,7 @@ def moves(direction, distance: float) -> np.ndarray:
     return np.tile(row, (steps, 1))
 
 
-def trench_scene(sleep: bool = False):
+def trench_scene(sleep: bool = False, sleep_margin_cells: float = 0.0):
     """16 × 8 cm of 3 cm deep soil and a 3 cm wide blade above it (free-air skipping on)."""
     return scene_from_dict(
         {
@@ -33,7 +33,7 @@ def trench_scene(sleep: bool = False):
                 "blade_length": 0.04,
                 "wall_height": 0.01,
             },
-            "solver": {"free_air_skip": True, "sleep": sleep},
+            "solver": {"free_air_skip": True, "sleep": sleep, "sleep_margin_cells": sleep_margin_cells},
         }
     )
 
