@@ -647,6 +647,12 @@ class MPMKernels:
                     self.gather_adjoint_particle(a, self.slab_ids[slab, q])
 
     @ti.func
+    def times_offset(self, x, k: ti.template()):
+        """x · k for a compile-time stencil offset entry k ∈ {1, 2} (0 is skipped by the callers):
+        an addition, not a product."""
+        return x if ti.static(k == 1) else 2.0 * x
+
+    @ti.func
     def at_offset(self, c, M, offset: ti.template()):
         """c + M @ offset at a compile-time stencil offset (entries 0, 1, 2), by additions only: the
         adjoints' stencils evaluate affine functions of dpos = (offset − fx) Δx this way, with the
@@ -654,8 +660,7 @@ class MPMKernels:
         r = c
         for d in ti.static(range(3)):
             if ti.static(offset[d] > 0):
-                col = ti.Vector([M[0, d], M[1, d], M[2, d]])
-                r += col if ti.static(offset[d] == 1) else 2.0 * col
+                r += self.times_offset(ti.Vector([M[0, d], M[1, d], M[2, d]]), offset[d])
         return r
 
     @ti.func
@@ -724,7 +729,7 @@ class MPMKernels:
                 for d in ti.static(range(3)):
                     if ti.static(offset[d] > 0):
                         for r in ti.static(range(3)):
-                            g_A_offset[r, d] += w_g_mv[r] if ti.static(offset[d] == 1) else 2.0 * w_g_mv[r]
+                            g_A_offset[r, d] += self.times_offset(w_g_mv[r], offset[d])
             g_A = self.dx * (g_A_offset - g_mv_sum.outer_product(fx))  # Σᵢ wᵢ dL/d(mv)ᵢ ⊗ dposᵢ
             # dpos = (offset − fx) Δx moves with x: −Aᵀ Σᵢ wᵢ dL/d(mv)ᵢ
             self.x.grad[a, p] += self.inv_dx * g_w - A.transpose() @ g_mv_sum
