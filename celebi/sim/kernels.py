@@ -84,6 +84,7 @@ class MPMKernels:
         self.window = min(scene.solver.replay_window, self.n_sub)
         self.n_slabs = -(-self.grid_shape[0] // SLAB_CELLS)
         self.sleep = scene.solver.sleep  # compiled in: without it the substep has no sleeping code
+        self.n_params = len(scene.material.parameter_names())
 
         f, N, n_sub, W = dtype, self.N, self.n_sub, self.window
         self.x = ti.Vector.field(3, f, needs_grad=True)  # position
@@ -109,6 +110,11 @@ class MPMKernels:
         self.p_end = ti.Vector.field(3, f, needs_grad=True)  # ... and at its end
         self.R_end = ti.Matrix.field(3, 3, f, needs_grad=True)
         self.params = ti.field(f, needs_grad=True)  # material parameters, in `Material.parameter_names` order
+        # ... and each particle's copy of them, which `material_kernel`'s derived adjoint reads: its
+        # parameter gradients land in the particle's own row (summed by `Simulator.backward`), not in
+        # one shared accumulator that every thread's atomic adds would contend for (2.4× slower on two
+        # threads than on one)
+        self.particle_params = ti.Vector.field(self.n_params, f, needs_grad=True)
         self.p_vol = ti.field(f)
         self.buf = ti.field(f)  # replay slots: value-only substep input states ...
         self.buf_U = ti.Matrix.field(3, 3, f)  # ... their SVDs, so that the adjoint need not redo them ...
@@ -151,7 +157,8 @@ class MPMKernels:
         fb.dense(ti.i, self.n_slabs).place(self.slab_count)
         fb.dense(ti.i, n_sub + 1).place(self.tool_p, self.tool_R)
         fb.place(self.p_start, self.R_start, self.p_end, self.R_end)
-        fb.dense(ti.i, len(scene.material.parameter_names())).place(self.params)
+        fb.dense(ti.i, self.n_params).place(self.params)
+        fb.dense(ti.i, N).place(self.particle_params)
         fb.place(self.p_vol, self.max_speed2, self.min_dist)
         fb.lazy_grad()
         fb.dense(ti.i, N).place(self.affine)
@@ -166,8 +173,8 @@ class MPMKernels:
         )
         self._tree = fb.finalize()
         # the scene's material, compiled into the substep (the kernels never branch on material names)
-        self.projection = scene.material.make_projection(self.params)
-        self.principal_stress = scene.material.make_principal_stress(self.params)
+        self.projection = scene.material.make_projection()
+        self.principal_stress = scene.material.make_principal_stress()
 
     def destroy(self) -> None:
         self._tree.destroy()
@@ -176,7 +183,7 @@ class MPMKernels:
     def field_bytes(self) -> int:
         """Bytes held by these fields (values and gradients)."""
         per = 8 if self.dtype == ti.f64 else 4
-        grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 3 + 3 + 3 + 3 + 9 + 3)
+        grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 3 + 3 + 3 + 3 + 9 + 3 + self.n_params)
         nodes = int(np.prod(self.grid_shape))
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
@@ -303,14 +310,20 @@ class MPMKernels:
         return U @ M @ V.transpose()
 
     @ti.func
-    def material_response(self, a, p):
+    def parameter_vector(self):
+        """The material parameters (shared by all particles) as one vector."""
+        return ti.Vector([self.params[i] for i in ti.static(range(self.n_params))])
+
+    @ti.func
+    def material_response(self, a, p, q):
         """The material's part of the stress update, on principal values: from the trial singular
-        values in ``sig``, (elastic Hencky strain ε', plastic state Jp', principal Kirchhoff stress)."""
-        E, nu = self.params[YOUNGS], self.params[POISSON]
+        values in ``sig`` and the parameter vector ``q``, (elastic Hencky strain ε', plastic state
+        Jp', principal Kirchhoff stress)."""
+        E, nu = q[YOUNGS], q[POISSON]
         mu = E / (2.0 * (1.0 + nu))
         lam = E * nu / ((1.0 + nu) * (1.0 - 2.0 * nu))
-        eps_new, jp_new = self.projection(self.sig[p], self.Jp[a, p], mu, lam)
-        return eps_new, jp_new, self.principal_stress(eps_new, mu, lam)
+        eps_new, jp_new = self.projection(self.sig[p], self.Jp[a, p], mu, lam, q)
+        return eps_new, jp_new, self.principal_stress(eps_new, mu, lam, q)
 
     @ti.func
     def stress_scale(self):
@@ -331,7 +344,7 @@ class MPMKernels:
         """F' and Jp' into frame b from the SVD in U, sig, V; the APIC/stress matrix ``affine``.
         Returns the material's (ε', principal stress), which the replay keeps for the adjoint."""
         b = 1 - a
-        eps_new, jp_new, d = self.material_response(a, p)
+        eps_new, jp_new, d = self.material_response(a, p, self.parameter_vector())
         sig_new = ti.exp(eps_new)
         S_new = ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]])
         self.F[b, p] = self.U[p] @ S_new @ self.V[p].transpose()
@@ -754,9 +767,10 @@ class MPMKernels:
     @ti.kernel
     def material_kernel(self, a: ti.i32):
         """The material's return map and principal stress (differentiated by Taichi: the material's
-        functions are the user's, so their adjoint is derived): sig, Jp, parameters → ε', Jp', τᵢ."""
+        functions are the user's, so their adjoint is derived): sig, Jp, parameters → ε', Jp', τᵢ, with
+        the parameters read from the particle's own copy (`particle_params`)."""
         for p in range(self.N):
-            eps_new, jp_new, d = self.material_response(a, p)
+            eps_new, jp_new, d = self.material_response(a, p, self.particle_params[p])
             self.Jp[1 - a, p] = jp_new
             self.eps_new[p] = eps_new
             self.stress[p] = d
@@ -900,6 +914,12 @@ class MPMKernels:
             self.F.grad[dst, p] = self.F.grad[src, p]
             self.Jp.grad[dst, p] = self.Jp.grad[src, p]
             self.zero_frame_grad(src, p)
+
+    @ti.kernel
+    def copy_params_to_particles(self):
+        """Each particle's copy of the material parameters (`particle_params`), after they change."""
+        for p in range(self.N):
+            self.particle_params[p] = self.parameter_vector()
 
     @ti.kernel
     def probe(self, a: ti.i32):

@@ -7,24 +7,27 @@ branches on material names: the chosen material's functions are inlined into the
 Every material works on the principal values of the trial deformation gradient, in Hencky (log)
 strain ``eps = ln σ``, and provides
 
-- ``projection(sigma, jp, mu, lam) -> (eps_new, jp_new)``: the plastic return map from the trial
-  singular values ``sigma`` to the elastic log strain that remains, and the new value of the
-  particle's scalar plastic state ``jp`` (a material without one returns it unchanged);
-- ``principal_stress(eps, mu, lam) -> d``: the principal Kirchhoff stress ∂ψ/∂ε_i of the elastic
-  energy ψ(ε), so that τ = U diag(d) Uᵀ. Every isotropic hyperelastic energy has this form; the
-  default is St. Venant–Kirchhoff on Hencky strain, ψ = μ‖ε‖² + (λ/2)(tr ε)².
+- ``projection(sigma, jp, mu, lam, params) -> (eps_new, jp_new)``: the plastic return map from
+  the trial singular values ``sigma`` to the elastic log strain that remains, and the new value of
+  the particle's scalar plastic state ``jp`` (a material without one returns it unchanged);
+- ``principal_stress(eps, mu, lam, params) -> d``: the principal Kirchhoff stress ∂ψ/∂ε_i of the
+  elastic energy ψ(ε), so that τ = U diag(d) Uᵀ. Every isotropic hyperelastic energy has this
+  form; the default is St. Venant–Kirchhoff on Hencky strain, ψ = μ‖ε‖² + (λ/2)(tr ε)².
 
 ``(mu, lam)`` are the Lamé parameters computed in the kernel from E and ν (so that their gradients
-flow). The material's own parameters are read inside the functions from the kernel's parameter
-field, in the order of `Material.parameter_names`; reverse-mode gradients with respect to all of
-them are derived by Taichi from these functions. Write branches with ``ti.select`` and guard every
-denominator: Taichi's derived adjoint evaluates both sides of a branch.
+flow). ``params`` is the vector of every parameter's kernel value, in the order of
+`Material.parameter_names`: the material reads its own as ``params[self.parameter_index(name)]``.
+The functions are pure (they read nothing else), so the kernels can hand each particle its own
+copy of the parameters when Taichi derives their adjoint: a gradient accumulated into one shared
+copy would make every thread contend for it. Reverse-mode gradients with respect to all
+parameters are derived by Taichi from these functions. Write branches with ``ti.select`` and
+guard every denominator: Taichi's derived adjoint evaluates both sides of a branch.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any
+from typing import Annotated
 
 from pydantic import Field
 
@@ -83,18 +86,18 @@ class Material(ConfigModel):
 
     # ------------------------------------------------------------------ the Taichi functions
 
-    def make_projection(self, params: Any):
-        """``projection(sigma, jp, mu, lam) -> (eps_new, jp_new)``; here none: purely elastic."""
+    def make_projection(self):
+        """``projection(sigma, jp, mu, lam, params) -> (eps_new, jp_new)``; here none: purely elastic."""
         import taichi as ti
 
         @ti.func
-        def elastic(sigma, jp, mu, lam):
+        def elastic(sigma, jp, mu, lam, params):
             return ti.log(ti.max(sigma, SIGMA_MIN)), jp
 
         return elastic
 
-    def make_principal_stress(self, params: Any):
-        """``principal_stress(eps, mu, lam) -> d``: St. Venant–Kirchhoff on Hencky strain, 2μ ε + λ tr ε.
+    def make_principal_stress(self):
+        """``principal_stress(eps, mu, lam, params) -> d``: St. Venant–Kirchhoff on Hencky strain, 2μ ε + λ tr ε.
 
         (τ = U diag(d) Uᵀ equals P Fᵀ with the usual P = U diag(2μ ε/σ + λ tr ε/σ) Vᵀ, without the
         1/σ factors.)
@@ -102,7 +105,7 @@ class Material(ConfigModel):
         import taichi as ti
 
         @ti.func
-        def hencky_stvk(eps, mu, lam):
+        def hencky_stvk(eps, mu, lam, params):
             return 2.0 * mu * eps + lam * eps.sum()
 
         return hencky_stvk

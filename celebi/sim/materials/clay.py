@@ -7,7 +7,7 @@ stays elastic, and clay keeps no plastic scalar state (``jp`` passes through unc
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Literal
 
 from celebi.config_io import PositiveFloat
 from celebi.sim.materials.base import DEVIATOR_EPS, SIGMA_MIN, Material
@@ -23,13 +23,13 @@ class Clay(Material):
     model: Literal["clay"] = "clay"
     yield_stress: PositiveFloat = 2000.0
 
-    def make_projection(self, params: Any):
+    def make_projection(self):
         import taichi as ti
 
         i_yield = self.parameter_index("yield_stress")
 
         @ti.func
-        def von_mises_projection(sigma, jp, mu, lam):
+        def von_mises_projection(sigma, jp, mu, lam, params):
             """Radial return of the deviatoric log strain onto ‖ε̂‖ = √(2/3)·σ_Y / (2μ)."""
             eps = ti.log(ti.max(sigma, SIGMA_MIN))
             eps_hat = eps - eps.sum() / 3.0

@@ -8,7 +8,7 @@ correction): it is added to the trace of the next trial strain.
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, Literal
+from typing import Annotated, Literal
 
 from pydantic import Field
 
@@ -31,7 +31,7 @@ class Sand(Material):
             return math.radians(self.friction_angle_deg), math.pi / 180.0
         return super().kernel_value(name)
 
-    def make_projection(self, params: Any):
+    def make_projection(self):
         import taichi as ti
 
         i_phi, i_c = self.parameter_index("friction_angle_deg"), self.parameter_index("cohesion")
@@ -48,7 +48,7 @@ class Sand(Material):
             return ti.sqrt(2.0 / 3.0) * 6.0 * c * ti.cos(phi) / (3.0 - ti.sin(phi))
 
         @ti.func
-        def sand_projection(sigma, jp, mu, lam):
+        def sand_projection(sigma, jp, mu, lam, params):
             """Cases: tension beyond the apex → project to the apex and store the excess in jp; inside
             the cone → elastic; outside → radial return of the deviatoric part (Δγ > 0)."""
             phi, cohesion = params[i_phi], params[i_c]
