@@ -17,12 +17,13 @@ costs ~0.1 ms, a tenth of a small substep); it reads the tool's two poses from s
 where the adjoint kernels also accumulate the tool's gradient without contending for one
 indexed entry (Taichi turns those sums into per-thread reductions).
 
-The adjoint, `substep_grad`, is eight kernels. `adjoint_inputs` restores and recomputes what the
+The adjoint, `substep_grad`, is seven kernels. `adjoint_inputs` restores and recomputes what the
 others read (and lists the particles and nodes near the tool); Taichi differentiates only the
 material's own functions — its return map and principal stress on the singular values
-(`material_kernel`: the material is the user's code) — the grid update (`grid_velocity`) and
-the tool contact (`tool_contact_nodes`, `tool_contact_particles`, run over the listed items
-only: Taichi's derived adjoint pays for a tool branch in every iteration, taken or not). The
+(`material_kernel`: the material is the user's code) — the grid update with the nodes' tool
+contact (`grid_velocity`) and the particles' tool contact (`tool_contact_particles`); the
+contact runs over the listed items only: Taichi's derived adjoint pays for a tool branch in
+every iteration, taken or not. The
 stencil transfers, the stress update's assembly (F' = U exp(ε') Vᵀ, τ = U diag(τᵢ) Uᵀ, affine),
 the SVD, the trial F and the advection have hand-written adjoints: Taichi's derived adjoint of
 the unrolled 27-node stencil takes minutes to compile on a CPU, with a non-unrolled loop Taichi

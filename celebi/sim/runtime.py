@@ -45,9 +45,9 @@ _requested: tuple | None = None
 def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", deterministic: bool = False) -> Runtime:
     """Return a runtime with these settings, initialising Taichi only if they differ from the live one.
 
-    ``deterministic`` runs the CPU backend on one thread: atomic accumulation on the grid then
-    happens in a fixed order and identical inputs give bit-identical results. With several
-    threads (or on a GPU) results agree only to rounding.
+    ``deterministic`` runs the CPU backend on one thread: every sum (atomics, per-thread partial
+    sums, the tool lists) then accumulates in a fixed order and identical inputs give
+    bit-identical results. With several threads (or on a GPU) results agree only to rounding.
     """
     global _current, _requested
     if arch not in ("auto", "cpu", "cuda"):
