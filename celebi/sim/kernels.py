@@ -17,13 +17,12 @@ costs ~0.1 ms, a tenth of a small substep); it reads the tool's two poses from s
 where the adjoint kernels also accumulate the tool's gradient without contending for one
 indexed entry (Taichi turns those sums into per-thread reductions).
 
-The adjoint, `substep_grad`, is seven kernels. `adjoint_inputs` restores and recomputes what the
+The adjoint, `substep_grad`, is eight kernels. `adjoint_inputs` restores and recomputes what the
 others read (and lists the particles and nodes near the tool); Taichi differentiates only the
 material's own functions — its return map and principal stress on the singular values
-(`material_kernel`: the material is the user's code) — the grid update with the nodes' tool
-contact (`grid_velocity`) and the particles' tool contact (`tool_contact_particles`); the
-contact runs over the listed items only: Taichi's derived adjoint pays for a tool branch in
-every iteration, taken or not. The
+(`material_kernel`: the material is the user's code) — the grid update (`grid_velocity`) and
+the tool contact (`tool_contact_nodes`, `tool_contact_particles`, run over the listed items
+only: Taichi's derived adjoint pays for a tool branch in every iteration, taken or not). The
 stencil transfers, the stress update's assembly (F' = U exp(ε') Vᵀ, τ = U diag(τᵢ) Uᵀ, affine),
 the SVD, the trial F and the advection have hand-written adjoints: Taichi's derived adjoint of
 the unrolled 27-node stencil takes minutes to compile on a CPU, with a non-unrolled loop Taichi
@@ -134,9 +133,8 @@ class MPMKernels:
         self.near_ids = ti.field(ti.i32)  # the tool list of particles ...
         self.near_nodes = ti.Vector.field(3, ti.i32)  # ... and of grid nodes
         self.n_near = ti.field(ti.i32)  # lengths of the two lists: particles, nodes
-        self.slab = ti.field(ti.i32)  # the x-slab of each particle's stencil base node (−1: not scattered) ...
-        self.slab_ids = ti.field(ti.i32)  # ... the particles of each slab, in index order ...
-        self.slab_count = ti.field(ti.i32)  # ... and how many
+        self.slab_ids = ti.field(ti.i32)  # particles by the x-slab of their stencil's base node ...
+        self.slab_count = ti.field(ti.i32)  # ... and how many in each slab
         self.asleep = ti.field(ti.i32)  # 1: the particle sleeps through the current step (see `update_sleep`)
         self.calm = ti.field(ti.i32)  # step boundaries in a row at which it and its stencil were calm (≤ 2)
         self.node_hot = ti.field(ti.i32)  # 1: a particle faster than the rest speed scatters to this node
@@ -151,7 +149,7 @@ class MPMKernels:
         fb.dense(ti.i, N).place(self.U, self.V, self.sig, self.eps_new, self.stress)
         fb.dense(ti.i, N).place(self.v_pic, self.C_pic, self.v_tool)
         fb.dense(ti.ijk, self.grid_shape).place(self.grid_mv, self.grid_m, self.grid_v, self.grid_v_tool)
-        fb.dense(ti.i, N).place(self.tool_near, self.near_ids, self.slab)
+        fb.dense(ti.i, N).place(self.tool_near, self.near_ids)
         fb.dense(ti.ijk, self.grid_shape).place(self.node_near)
         fb.dense(ti.i, int(np.prod(self.grid_shape))).place(self.near_nodes)
         fb.dense(ti.i, 2).place(self.n_near)
@@ -190,7 +188,7 @@ class MPMKernels:
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
         replay = self.window * (self.N * (STATE_WIDTH + 21 + 6) + nodes * 7)
-        lists = 4 * (5 * self.N + 5 * nodes + 3 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
+        lists = 4 * (4 * self.N + 5 * nodes + 3 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
         return per * (2 * (grad_particle + grid + tool) + replay + 9 * self.N + 4 * nodes) + lists
 
     # ------------------------------------------------------------------ helpers (ti.func)
@@ -376,24 +374,11 @@ class MPMKernels:
                 grid_m[node] += weight * p_mass
 
     @ti.func
-    def slab_of(self, a, p):
-        """The x-slab of particle p's stencil base node."""
+    def list_by_slab(self, a, p):
+        """List particle p under the x-slab of its stencil's base node (`slab_count` zeroed first)."""
         base, _ = self.stencil(self.x[a, p])
-        return ti.min(ti.max(base[0] // SLAB_CELLS, 0), self.n_slabs - 1)
-
-    @ti.func
-    def list_by_slab(self):
-        """List the particles under their `slab` (−1: none), each slab's in index order. One thread and
-        no atomics: a serial pass over the particles costs less than atomic counters that two threads
-        contend for, and the fixed order makes the slab scatters' sums independent of the thread count."""
-        for i in range(self.n_slabs):
-            self.slab_count[i] = 0
-        ti.loop_config(serialize=True)
-        for p in range(self.N):
-            i = self.slab[p]
-            if i >= 0:
-                self.slab_ids[i, self.slab_count[i]] = p
-                self.slab_count[i] += 1
+        i = ti.min(ti.max(base[0] // SLAB_CELLS, 0), self.n_slabs - 1)
+        self.slab_ids[i, ti.atomic_add(self.slab_count[i], 1)] = p
 
     @ti.func
     def free_velocity(self, I):
@@ -490,18 +475,18 @@ class MPMKernels:
             else:
                 self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
                 self.grid_m[I] = 0.0
+        for i in range(self.n_slabs):
+            self.slab_count[i] = 0
         for p in range(self.N):
             if ti.static(self.sleep):
                 if self.asleep[p]:
                     self.sleeping_particle(a, p, slot)
-                    self.slab[p] = -1
                 else:
                     self.stress_update(a, p, slot)
-                    self.slab[p] = self.slab_of(a, p)
+                    self.list_by_slab(a, p)
             else:
                 self.stress_update(a, p, slot)
-                self.slab[p] = self.slab_of(a, p)
-        self.list_by_slab()
+                self.list_by_slab(a, p)
         # P2G without atomics (a CPU's atomic float add costs more than the rest of the stencil):
         # slabs in parallel, every other slab at a time (their stencils are disjoint), each slab's
         # particles in order
@@ -590,6 +575,17 @@ class MPMKernels:
         self.R_start.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
         self.p_end.grad[None] = ti.Vector.zero(self.dtype, 3)
         self.R_end.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
+        for i in range(self.n_slabs):
+            self.slab_count[i] = 0
+        for p in range(self.N):
+            self.unpack(a, p, self.buf, slot)
+            self.zero_frame_grad(a, p)
+            self.U[p] = self.buf_U[slot, p]
+            self.V[p] = self.buf_V[slot, p]
+            self.sig[p] = self.buf_sig[slot, p]
+            self.eps_new[p] = self.buf_eps[slot, p]
+            self.stress[p] = self.buf_stress[slot, p]
+            self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
         for I in ti.grouped(self.grid_m):
             self.grid_mv[I] = self.buf_grid_mv[slot, I[0], I[1], I[2]]
             self.grid_m[I] = self.buf_grid_m[slot, I[0], I[1], I[2]]
@@ -603,47 +599,32 @@ class MPMKernels:
             if near:
                 self.near_nodes[ti.atomic_add(self.n_near[1], 1)] = I
         for p in range(self.N):
-            self.unpack(a, p, self.buf, slot)
-            self.zero_frame_grad(a, p)
-            self.U[p] = self.buf_U[slot, p]
-            self.V[p] = self.buf_V[slot, p]
-            self.sig[p] = self.buf_sig[slot, p]
-            self.eps_new[p] = self.buf_eps[slot, p]
-            self.stress[p] = self.buf_stress[slot, p]
-            self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
             self.v_pic[p] = self.buf_vpic[slot, p]
-            self.slab[p] = self.slab_of(a, p)
             near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
             self.tool_near[p] = ti.cast(near, ti.i32)
-            if near:  # the contact's adjoint adds to dL/dv_pic; the particle's `advect` adjoint follows
+            if near:
                 self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
-                self.v_pic.grad[p] = ti.Vector.zero(self.dtype, 3)
-            else:
-                self.v_pic.grad[p] = self.advect_adjoint(a, p, self.v_pic[p])
-        self.list_by_slab()
+            self.list_by_slab(a, p)
         for i in range(self.n_near[1]):
             self.contact_listed_node(i)
         for i in range(self.n_near[0]):
             self.contact_listed_particle(a, i)
-            p = self.near_ids[i]
-            self.v_tool.grad[p] = self.advect_adjoint(a, p, self.v_tool[p])
-
-    @ti.func
-    def advect_adjoint(self, a, p, new_v):
-        """Adjoint of `advect` for particle p moved with velocity new_v: adds dL/dx (frame a), sets
-        dL/dC_pic, returns dL/d(new_v); clamped components have no gradient."""
-        b = 1 - a
-        x_new = self.x[a, p] + self.dt * new_v
-        g_x, g_v = self.x.grad[b, p], self.v.grad[b, p]
-        g_new_v = ti.Vector.zero(self.dtype, 3)
-        g_xa = ti.Vector.zero(self.dtype, 3)
-        for k in ti.static(range(3)):
-            inside = x_new[k] >= 0.0 and x_new[k] <= self.size[k]
-            g_new_v[k] = ti.select(inside, g_v[k] + self.dt * g_x[k], 0.0)
-            g_xa[k] = ti.select(inside, g_x[k], 0.0)
-        self.x.grad[a, p] += g_xa
-        self.C_pic.grad[p] = self.C.grad[b, p]
-        return g_new_v
+        for p in range(self.N):  # adjoint of `advect`
+            b = 1 - a
+            new_v = ti.select(self.tool_near[p] == 1, self.v_tool[p], self.v_pic[p])
+            x_new = self.x[a, p] + self.dt * new_v
+            g_x, g_v = self.x.grad[b, p], self.v.grad[b, p]
+            g_new_v = ti.Vector.zero(self.dtype, 3)
+            g_xa = ti.Vector.zero(self.dtype, 3)
+            for k in ti.static(range(3)):
+                inside = x_new[k] >= 0.0 and x_new[k] <= self.size[k]  # clamped components: no gradient
+                g_new_v[k] = ti.select(inside, g_v[k] + self.dt * g_x[k], 0.0)
+                g_xa[k] = ti.select(inside, g_x[k], 0.0)
+            self.x.grad[a, p] += g_xa
+            self.C_pic.grad[p] = self.C.grad[b, p]
+            near = self.tool_near[p] == 1
+            self.v_tool.grad[p] = ti.select(near, g_new_v, ti.Vector.zero(self.dtype, 3))
+            self.v_pic.grad[p] = ti.select(near, ti.Vector.zero(self.dtype, 3), g_new_v)
 
     @ti.func
     def contact_listed_node(self, i):
@@ -714,19 +695,21 @@ class MPMKernels:
 
     @ti.kernel
     def grid_velocity(self):
-        """The grid update (differentiated by Taichi, whose adjoint reverses the two loops): the
-        contact velocities of the listed nodes, then every node's velocity, with the tool contact
-        taken from the list. Empty nodes are left alone: no particle reads them, so their adjoint is
-        zero (most of the grid is empty, and Taichi's derived adjoint would otherwise pay for every
-        node). One kernel, so one launch for its adjoint."""
-        for i in range(self.n_near[1]):
-            self.contact_listed_node(i)
+        """The grid update with the tool contact taken from the listed nodes (differentiated by Taichi).
+        Empty nodes are left alone: no particle reads them, so their adjoint is zero (most of the
+        grid is empty, and Taichi's derived adjoint would otherwise pay for every node)."""
         for I in ti.grouped(self.grid_m):
             if self.grid_m[I] > 0.0:
                 v = self.free_velocity(I)
                 if self.node_near[I]:
                     v = self.grid_v_tool[I]
                 self.node_output(I, self.origin + I * self.dx, v)
+
+    @ti.kernel
+    def tool_contact_nodes(self):
+        """Contact velocities of the listed nodes (differentiated by Taichi)."""
+        for i in range(self.n_near[1]):
+            self.contact_listed_node(i)
 
     @ti.kernel
     def p2g_adjoint(self, a: ti.i32):
@@ -779,7 +762,7 @@ class MPMKernels:
             self.V.grad[p] = g_F.transpose() @ U @ S_new
             self.C.grad[a, p] += p_mass * g_A
             g_mass += (g_A * C).sum()
-            self.particle_params.grad[p][DENSITY] += g_mass * p_vol  # per particle, as `material_kernel`
+            self.params.grad[DENSITY] += g_mass * p_vol
 
     @ti.kernel
     def material_kernel(self, a: ti.i32):
@@ -813,6 +796,7 @@ class MPMKernels:
         self.tool_contact_particles.grad(a)
         self.g2p_gather_adjoint(a)
         self.grid_velocity.grad()
+        self.tool_contact_nodes.grad()
         self.p2g_adjoint(a)
         self.material_kernel.grad(a)
         self.trial_F_adjoint(a, s)

@@ -45,9 +45,9 @@ _requested: tuple | None = None
 def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", deterministic: bool = False) -> Runtime:
     """Return a runtime with these settings, initialising Taichi only if they differ from the live one.
 
-    ``deterministic`` runs the CPU backend on one thread: every sum (atomics, per-thread partial
-    sums, the tool lists) then accumulates in a fixed order and identical inputs give
-    bit-identical results. With several threads (or on a GPU) results agree only to rounding.
+    ``deterministic`` runs the CPU backend on one thread: atomic accumulation on the grid then
+    happens in a fixed order and identical inputs give bit-identical results. With several
+    threads (or on a GPU) results agree only to rounding.
     """
     global _current, _requested
     if arch not in ("auto", "cpu", "cuda"):
@@ -63,11 +63,6 @@ def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", determinis
         default_fp=ti.f64 if precision == "f64" else ti.f32,
         random_seed=0,
         log_level=os.environ.get("TI_LOG_LEVEL", "error"),  # Taichi's AD compiler warns loudly and harmlessly
-        # Taichi 1.7's CPU pass that splits every parallel loop statically into one contiguous chunk
-        # per thread, at least 512 iterations each, leaves a loop over fewer than 1,024 items on one
-        # thread: the slab-coloured scatters (a few dozen slabs) ran serially. Without it the CPU
-        # runtime hands out blocks to idle threads, honouring ``ti.loop_config(block_dim=...)``.
-        make_cpu_multithreading_loop=False,
     )
     if deterministic:
         kwargs["cpu_max_num_threads"] = 1
