@@ -9,28 +9,36 @@ import numpy as np
 import pytest
 
 from celebi.geometry import Pose
+from celebi.sim import Simulator
 
-from .conftest import make_sim, tiny_scene
+from .conftest import RUNTIME, make_sim, tiny_scene
 
 REL_TOL = 0.01
 
 
-def record(material: dict | None = None):
-    """A 4-step push-and-tilt with the blade 1 cm deep, its gradient, and the loss function; each
-    20-substep step is replayed in two windows of 10 (the memory-lean path). The soil is not
-    settled, so a material finite difference starts from the same state as the gradient."""
-    sim = make_sim(
+def push_and_tilt(precision: str = "f64", material: dict | None = None):
+    """A 4-step push-and-tilt with the blade 1 cm deep: (simulator, controls, readout c of the loss
+    L = Σ c·x_T); each 20-substep step is replayed in two windows of 10 (the memory-lean path). The
+    soil is not settled, so a material finite difference starts from the same state as the gradient."""
+    sim = Simulator(
         tiny_scene(
             soil={"settle_steps": 0},
             tool={"position": [0.025, 0.02, 0.02]},
             solver={"replay_window": 10},
             material=material or {},
-        )
+        ),
+        **{**RUNTIME, "precision": precision},
     )
-    c = np.random.default_rng(0).normal(size=(sim.n_particles, 3))  # L = Σ c·x_T, a generic linear readout
+    c = np.random.default_rng(0).normal(size=(sim.n_particles, 3))  # a generic linear readout
     u = np.zeros((4, 6))
     u[:, 0] = 0.0008  # 8 cm/s along x
     u[:, 4] = 0.01  # tilting about the blade's width axis
+    return sim, u, c
+
+
+def record(material: dict | None = None):
+    """`push_and_tilt` in float64, its gradient, and the loss function."""
+    sim, u, c = push_and_tilt(material=material)
 
     def loss(controls=u, pose=None) -> float:
         sim.reset(tool_pose=pose)
