@@ -36,7 +36,7 @@ def tiny_scene(**sections) -> SceneConfig:
 
 
 def make_sim(scene: SceneConfig, **kwargs) -> Simulator:
-    return Simulator(scene, **RUNTIME, **kwargs)
+    return Simulator(scene, **{**RUNTIME, **kwargs})  # e.g. precision="f32" overrides RUNTIME's
 
 
 def surface_heights(x: np.ndarray, size_xy, cell: float) -> np.ndarray:

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from celebi.geometry import Pose
-from celebi.sim import Simulator
 
-from .conftest import RUNTIME, make_sim, tiny_scene
+from .conftest import make_sim, tiny_scene
 
 REL_TOL = 0.01
 
@@ -20,14 +19,14 @@ def push_and_tilt(precision: str = "f64", material: dict | None = None):
     """A 4-step push-and-tilt with the blade 1 cm deep: (simulator, controls, readout c of the loss
     L = Σ c·x_T); each 20-substep step is replayed in two windows of 10 (the memory-lean path). The
     soil is not settled, so a material finite difference starts from the same state as the gradient."""
-    sim = Simulator(
+    sim = make_sim(
         tiny_scene(
             soil={"settle_steps": 0},
             tool={"position": [0.025, 0.02, 0.02]},
             solver={"replay_window": 10},
             material=material or {},
         ),
-        **{**RUNTIME, "precision": precision},
+        precision=precision,
     )
     c = np.random.default_rng(0).normal(size=(sim.n_particles, 3))  # a generic linear readout
     u = np.zeros((4, 6))
