@@ -17,17 +17,18 @@ costs ~0.1 ms, a tenth of a small substep); it reads the tool's two poses from s
 where the adjoint kernels also accumulate the tool's gradient without contending for one
 indexed entry (Taichi turns those sums into per-thread reductions).
 
-The adjoint, `substep_grad`, is eight kernels. `adjoint_inputs` restores and recomputes what the
+The adjoint, `substep_grad`, is seven kernels. `adjoint_inputs` restores and recomputes what the
 others read (and lists the particles and nodes near the tool); Taichi differentiates only the
 material's own functions — its return map and principal stress on the singular values
-(`material_kernel`: the material is the user's code) — the grid update (`grid_velocity`) and
-the tool contact (`tool_contact_nodes`, `tool_contact_particles`, run over the listed items
-only: Taichi's derived adjoint pays for a tool branch in every iteration, taken or not). The
-stencil transfers, the stress update's assembly (F' = U exp(ε') Vᵀ, τ = U diag(τᵢ) Uᵀ, affine),
-the SVD, the trial F and the advection have hand-written adjoints: Taichi's derived adjoint of
-the unrolled 27-node stencil takes minutes to compile on a CPU, with a non-unrolled loop Taichi
-1.7 gets it wrong, and its derived adjoint of the whole stress update took about four times as
-long as the hand-written assembly plus the derived material part (Taichi's kernel profiler).
+(`material_kernel`: the material is the user's code) — the grid update with the listed nodes'
+tool contact (`grid_velocity`) and the listed particles' (`tool_contact_particles`): the contact
+runs over the listed items only, as Taichi's derived adjoint pays for a tool branch in every
+iteration, taken or not. The stencil transfers, the stress update's assembly (F' = U exp(ε') Vᵀ,
+τ = U diag(τᵢ) Uᵀ, affine), the SVD, the trial F and the advection have hand-written adjoints:
+Taichi's derived adjoint of the unrolled 27-node stencil takes minutes to compile on a CPU, with
+a non-unrolled loop Taichi 1.7 gets it wrong, and its derived adjoint of the whole stress update
+took about four times as long as the hand-written assembly plus the derived material part
+(Taichi's kernel profiler).
 
 Only two particle frames carry gradients; the simulator replays substeps from checkpoints into a
 value-only window of ``replay_window`` substep slots (state, SVD, the material's ε' and
@@ -50,6 +51,10 @@ WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
 PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
 SLAB_CELLS = 2  # (cells along x) slabs of the atomic-free scatters: alternate slabs have disjoint stencils
+# Taichi's CPU backend splits a range-for statically into one contiguous block per thread of at
+# least this many iterations (its make_cpu_multithreading_loop pass), so a loop over 8 slabs would
+# run on one thread: the colour loops give each slab this many iterations, of which the first works
+CPU_MIN_BLOCK = 512
 
 
 @ti.data_oriented
@@ -109,11 +114,11 @@ class MPMKernels:
         self.R_start = ti.Matrix.field(3, 3, f, needs_grad=True)
         self.p_end = ti.Vector.field(3, f, needs_grad=True)  # ... and at its end
         self.R_end = ti.Matrix.field(3, 3, f, needs_grad=True)
-        self.params = ti.field(f, needs_grad=True)  # material parameters, in `Material.parameter_names` order
-        # ... and each particle's copy of them, which `material_kernel`'s derived adjoint reads: its
-        # parameter gradients land in the particle's own row (summed by `Simulator.backward`), not in
-        # one shared accumulator that every thread's atomic adds would contend for (2.4× slower on two
-        # threads than on one)
+        self.params = ti.field(f)  # material parameters, in `Material.parameter_names` order
+        # ... and each particle's copy of them, which `material_kernel`'s derived adjoint reads: the
+        # parameter gradients (the material's and `p2g_adjoint`'s density term) land in the particle's
+        # own row (summed by `Simulator.backward`), not in one shared accumulator that every thread's
+        # atomic adds would contend for (2.4× slower on two threads than on one)
         self.particle_params = ti.Vector.field(self.n_params, f, needs_grad=True)
         self.p_vol = ti.field(f)
         self.buf = ti.field(f)  # replay slots: value-only substep input states ...
@@ -373,6 +378,11 @@ class MPMKernels:
                 grid_mv[node] += weight * (mv + A @ dpos)
                 grid_m[node] += weight * p_mass
 
+    def colour_iterations(self, colour: int) -> int:
+        """Iterations of a colour loop (slabs 2j + colour): CPU_MIN_BLOCK per slab, so that Taichi's
+        static split hands the slabs out among the threads instead of all to the first."""
+        return (self.n_slabs - colour + 1) // 2 * CPU_MIN_BLOCK
+
     @ti.func
     def list_by_slab(self, a, p):
         """List particle p under the x-slab of its stencil's base node (`slab_count` zeroed first)."""
@@ -491,11 +501,11 @@ class MPMKernels:
         # slabs in parallel, every other slab at a time (their stencils are disjoint), each slab's
         # particles in order
         for colour in ti.static(range(2)):
-            ti.loop_config(block_dim=1)
-            for j in range((self.n_slabs - colour + 1) // 2):
-                slab = 2 * j + colour
-                for q in range(self.slab_count[slab]):
-                    self.scatter(a, self.slab_ids[slab, q], self.grid_mv, self.grid_m, True)
+            for t in range(ti.static(self.colour_iterations(colour))):
+                if t % CPU_MIN_BLOCK == 0:
+                    slab = 2 * (t // CPU_MIN_BLOCK) + colour
+                    for q in range(self.slab_count[slab]):
+                        self.scatter(a, self.slab_ids[slab, q], self.grid_mv, self.grid_m, True)
         for I in ti.grouped(self.grid_m):
             v = self.free_velocity(I)
             xi = self.origin + I * self.dx
@@ -586,6 +596,16 @@ class MPMKernels:
             self.eps_new[p] = self.buf_eps[slot, p]
             self.stress[p] = self.buf_stress[slot, p]
             self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
+            self.v_pic[p] = self.buf_vpic[slot, p]
+            near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
+            self.tool_near[p] = ti.cast(near, ti.i32)
+            new_v = self.v_pic[p]
+            if near:
+                self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
+                new_v = self.particle_contact(self.x[a, p], new_v)
+                self.v_tool[p] = new_v
+            self.list_by_slab(a, p)
+            self.advect_adjoint(a, p, new_v)
         for I in ti.grouped(self.grid_m):
             self.grid_mv[I] = self.buf_grid_mv[slot, I[0], I[1], I[2]]
             self.grid_m[I] = self.buf_grid_m[slot, I[0], I[1], I[2]]
@@ -594,37 +614,31 @@ class MPMKernels:
             self.grid_m.grad[I] = 0.0
             self.grid_v.grad[I] = ti.Vector.zero(self.dtype, 3)
             self.grid_v_tool.grad[I] = ti.Vector.zero(self.dtype, 3)
-            near = self.node_near_tool(self.origin + I * self.dx)
+            xi = self.origin + I * self.dx
+            near = self.node_near_tool(xi)
             self.node_near[I] = ti.cast(near, ti.i32)
             if near:
                 self.near_nodes[ti.atomic_add(self.n_near[1], 1)] = I
-        for p in range(self.N):
-            self.v_pic[p] = self.buf_vpic[slot, p]
-            near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
-            self.tool_near[p] = ti.cast(near, ti.i32)
-            if near:
-                self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
-            self.list_by_slab(a, p)
-        for i in range(self.n_near[1]):
-            self.contact_listed_node(i)
-        for i in range(self.n_near[0]):
-            self.contact_listed_particle(a, i)
-        for p in range(self.N):  # adjoint of `advect`
-            b = 1 - a
-            new_v = ti.select(self.tool_near[p] == 1, self.v_tool[p], self.v_pic[p])
-            x_new = self.x[a, p] + self.dt * new_v
-            g_x, g_v = self.x.grad[b, p], self.v.grad[b, p]
-            g_new_v = ti.Vector.zero(self.dtype, 3)
-            g_xa = ti.Vector.zero(self.dtype, 3)
-            for k in ti.static(range(3)):
-                inside = x_new[k] >= 0.0 and x_new[k] <= self.size[k]  # clamped components: no gradient
-                g_new_v[k] = ti.select(inside, g_v[k] + self.dt * g_x[k], 0.0)
-                g_xa[k] = ti.select(inside, g_x[k], 0.0)
-            self.x.grad[a, p] += g_xa
-            self.C_pic.grad[p] = self.C.grad[b, p]
-            near = self.tool_near[p] == 1
-            self.v_tool.grad[p] = ti.select(near, g_new_v, ti.Vector.zero(self.dtype, 3))
-            self.v_pic.grad[p] = ti.select(near, ti.Vector.zero(self.dtype, 3), g_new_v)
+                self.grid_v_tool[I] = self.node_contact(xi, self.free_velocity(I))
+
+    @ti.func
+    def advect_adjoint(self, a, p, new_v):
+        """Adjoint of `advect` for particle p moved with ``new_v``: dL/d(frame b) → dL/dx (frame a),
+        dL/d(velocity after contact) (into v_tool.grad or v_pic.grad) and dL/dC_pic."""
+        b = 1 - a
+        x_new = self.x[a, p] + self.dt * new_v
+        g_x, g_v = self.x.grad[b, p], self.v.grad[b, p]
+        g_new_v = ti.Vector.zero(self.dtype, 3)
+        g_xa = ti.Vector.zero(self.dtype, 3)
+        for k in ti.static(range(3)):
+            inside = x_new[k] >= 0.0 and x_new[k] <= self.size[k]  # clamped components: no gradient
+            g_new_v[k] = ti.select(inside, g_v[k] + self.dt * g_x[k], 0.0)
+            g_xa[k] = ti.select(inside, g_x[k], 0.0)
+        self.x.grad[a, p] += g_xa
+        self.C_pic.grad[p] = self.C.grad[b, p]
+        near = self.tool_near[p] == 1
+        self.v_tool.grad[p] = ti.select(near, g_new_v, ti.Vector.zero(self.dtype, 3))
+        self.v_pic.grad[p] = ti.select(near, ti.Vector.zero(self.dtype, 3), g_new_v)
 
     @ti.func
     def contact_listed_node(self, i):
@@ -653,11 +667,11 @@ class MPMKernels:
         (`adjoint_inputs`), slabs in parallel, every other slab at a time — their stencils are
         disjoint — and each slab's particles in order."""
         for colour in ti.static(range(2)):
-            ti.loop_config(block_dim=1)
-            for j in range((self.n_slabs - colour + 1) // 2):
-                slab = 2 * j + colour
-                for q in range(self.slab_count[slab]):
-                    self.gather_adjoint_particle(a, self.slab_ids[slab, q])
+            for t in range(ti.static(self.colour_iterations(colour))):
+                if t % CPU_MIN_BLOCK == 0:
+                    slab = 2 * (t // CPU_MIN_BLOCK) + colour
+                    for q in range(self.slab_count[slab]):
+                        self.gather_adjoint_particle(a, self.slab_ids[slab, q])
 
     @ti.func
     def times_offset(self, x, k: ti.template()):
@@ -695,21 +709,18 @@ class MPMKernels:
 
     @ti.kernel
     def grid_velocity(self):
-        """The grid update with the tool contact taken from the listed nodes (differentiated by Taichi).
-        Empty nodes are left alone: no particle reads them, so their adjoint is zero (most of the
-        grid is empty, and Taichi's derived adjoint would otherwise pay for every node)."""
+        """The grid update (differentiated by Taichi, both loops in one launch): the contact velocities
+        of the listed nodes first, then every loaded node's velocity with them. Empty nodes are left
+        alone: no particle reads them, so their adjoint is zero (most of the grid is empty, and Taichi's
+        derived adjoint would otherwise pay for every node)."""
+        for i in range(self.n_near[1]):
+            self.contact_listed_node(i)
         for I in ti.grouped(self.grid_m):
             if self.grid_m[I] > 0.0:
                 v = self.free_velocity(I)
                 if self.node_near[I]:
                     v = self.grid_v_tool[I]
                 self.node_output(I, self.origin + I * self.dx, v)
-
-    @ti.kernel
-    def tool_contact_nodes(self):
-        """Contact velocities of the listed nodes (differentiated by Taichi)."""
-        for i in range(self.n_near[1]):
-            self.contact_listed_node(i)
 
     @ti.kernel
     def p2g_adjoint(self, a: ti.i32):
@@ -762,7 +773,7 @@ class MPMKernels:
             self.V.grad[p] = g_F.transpose() @ U @ S_new
             self.C.grad[a, p] += p_mass * g_A
             g_mass += (g_A * C).sum()
-            self.params.grad[DENSITY] += g_mass * p_vol
+            self.particle_params.grad[p][DENSITY] += g_mass * p_vol  # (per particle: see its field)
 
     @ti.kernel
     def material_kernel(self, a: ti.i32):
@@ -796,7 +807,6 @@ class MPMKernels:
         self.tool_contact_particles.grad(a)
         self.g2p_gather_adjoint(a)
         self.grid_velocity.grad()
-        self.tool_contact_nodes.grad()
         self.p2g_adjoint(a)
         self.material_kernel.grad(a)
         self.trial_F_adjoint(a, s)

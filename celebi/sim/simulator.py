@@ -436,7 +436,7 @@ class Simulator:
                 )
             seeds.append(g)
         # Seed the adjoint of the final state in frame 0's gradients (replays overwrite values only).
-        for fld in (k.x, k.v, k.C, k.F, k.Jp, k.params, k.particle_params, k.tool_p, k.tool_R):
+        for fld in (k.x, k.v, k.C, k.F, k.Jp, k.particle_params, k.tool_p, k.tool_R):
             fld.grad.fill(0.0)
         for fld, g in ((k.x, seeds[0]), (k.v, seeds[1])):
             frames = np.zeros((2, self.n_particles, 3), dtype=self._np_dtype)
@@ -470,8 +470,8 @@ class Simulator:
         k.load_checkpoint(0, tape.final, 0)  # the replay overwrote the final state; put it back
         g_controls, g_pose = pose_vjp(tape.rotvec0, tape.controls, n, tape.R, grad_P, grad_R)
         m = self.scene.material
-        # the material's derived adjoint leaves its share per particle (see `MPMKernels.particle_params`)
-        g_params = k.params.grad.to_numpy() + k.particle_params.grad.to_numpy().astype(float).sum(axis=0)
+        # the adjoints leave the material gradients per particle (see `MPMKernels.particle_params`)
+        g_params = k.particle_params.grad.to_numpy().astype(float).sum(axis=0)
         material = {
             name: float(g_params[i]) * scale  # d/d(field) = d/d(kernel value) · d(kernel value)/d(field)
             for i, (name, (_, scale)) in enumerate(zip(m.parameter_names(), m.kernel_values(), strict=True))
