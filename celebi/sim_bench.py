@@ -25,6 +25,7 @@ from rich.console import Console
 from celebi.report import update_benchmarks_doc
 
 MPM3D_MODULE = "taichi.examples.simulation.mpm3d"
+GRADIENT_STEPS = 10  # control steps of the gradient-cost push
 BLOCK = {
     "box_min": [0.0, 0.02, 0.0],
     "box_max": [0.16, 0.10, 0.08],
@@ -101,18 +102,19 @@ def celebi_rate(arch: str) -> dict:
         }
 
 
-def gradient_cost(arch: str, repeats: int = 7) -> dict:
+def gradient_cost(arch: str, repeats: int = 7, tape_steps: int = 0) -> dict:
     """(recorded forward + backward) / plain forward on the 8,192-particle push (10 steps); each repeat
     times a plain forward and then a gradient back to back, and the median ratio is reported (the
     machine may be shared: short interleaved repeats see the same conditions). The same ratio of
     process CPU time (all threads) is reported too: it measures the work, which other processes on a
-    shared machine disturb far less than the wall time."""
+    shared machine disturb far less than the wall time. ``tape_steps``: `SolverConfig.tape_steps`."""
     from celebi.sim import Simulator
 
-    scene = _scene(soil=BLOCK, tool={"position": [0.03, 0.06, 0.06]}, solver={"free_air_skip": False})
+    solver = {"free_air_skip": False, "tape_steps": tape_steps}
+    scene = _scene(soil=BLOCK, tool={"position": [0.03, 0.06, 0.06]}, solver=solver)
     runs = []
     with Simulator(scene, arch=arch) as sim:
-        u = _push_controls(10)
+        u = _push_controls(GRADIENT_STEPS)
         sim.run(u[:2], requires_grad=True)
         sim.backward(np.ones((sim.n_particles, 3)))  # compile
         for _ in range(repeats):
@@ -134,7 +136,7 @@ def gradient_cost(arch: str, repeats: int = 7) -> dict:
                     "cpu_ratio": c_grad / c_plain,
                 }
             )
-        window = sim.k.window
+        window, fields = sim.k.window, sim.memory_bytes()["fields"]
     median = sorted(runs, key=lambda r: r["ratio"])[len(runs) // 2]
     cpu = sorted(r["cpu_ratio"] for r in runs)
     return {
@@ -144,6 +146,8 @@ def gradient_cost(arch: str, repeats: int = 7) -> dict:
         "cpu_ratio": cpu[len(cpu) // 2],
         "window": window,
         "substeps": scene.time.substeps,
+        "tape_steps": tape_steps,
+        "fields": fields,
     }
 
 
@@ -364,6 +368,8 @@ def run_benchmarks(
         results["celebi"] = _in_child(celebi_rate, arch)
     with console.status("gradient cost ..."):
         results["grad"] = _in_child(gradient_cost, arch)
+    with console.status("gradient cost, the whole push on the tape ..."):
+        results["grad_tape"] = _in_child(gradient_cost, arch, 7, GRADIENT_STEPS)
     results["memory_steps"] = []
     for steps in (50, 100, 200):
         with console.status(f"memory, {steps} steps ..."):
@@ -386,7 +392,7 @@ def run_benchmarks(
 
 
 def render(r: dict) -> str:
-    m3, ours, g = r["mpm3d"], r["celebi"], r["grad"]
+    m3, ours, g, gt = r["mpm3d"], r["celebi"], r["grad"], r["grad_tape"]
     lines = [
         "## Simulator (`celebi bench sim`)",
         "",
@@ -404,6 +410,10 @@ def render(r: dict) -> str:
         f"{', '.join(f'{x:.2f}' for x in g['ratios'])} | **{g['ratio']:.2f}** | ≤ 3 |",
         f"| the same in process CPU time (all threads; less disturbed by other load); median of "
         f"{', '.join(f'{x:.2f}' for x in g['cpu_ratios'])} | **{g['cpu_ratio']:.2f}** | ≤ 3 |",
+        f"| the same with the whole push kept on the tape (`solver.tape_steps = {gt['tape_steps']}`: "
+        f"no replay; simulator storage {_mb(gt['fields'])} against {_mb(g['fields'])}); median of "
+        f"{', '.join(f'{x:.2f}' for x in gt['ratios'])}; in CPU time {gt['cpu_ratio']:.2f} | "
+        f"**{gt['ratio']:.2f}** | |",
         "",
         "Peak memory of one full-horizon gradient (default scene with E = 30 kPa so that 10 substeps are "
         "stable, blade in the soil, no free-air skipping):",

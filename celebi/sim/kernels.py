@@ -62,7 +62,7 @@ class MPMKernels:
     """Fields and kernels of one scene with ``n_particles`` particles (fixed at construction)."""
 
     def __init__(self, scene: SceneConfig, n_particles: int, dtype):
-        """``scene.solver.replay_window`` sets how many substeps the replay slots hold."""
+        """``scene.solver.replay_window`` and ``tape_steps`` set how many substeps the replay slots hold."""
         self.scene = scene
         self.N = int(n_particles)
         self.dtype = dtype
@@ -87,11 +87,13 @@ class MPMKernels:
         self.boundary = scene.container.boundary
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
         self.window = min(scene.solver.replay_window, self.n_sub)
+        # replay slots: a window, or every substep of the `tape_steps` steps a recorded run keeps
+        self.n_slots = max(self.window, scene.solver.tape_steps * self.n_sub)
         self.n_slabs = -(-self.grid_shape[0] // SLAB_CELLS)
         self.sleep = scene.solver.sleep  # compiled in: without it the substep has no sleeping code
         self.n_params = len(scene.material.parameter_names())
 
-        f, N, n_sub, W = dtype, self.N, self.n_sub, self.window
+        f, N, n_sub, W = dtype, self.N, self.n_sub, self.n_slots
         self.x = ti.Vector.field(3, f, needs_grad=True)  # position
         self.v = ti.Vector.field(3, f, needs_grad=True)  # velocity
         self.C = ti.Matrix.field(3, 3, f, needs_grad=True)  # APIC affine velocity
@@ -192,7 +194,7 @@ class MPMKernels:
         nodes = int(np.prod(self.grid_shape))
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
-        replay = self.window * (self.N * (STATE_WIDTH + 21 + 6) + nodes * 7)
+        replay = self.n_slots * (self.N * (STATE_WIDTH + 21 + 9) + nodes * 7)  # + SVD, ε, τ, v_pic
         lists = 4 * (4 * self.N + 5 * nodes + 3 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
         return per * (2 * (grad_particle + grid + tool) + replay + 9 * self.N + 4 * nodes) + lists
 

@@ -7,6 +7,8 @@ the step's substeps into value-only replay slots (each substep's input state, SV
 runs the substep adjoints with two gradient-carrying frames. A step with more substeps than
 ``replay_window`` slots is replayed window by window, from saved window starts. Peak memory is
 the checkpoints plus the window, so it grows with the horizon, not with the substep count.
+With ``solver.tape_steps = K`` the last K steps of a recorded run keep their replay slots from
+the forward itself (K × substeps slots, memory for time): their backward replays nothing.
 Steps that the tool spends in free air above resting soil are not simulated at all: their
 Jacobian is the identity and they need no checkpoint. Soil is settled under gravity before it
 is used (``soil.settle_steps``), so that resting soil is an equilibrium, not a sampled lattice.
@@ -94,9 +96,14 @@ class _Tape:
     R: np.ndarray
     P: np.ndarray
     skipped: list[bool] = field(default_factory=list)
+    taped_from: int = 0  # steps from this index on keep their substeps' replay slots (`tape_slot`)
     chunks: list = field(default_factory=list)
     n_saved: int = 0
     final: object = None  # the state at the end of the run, restored after each backward
+
+    def tape_slot(self, step: int, n_sub: int) -> int | None:
+        """The first replay slot of a step the forward kept whole, or None for a step to replay."""
+        return (step - self.taped_from) * n_sub if step >= self.taped_from else None
 
 
 class Simulator:
@@ -336,10 +343,11 @@ class Simulator:
         self.k.save_checkpoint(0, tape.chunks[chunk], slot)
         tape.n_saved += 1
 
-    def _advance_step(self) -> None:
+    def _advance_step(self, first_slot: int | None = None) -> None:
+        """The substeps of one step; with ``first_slot`` each is kept in replay slot first_slot + s."""
         k, n = self.k, self.k.n_sub
         for s in range(n):
-            k.substep(s % 2, s)
+            k.substep(s % 2, s, None if first_slot is None else first_slot + s)
         if n % 2:
             k.copy_frame(1, 0)
 
@@ -347,7 +355,8 @@ class Simulator:
         """Advance one control step per row of ``controls`` (T×6) from the current state.
 
         With ``requires_grad`` the run is recorded for one following `backward` (not with
-        ``solver.sleep``: sleeping particles have no adjoint yet).
+        ``solver.sleep``: sleeping particles have no adjoint yet); its last ``solver.tape_steps``
+        steps keep their replay slots, so that the backward need not replay them.
         """
         k = self._live()
         if requires_grad and self.scene.solver.sleep:
@@ -363,7 +372,8 @@ class Simulator:
         P, R = substep_poses(self._position, rotvec0, controls, n)
         tape = None
         if requires_grad:
-            tape = _Tape(controls.copy(), self._position.copy(), rotvec0, R, P)
+            taped_from = max(len(controls) - self.scene.solver.tape_steps, 0)
+            tape = _Tape(controls.copy(), self._position.copy(), rotvec0, R, P, taped_from=taped_from)
         self._tape = None
         stats = RunStats(steps=len(controls))
         t0 = time.perf_counter()
@@ -392,7 +402,7 @@ class Simulator:
                     k.refresh_sleep()
                 stats.simulated_steps += 1
                 stats.awake_particle_steps += awake
-                self._advance_step()
+                self._advance_step(None if tape is None else tape.tape_slot(step, k.n_sub))
             if tape is not None:
                 tape.skipped.append(skipped)
             if skipped:
@@ -454,11 +464,14 @@ class Simulator:
         )
         for slot in range(len(segments) - 1, -1, -1):
             segment = segments[slot]
-            # re-run the segment from its checkpoint, keeping the state at each of its steps
-            k.load_checkpoint(0, tape.chunks[slot // CHECKPOINT_CHUNK], slot % CHECKPOINT_CHUNK)
-            for j, step in enumerate(segment):
+            # re-run the segment from its checkpoint, keeping the state at each of its steps that the
+            # forward did not keep whole (those come first: the kept ones are the run's last)
+            replayed = [step for step in segment if tape.tape_slot(step, n) is None]
+            if replayed:
+                k.load_checkpoint(0, tape.chunks[slot // CHECKPOINT_CHUNK], slot % CHECKPOINT_CHUNK)
+            for j, step in enumerate(replayed):
                 k.save_checkpoint(0, self._segment_store, j)
-                if j < len(segment) - 1:
+                if j < len(replayed) - 1:
                     self._set_tool_poses(*self._step_poses(tape, step))
                     self._advance_step()
             for j in range(len(segment) - 1, -1, -1):
@@ -497,17 +510,31 @@ class Simulator:
         return tape.P[lo : lo + n + 1], tape.R[lo : lo + n + 1]
 
     def _backward_step(self, tape: _Tape, step: int, j: int, grad_P: np.ndarray, grad_R: np.ndarray) -> None:
-        """Adjoint of one simulated step whose start state is slot ``j`` of the segment store.
-
-        The incoming adjoint sits in frame 0's gradients. The substeps before the last window are
-        run once to save each window's start; then, last window first, each window is replayed
-        into the replay slots (values only) and its substeps reversed, leaving the adjoint of the
-        step's start state in frame 0 again.
-        """
-        k, n, W = self.k, self.k.n_sub, self.k.window
+        """Adjoint of one simulated step: the incoming adjoint sits in frame 0's gradients and leaves
+        as the adjoint of the step's start state in frame 0 again. A step the forward kept whole
+        (`_Tape.tape_slot`) is reversed from its slots; any other is replayed from slot ``j`` of the
+        segment store (`_replay_and_reverse`)."""
+        k, n = self.k, self.k.n_sub
         self._set_tool_poses(*self._step_poses(tape, step))
         k.tool_p.grad.fill(0.0)
         k.tool_R.grad.fill(0.0)
+        kept = tape.tape_slot(step, n)
+        if kept is None:
+            self._replay_and_reverse(j)
+        else:
+            if n % 2:
+                k.move_grad(0, 1)
+            for s in range(n - 1, -1, -1):
+                k.substep_grad(s % 2, s, kept + s)
+        lo = step * n
+        grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
+        grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
+
+    def _replay_and_reverse(self, j: int) -> None:
+        """The substeps before the last window are run once from slot ``j`` of the segment store to
+        save each window's start; then, last window first, each window is replayed into the replay
+        slots (values only) and its substeps reversed."""
+        k, n, W = self.k, self.k.n_sub, self.k.window
         k.load_checkpoint(0, self._segment_store, j)
         starts = list(range(0, n, W))
         for s in range(starts[-1]):
@@ -524,9 +551,6 @@ class Simulator:
                 k.substep(s % 2, s, slot=s - lo)
             for s in range(hi - 1, lo - 1, -1):
                 k.substep_grad(s % 2, s, s - lo)
-        lo = step * n
-        grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
-        grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
 
     # ------------------------------------------------------------------ resources
 

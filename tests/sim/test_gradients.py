@@ -173,24 +173,46 @@ def test_seed_with_wrong_shape_names_the_argument(recorded):
         sim.backward(grad_x=np.zeros((3, 3)))
 
 
-@pytest.mark.slow  # ~1-3 min: compiles the adjoint kernels of two more simulators
-def test_sparser_checkpoints_and_a_smaller_replay_window_give_the_same_gradients():
+def counted(fn, calls: list):
+    """``fn``, with the arguments of each call appended to ``calls``."""
+
+    def wrapper(*args, **kwargs):
+        calls.append(args)
+        return fn(*args, **kwargs)
+
+    return wrapper
+
+
+@pytest.mark.slow  # ~2-4 min: compiles the adjoint kernels of three more simulators
+def test_sparser_checkpoints_a_smaller_replay_window_and_a_tape_give_the_same_gradients():
     """checkpoint_every = 3 re-runs steps and a 7-substep replay window (7 + 7 + 6 of 20) re-runs
-    substeps, to save memory; the gradient must not change."""
+    substeps, to save memory; tape_steps = 5 keeps the last five steps' slots from the forward (a
+    checkpoint segment half kept, half replayed), to save time. The gradient must not change, and
+    the kept steps must not be replayed."""
     u = np.zeros((7, 6))
     u[:, 0] = 0.0008
-    grads = {}
-    for every, window in ((1, 20), (3, 7)):
-        solver = {"checkpoint_every": every, "replay_window": window}
+    grads, replayed = {}, {}
+    for every, window, tape in ((1, 20, 0), (3, 7, 0), (3, 7, 5)):
+        solver = {"checkpoint_every": every, "replay_window": window, "tape_steps": tape}
         sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}, solver=solver))
         try:
             sim.run(u, requires_grad=True)
-            grads[every] = (sim.backward(grad_x=np.ones((sim.n_particles, 3))), sim.stats.checkpoints)
+            calls = []
+            sim.k.substep = counted(sim.k.substep, calls)
+            grads[every, tape] = (sim.backward(grad_x=np.ones((sim.n_particles, 3))), sim.stats.checkpoints)
+            replayed[every, tape] = len(calls)
         finally:
             sim.close()
-    np.testing.assert_allclose(grads[3][0].controls, grads[1][0].controls, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(grads[3][0].initial_x, grads[1][0].initial_x, rtol=1e-10, atol=1e-12)
-    np.testing.assert_allclose(
-        grads[3][0].material["friction_angle_deg"], grads[1][0].material["friction_angle_deg"], rtol=1e-10
-    )
-    assert (grads[1][1], grads[3][1]) == (7, 3), "7 simulated steps: 7 checkpoints, or 3 with K = 3"
+    reference = grads[1, 0][0]
+    for key in ((3, 0), (3, 5)):
+        g = grads[key][0]
+        np.testing.assert_allclose(g.controls, reference.controls, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(g.initial_x, reference.initial_x, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(
+            g.material["friction_angle_deg"], reference.material["friction_angle_deg"], rtol=1e-10
+        )
+    assert (grads[1, 0][1], grads[3, 0][1]) == (7, 3), "7 simulated steps: 7 checkpoints, or 3 with K = 3"
+    # steps 2-6 kept: only the segment [0, 1, 2] is re-run to step 1 (20 substeps), and steps 0 and 1
+    # are replayed (14 substeps to the last window's start, then 20 into the slots, each)
+    assert replayed[3, 5] == 20 + 2 * (14 + 20)
+    assert replayed[3, 0] == 2 * 2 * 20 + 7 * (14 + 20), "without a tape every step is replayed"

@@ -36,7 +36,11 @@ def test_the_report_has_every_figure_and_both_floors():
         "mpm3d": {"particles": 8192, "rate": 2e6, "arch": "cpu"},
         "celebi": {"particles": 8192, "rate": 1e6, "arch": "cpu"},
         "grad": {"recorded_s": 1.0, "backward_s": 2.0, "forward_s": 1.0, "substeps": 20, "window": 20,
-                 "ratios": [3.0], "ratio": 3.0, "cpu_ratios": [2.9], "cpu_ratio": 2.9},
+                 "ratios": [3.0], "ratio": 3.0, "cpu_ratios": [2.9], "cpu_ratio": 2.9,
+                 "tape_steps": 0, "fields": 50 * 2**20},
+        "grad_tape": {"recorded_s": 1.0, "backward_s": 1.2, "forward_s": 1.0, "substeps": 20, "window": 20,
+                      "ratios": [2.2], "ratio": 2.2, "cpu_ratios": [2.1], "cpu_ratio": 2.1,
+                      "tape_steps": 10, "fields": 400 * 2**20},
         "memory_steps": memory,
         "memory_substeps": memory,
         "free_air": {
@@ -52,6 +56,9 @@ def test_the_report_has_every_figure_and_both_floors():
     }
     text = render(results)
     assert "**0.50** | ≥ 0.8" in text
+    assert "`solver.tape_steps = 10`: no replay; simulator storage 400.0 MB against 50.0 MB" in text
+    assert "in CPU time 2.10 | **2.20** |" in text
     assert "| every step simulated, run to run | | | | | | 0.05 (1.0) mm | 2.00 mm |" in text
-    assert "| every step simulated, soil sampled up to 1 µm away | | | | | | 0.40 (9.0) mm | 7.00 mm |" in text
+    perturbed = "| every step simulated, soil sampled up to 1 µm away | | | | | | 0.40 (9.0) mm | 7.00 mm |"
+    assert perturbed in text
     assert "forward only" in text and "Paper-scale" not in text

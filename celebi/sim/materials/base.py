@@ -97,7 +97,8 @@ class Material(ConfigModel):
         return elastic
 
     def make_principal_stress(self):
-        """``principal_stress(eps, mu, lam, params) -> d``: St. Venant–Kirchhoff on Hencky strain, 2μ ε + λ tr ε.
+        """``principal_stress(eps, mu, lam, params) -> d``: St. Venant–Kirchhoff on Hencky strain,
+        2μ ε + λ tr ε.
 
         (τ = U diag(d) Uᵀ equals P Fᵀ with the usual P = U diag(2μ ε/σ + λ tr ε/σ) Vᵀ, without the
         1/σ factors.)
