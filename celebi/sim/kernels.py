@@ -51,10 +51,6 @@ WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
 PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
 SLAB_CELLS = 2  # (cells along x) slabs of the atomic-free scatters: alternate slabs have disjoint stencils
-# Taichi's CPU backend splits a range-for statically into one contiguous block per thread of at
-# least this many iterations (its make_cpu_multithreading_loop pass), so a loop over 8 slabs would
-# run on one thread: the colour loops give each slab this many iterations, of which the first works
-CPU_MIN_BLOCK = 512
 
 
 @ti.data_oriented
@@ -380,11 +376,6 @@ class MPMKernels:
                 grid_mv[node] += weight * (mv + A @ dpos)
                 grid_m[node] += weight * p_mass
 
-    def colour_iterations(self, colour: int) -> int:
-        """Iterations of a colour loop (slabs 2j + colour): CPU_MIN_BLOCK per slab, so that Taichi's
-        static split hands the slabs out among the threads instead of all to the first."""
-        return (self.n_slabs - colour + 1) // 2 * CPU_MIN_BLOCK
-
     @ti.func
     def list_by_slab(self, a, p):
         """List particle p under the x-slab of its stencil's base node (`slab_count` zeroed first)."""
@@ -503,11 +494,11 @@ class MPMKernels:
         # slabs in parallel, every other slab at a time (their stencils are disjoint), each slab's
         # particles in order
         for colour in ti.static(range(2)):
-            for t in range(ti.static(self.colour_iterations(colour))):
-                if t % CPU_MIN_BLOCK == 0:
-                    slab = 2 * (t // CPU_MIN_BLOCK) + colour
-                    for q in range(self.slab_count[slab]):
-                        self.scatter(a, self.slab_ids[slab, q], self.grid_mv, self.grid_m, True)
+            ti.loop_config(block_dim=1)
+            for j in range((self.n_slabs - colour + 1) // 2):
+                slab = 2 * j + colour
+                for q in range(self.slab_count[slab]):
+                    self.scatter(a, self.slab_ids[slab, q], self.grid_mv, self.grid_m, True)
         for I in ti.grouped(self.grid_m):
             v = self.free_velocity(I)
             xi = self.origin + I * self.dx
@@ -669,11 +660,11 @@ class MPMKernels:
         (`adjoint_inputs`), slabs in parallel, every other slab at a time — their stencils are
         disjoint — and each slab's particles in order."""
         for colour in ti.static(range(2)):
-            for t in range(ti.static(self.colour_iterations(colour))):
-                if t % CPU_MIN_BLOCK == 0:
-                    slab = 2 * (t // CPU_MIN_BLOCK) + colour
-                    for q in range(self.slab_count[slab]):
-                        self.gather_adjoint_particle(a, self.slab_ids[slab, q])
+            ti.loop_config(block_dim=1)
+            for j in range((self.n_slabs - colour + 1) // 2):
+                slab = 2 * j + colour
+                for q in range(self.slab_count[slab]):
+                    self.gather_adjoint_particle(a, self.slab_ids[slab, q])
 
     @ti.func
     def times_offset(self, x, k: ti.template()):
