@@ -518,12 +518,12 @@ class Simulator:
         self._set_tool_poses(*self._step_poses(tape, step))
         k.tool_p.grad.fill(0.0)
         k.tool_R.grad.fill(0.0)
+        if n % 2:  # the incoming adjoint belongs to frame 1, where an odd step's last substep writes
+            k.move_grad(0, 1)
         kept = tape.tape_slot(step, n)
         if kept is None:
             self._replay_and_reverse(j)
         else:
-            if n % 2:
-                k.move_grad(0, 1)
             for s in range(n - 1, -1, -1):
                 k.substep_grad(s % 2, s, kept + s)
         lo = step * n
@@ -541,8 +541,6 @@ class Simulator:
             if s % W == 0:
                 k.save_checkpoint(s % 2, self._window_starts, s // W)
             k.substep(s % 2, s)
-        if n % 2:
-            k.move_grad(0, 1)
         for w in range(len(starts) - 1, -1, -1):
             lo, hi = starts[w], min(starts[w] + W, n)
             if w < len(starts) - 1:

@@ -19,7 +19,7 @@ def node_velocity(sim, node: tuple[int, int, int], v_in: np.ndarray) -> np.ndarr
     k.grid_m.fill(0.0)
     k.grid_mv.fill(0.0)
     k.node_near.fill(0)  # no node is listed as touching the tool
-    k.n_near.fill(0)
+    k.n_near.fill(0)  # ... nor in the list grid_velocity computes contacts for
     k.grid_m[node] = 1.0
     k.grid_mv[node] = v_in + np.array([0.0, 0.0, k.dt * k.gravity])  # cancel this substep's gravity
     k.grid_velocity()
