@@ -102,15 +102,18 @@ def celebi_rate(arch: str) -> dict:
         }
 
 
-def gradient_cost(arch: str, repeats: int = 7, tape_steps: int = 0) -> dict:
+def gradient_cost(arch: str, repeats: int = 7, tape_memory_mb: float | None = None) -> dict:
     """(recorded forward + backward) / plain forward on the 8,192-particle push (10 steps); each repeat
     times a plain forward and then a gradient back to back, and the median ratio is reported (the
     machine may be shared: short interleaved repeats see the same conditions). The same ratio of
     process CPU time (all threads) is reported too: it measures the work, which other processes on a
-    shared machine disturb far less than the wall time. ``tape_steps``: `SolverConfig.tape_steps`."""
+    shared machine disturb far less than the wall time. ``tape_memory_mb``: `SolverConfig.tape_memory_mb`
+    (None: the default scene's)."""
     from celebi.sim import Simulator
 
-    solver = {"free_air_skip": False, "tape_steps": tape_steps}
+    solver = {"free_air_skip": False}
+    if tape_memory_mb is not None:
+        solver["tape_memory_mb"] = tape_memory_mb
     scene = _scene(soil=BLOCK, tool={"position": [0.03, 0.06, 0.06]}, solver=solver)
     runs = []
     with Simulator(scene, arch=arch) as sim:
@@ -136,7 +139,8 @@ def gradient_cost(arch: str, repeats: int = 7, tape_steps: int = 0) -> dict:
                     "cpu_ratio": c_grad / c_plain,
                 }
             )
-        window, fields = sim.k.window, sim.memory_bytes()["fields"]
+        window, memory = sim.k.window, sim.memory_bytes()
+        kept, budget = sim.stats.taped_steps, sim.scene.solver.tape_memory_mb
     median = sorted(runs, key=lambda r: r["ratio"])[len(runs) // 2]
     cpu = sorted(r["cpu_ratio"] for r in runs)
     return {
@@ -146,8 +150,11 @@ def gradient_cost(arch: str, repeats: int = 7, tape_steps: int = 0) -> dict:
         "cpu_ratio": cpu[len(cpu) // 2],
         "window": window,
         "substeps": scene.time.substeps,
-        "tape_steps": tape_steps,
-        "fields": fields,
+        "steps": GRADIENT_STEPS,
+        "kept_steps": kept,
+        "tape_memory_mb": budget,
+        "fields": memory["fields"],
+        "tape": memory["tape"],
     }
 
 
@@ -157,7 +164,7 @@ def gradient_memory(arch: str, steps: int, substeps: int) -> dict:
 
     overrides = {
         "time": {"substeps": substeps},
-        "solver": {"free_air_skip": False},
+        "solver": {"free_air_skip": False, "tape_memory_mb": 0.0},  # the memory-lean path
         "tool": {"position": [0.03, 0.06, 0.06]},
         "material": {"youngs_modulus": 3e4},  # soft enough to stay stable at 10 substeps
     }
@@ -312,11 +319,13 @@ def _compile_paper_kernels(arch: str) -> None:
 
 
 def paper_scale_gradient(arch: str) -> dict:
-    """The paper-scale scene: ~27k particles, 300 steps × 20 substeps, one full-horizon gradient."""
+    """The paper-scale scene: ~27k particles, 300 steps × 20 substeps, one full-horizon gradient,
+    memory-lean (no tape: at this scale a step takes ~130 MB of it, so the default 1 GB would keep 8 of
+    300 steps and only add memory)."""
     from celebi.sim import Simulator, load_scene
-    from celebi.sim.config import SCENES_DIR
+    from celebi.sim.config import SCENES_DIR, with_overrides
 
-    scene = load_scene(SCENES_DIR / "paper.toml")
+    scene = with_overrides(load_scene(SCENES_DIR / "paper.toml"), solver={"tape_memory_mb": 0.0})
     v = 0.05 * scene.time.dt  # 5 cm/s
     u = np.zeros((300, 6))
     u[:60, 2] = -v  # approach: the tip comes down 3 cm to the surface (free air)
@@ -368,8 +377,8 @@ def run_benchmarks(
         results["celebi"] = _in_child(celebi_rate, arch)
     with console.status("gradient cost ..."):
         results["grad"] = _in_child(gradient_cost, arch)
-    with console.status("gradient cost, the whole push on the tape ..."):
-        results["grad_tape"] = _in_child(gradient_cost, arch, 7, GRADIENT_STEPS)
+    with console.status("gradient cost, memory-lean (no tape) ..."):
+        results["grad_lean"] = _in_child(gradient_cost, arch, 7, 0.0)
     results["memory_steps"] = []
     for steps in (50, 100, 200):
         with console.status(f"memory, {steps} steps ..."):
@@ -392,7 +401,7 @@ def run_benchmarks(
 
 
 def render(r: dict) -> str:
-    m3, ours, g, gt = r["mpm3d"], r["celebi"], r["grad"], r["grad_tape"]
+    m3, ours, g, gl = r["mpm3d"], r["celebi"], r["grad"], r["grad_lean"]
     lines = [
         "## Simulator (`celebi bench sim`)",
         "",
@@ -406,17 +415,19 @@ def render(r: dict) -> str:
         f"{ours['rate'] / 1e6:.2f} M particle-substeps/s | |",
         f"| **throughput ratio Celebi / mpm3d** | **{ours['rate'] / m3['rate']:.2f}** | ≥ 0.8 (issue 9) |",
         f"| gradient cost (recorded forward {g['recorded_s']:.2f} s + backward {g['backward_s']:.2f} s) / "
-        f"forward {g['forward_s']:.2f} s, {g['substeps']} substeps, replay window {g['window']}; median of "
-        f"{', '.join(f'{x:.2f}' for x in g['ratios'])} | **{g['ratio']:.2f}** | ≤ 3 |",
+        f"forward {g['forward_s']:.2f} s, {g['steps']} steps of {g['substeps']} substeps, default solver "
+        f"(tape ≤ {g['tape_memory_mb']:.0f} MB: {g['kept_steps']} steps kept, {_mb(g['tape'])}; fields "
+        f"{_mb(g['fields'])}); median of {', '.join(f'{x:.2f}' for x in g['ratios'])} | "
+        f"**{g['ratio']:.2f}** | ≤ 3 |",
         f"| the same in process CPU time (all threads; less disturbed by other load); median of "
         f"{', '.join(f'{x:.2f}' for x in g['cpu_ratios'])} | **{g['cpu_ratio']:.2f}** | ≤ 3 |",
-        f"| the same with the whole push kept on the tape (`solver.tape_steps = {gt['tape_steps']}`: "
-        f"no replay; simulator storage {_mb(gt['fields'])} against {_mb(g['fields'])}); median of "
-        f"{', '.join(f'{x:.2f}' for x in gt['ratios'])}; in CPU time {gt['cpu_ratio']:.2f} | "
-        f"**{gt['ratio']:.2f}** | |",
+        f"| the same memory-lean (`solver.tape_memory_mb = 0`: every step replayed, replay window "
+        f"{gl['window']}; no tape); median of {', '.join(f'{x:.2f}' for x in gl['ratios'])}; in CPU time "
+        f"{gl['cpu_ratio']:.2f} | **{gl['ratio']:.2f}** | |",
         "",
-        "Peak memory of one full-horizon gradient (default scene with E = 30 kPa so that 10 substeps are "
-        "stable, blade in the soil, no free-air skipping):",
+        "Peak memory of one full-horizon gradient, memory-lean (`tape_memory_mb = 0`; the default tape "
+        "adds at most its budget), default scene with E = 30 kPa so that 10 substeps are stable, blade "
+        "in the soil, no free-air skipping:",
         "",
         "| steps | substeps | particles | simulator storage | of which checkpoints | process peak RSS "
         "(before the run) |",
@@ -511,7 +522,7 @@ def render(r: dict) -> str:
         lines += [
             f"Paper-scale gradient ({p['particles']} particles, {p['steps']} steps × 20 substeps, "
             f"{p['simulated']} simulated, backend {p['arch']}): forward {p['forward_s']:.0f} s, "
-            f"forward + backward {p['gradient_s']:.0f} s; simulator storage "
+            f"forward + backward {p['gradient_s']:.0f} s, memory-lean (`tape_memory_mb = 0`); simulator storage "
             f"{_mb(p['fields'] + p['checkpoints'])} (checkpoints {_mb(p['checkpoints'])}); process peak RSS "
             f"{_mb(p['rss_peak'])}, of which {_mb(p['rss_before'])} before the run (Python, Taichi, fields). "
             f"Target: under 1 GB. Gradients finite: {p['finite']}.",

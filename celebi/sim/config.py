@@ -129,11 +129,12 @@ class SolverConfig(ConfigModel):
     each window but the last costs one more run of its substeps (with 2 windows a backward pass
     does about half a forward step more per step).
 
-    ``tape_steps``: the last K steps of a recorded run keep every substep's replay slots from the
-    forward itself, so the backward replays only the steps before them — memory for time: K ×
-    substeps slots (about 55 numbers per particle and 7 per grid node each; 32 MB a step for the
-    default scene in float32, `Simulator.memory_bytes` says how much), allocated when the
-    simulator is built. A run no longer than K steps back-propagates without any replay.
+    ``tape_memory_mb``: memory for time. A recorded run keeps its last simulated steps whole on a
+    tape of at most this many MB (every substep's replay slots, about 55 numbers per particle and
+    7 per grid node: 32 MB a step for the default scene in float32), so the backward pass replays
+    only the steps before them; a run that fits back-propagates without any replay (about a third
+    less time). Allocated by the first recorded run that needs it and held until the simulator
+    is closed; forward-only runs never allocate it. 0: no tape, the least memory.
 
     ``free_air_skip``: a step whose tool stays farther than ``free_air_margin_cells`` cells
     from every particle while all particles move slower than ``rest_speed`` (m/s) moves only the
@@ -149,7 +150,7 @@ class SolverConfig(ConfigModel):
 
     checkpoint_every: Annotated[int, Field(ge=1, le=1000)] = 1
     replay_window: Annotated[int, Field(ge=1, le=1000)] = 20
-    tape_steps: Annotated[int, Field(ge=0, le=10000)] = 0
+    tape_memory_mb: NonNegFloat = 1024.0
     free_air_skip: bool = True
     free_air_margin_cells: Annotated[float, Field(ge=1.0)] = 3.0
     sleep: bool = False

@@ -50,6 +50,8 @@ MASS_EPS = 1e-12  # (kg) node masses are floored at this before momentum is divi
 WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
 PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
+TAPE_WIDTH = STATE_WIDTH + 30  # ... in a replay slot: the state, U 9, V 9, σ 3, ε' 3, τ 3, v_pic 3
+TAPE_NODE_WIDTH = 7  # floats per grid node in a replay slot: momentum 3, mass 1, velocity 3
 SLAB_CELLS = 2  # (cells along x) slabs of the atomic-free scatters: alternate slabs have disjoint stencils
 
 
@@ -58,7 +60,7 @@ class MPMKernels:
     """Fields and kernels of one scene with ``n_particles`` particles (fixed at construction)."""
 
     def __init__(self, scene: SceneConfig, n_particles: int, dtype):
-        """``scene.solver.replay_window`` and ``tape_steps`` set how many substeps the replay slots hold."""
+        """``scene.solver.replay_window`` sets how many substeps the replay slots hold."""
         self.scene = scene
         self.N = int(n_particles)
         self.dtype = dtype
@@ -83,13 +85,11 @@ class MPMKernels:
         self.boundary = scene.container.boundary
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
         self.window = min(scene.solver.replay_window, self.n_sub)
-        # replay slots: a window, or every substep of the `tape_steps` steps a recorded run keeps
-        self.n_slots = max(self.window, scene.solver.tape_steps * self.n_sub)
         self.n_slabs = -(-self.grid_shape[0] // SLAB_CELLS)
         self.sleep = scene.solver.sleep  # compiled in: without it the substep has no sleeping code
         self.n_params = len(scene.material.parameter_names())
 
-        f, N, n_sub, W = dtype, self.N, self.n_sub, self.n_slots
+        f, N, n_sub, W = dtype, self.N, self.n_sub, self.window
         self.x = ti.Vector.field(3, f, needs_grad=True)  # position
         self.v = ti.Vector.field(3, f, needs_grad=True)  # velocity
         self.C = ti.Matrix.field(3, 3, f, needs_grad=True)  # APIC affine velocity
@@ -190,7 +190,7 @@ class MPMKernels:
         nodes = int(np.prod(self.grid_shape))
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
-        replay = self.n_slots * (self.N * (STATE_WIDTH + 21 + 9) + nodes * 7)  # + SVD, ε, τ, v_pic
+        replay = self.window * (self.N * TAPE_WIDTH + nodes * TAPE_NODE_WIDTH)
         lists = 4 * (4 * self.N + 5 * nodes + 3 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
         return per * (2 * (grad_particle + grid + tool) + replay + 9 * self.N + 4 * nodes) + lists
 
@@ -885,6 +885,64 @@ class MPMKernels:
     def load_checkpoint(self, a: ti.i32, store: ti.types.ndarray(), i: ti.i32):
         for p in range(self.N):
             self.unpack(a, p, store, i)
+
+    @ti.func
+    def exchange_particle(self, j, p, particles: ti.template(), i, to_tape: ti.template()):
+        """Replay slot j of particle p to row (i, p) of a tape entry's ``particles`` (``to_tape``) or
+        back: the state, then U, V, σ, ε', τ and v_pic (`TAPE_WIDTH`)."""
+        for k in ti.static(range(STATE_WIDTH)):
+            if ti.static(to_tape):
+                particles[i, p, k] = self.buf[j, p, k]
+            else:
+                self.buf[j, p, k] = particles[i, p, k]
+        for q, m in ti.static(enumerate([self.buf_U, self.buf_V])):
+            for r, c in ti.static(ti.ndrange(3, 3)):
+                col = ti.static(STATE_WIDTH + 9 * q + 3 * r + c)
+                if ti.static(to_tape):
+                    particles[i, p, col] = m[j, p][r, c]
+                else:
+                    m[j, p][r, c] = particles[i, p, col]
+        for q, v in ti.static(enumerate([self.buf_sig, self.buf_eps, self.buf_stress, self.buf_vpic])):
+            for r in ti.static(range(3)):
+                col = ti.static(STATE_WIDTH + 18 + 3 * q + r)
+                if ti.static(to_tape):
+                    particles[i, p, col] = v[j, p][r]
+                else:
+                    v[j, p][r] = particles[i, p, col]
+
+    @ti.func
+    def exchange_node(self, j, I, nodes: ti.template(), i, to_tape: ti.template()):
+        """Replay slot j of grid node I to row i of a tape entry's ``nodes`` (``to_tape``) or back:
+        momentum, mass, velocity (`TAPE_NODE_WIDTH`)."""
+        J = ti.Vector([j, I[0], I[1], I[2]])
+        for r in ti.static(range(3)):
+            if ti.static(to_tape):
+                nodes[i, I[0], I[1], I[2], r] = self.buf_grid_mv[J][r]
+                nodes[i, I[0], I[1], I[2], 4 + r] = self.buf_grid_v[J][r]
+            else:
+                self.buf_grid_mv[J][r] = nodes[i, I[0], I[1], I[2], r]
+                self.buf_grid_v[J][r] = nodes[i, I[0], I[1], I[2], 4 + r]
+        if ti.static(to_tape):
+            nodes[i, I[0], I[1], I[2], 3] = self.buf_grid_m[J]
+        else:
+            self.buf_grid_m[J] = nodes[i, I[0], I[1], I[2], 3]
+
+    @ti.kernel
+    def stash(self, count: ti.i32, particles: ti.types.ndarray(), nodes: ti.types.ndarray(), at: ti.i32):
+        """Keep replay slots 0..count−1 as substeps at..at+count−1 of a tape entry (one step:
+        ``particles`` (substeps, N, TAPE_WIDTH), ``nodes`` (substeps, *grid_shape, TAPE_NODE_WIDTH))."""
+        for j, p in ti.ndrange(count, self.N):
+            self.exchange_particle(j, p, particles, at + j, True)
+        for j, i0, i1, i2 in ti.ndrange(count, *self.grid_shape):
+            self.exchange_node(j, ti.Vector([i0, i1, i2]), nodes, at + j, True)
+
+    @ti.kernel
+    def unstash(self, count: ti.i32, particles: ti.types.ndarray(), nodes: ti.types.ndarray(), at: ti.i32):
+        """Put substeps at..at+count−1 of a tape entry back into replay slots 0..count−1 (see `stash`)."""
+        for j, p in ti.ndrange(count, self.N):
+            self.exchange_particle(j, p, particles, at + j, False)
+        for j, i0, i1, i2 in ti.ndrange(count, *self.grid_shape):
+            self.exchange_node(j, ti.Vector([i0, i1, i2]), nodes, at + j, False)
 
     @ti.func
     def zero_frame_grad(self, a, p):

@@ -7,8 +7,9 @@ the step's substeps into value-only replay slots (each substep's input state, SV
 runs the substep adjoints with two gradient-carrying frames. A step with more substeps than
 ``replay_window`` slots is replayed window by window, from saved window starts. Peak memory is
 the checkpoints plus the window, so it grows with the horizon, not with the substep count.
-With ``solver.tape_steps = K`` the last K steps of a recorded run keep their replay slots from
-the forward itself (K × substeps slots, memory for time): their backward replays nothing.
+With ``solver.tape_memory_mb`` the last simulated steps of a recorded run that fit in that budget
+stay whole on a tape (every substep's replay slots, copied out of the window as the forward makes
+them; memory for time): their backward replays nothing.
 Steps that the tool spends in free air above resting soil are not simulated at all: their
 Jacobian is the identity and they need no checkpoint. Soil is settled under gravity before it
 is used (``soil.settle_steps``), so that resting soil is an equilibrium, not a sampled lattice.
@@ -32,7 +33,7 @@ from tqdm.auto import tqdm
 from celebi.errors import ConfigError, SimulationError
 from celebi.geometry import Pose
 from celebi.sim.config import SceneConfig, load_scene, with_overrides
-from celebi.sim.kernels import STATE_WIDTH, MPMKernels
+from celebi.sim.kernels import STATE_WIDTH, TAPE_NODE_WIDTH, TAPE_WIDTH, MPMKernels
 from celebi.sim.kinematics import pose_vjp, substep_poses
 from celebi.sim.materials import Material
 from celebi.sim.runtime import Arch, Precision, current_runtime, ensure_runtime
@@ -73,13 +74,14 @@ class SimGradients:
 class RunStats:
     """What the last `run` did: steps simulated and skipped (free air or all asleep, with their
     indices), particle-steps simulated (awake particles summed over simulated steps), states
-    checkpointed, wall time, bytes allocated for checkpoints."""
+    checkpointed, steps kept whole on the tape, wall time, bytes allocated for checkpoints."""
 
     steps: int = 0
     simulated_steps: int = 0
     awake_particle_steps: int = 0
     skipped_at: list[int] = field(default_factory=list)
     checkpoints: int = 0
+    taped_steps: int = 0
     wall_s: float = 0.0
     checkpoint_bytes: int = 0
 
@@ -96,14 +98,21 @@ class _Tape:
     R: np.ndarray
     P: np.ndarray
     skipped: list[bool] = field(default_factory=list)
-    taped_from: int = 0  # steps from this index on keep their substeps' replay slots (`tape_slot`)
+    capacity: int = 0  # how many steps the tape entries hold (`Simulator._tape_entries`)
+    kept: dict[int, int] = field(default_factory=dict)  # step → its tape entry, for the steps kept whole
+    n_kept: int = 0
     chunks: list = field(default_factory=list)
     n_saved: int = 0
     final: object = None  # the state at the end of the run, restored after each backward
 
-    def tape_slot(self, step: int, n_sub: int) -> int | None:
-        """The first replay slot of a step the forward kept whole, or None for a step to replay."""
-        return (step - self.taped_from) * n_sub if step >= self.taped_from else None
+    def keep(self, step: int) -> int:
+        """The tape entry for simulated step ``step``: a ring, so that the run's last ``capacity``
+        simulated steps end up on it (an older step loses its entry and is replayed instead)."""
+        entry = self.n_kept % self.capacity
+        self.kept = {s: e for s, e in self.kept.items() if e != entry}
+        self.kept[step] = entry
+        self.n_kept += 1
+        return entry
 
 
 class Simulator:
@@ -145,6 +154,7 @@ class Simulator:
         self._at_rest = False  # whether the current soil is known to be an equilibrium (see `run`)
         self.stats = RunStats()
         self._tape: _Tape | None = None
+        self._tape_entries: list[tuple] = []  # one step each: (particles, nodes), see `MPMKernels.stash`
         self._closed = False
         self.set_material(self.scene.material)
         self.reset(progress=progress)
@@ -343,11 +353,33 @@ class Simulator:
         self.k.save_checkpoint(0, tape.chunks[chunk], slot)
         tape.n_saved += 1
 
-    def _advance_step(self, first_slot: int | None = None) -> None:
-        """The substeps of one step; with ``first_slot`` each is kept in replay slot first_slot + s."""
-        k, n = self.k, self.k.n_sub
+    @property
+    def tape_step_bytes(self) -> int:
+        """Bytes one step takes on the tape (`SolverConfig.tape_memory_mb`)."""
+        nodes = int(np.prod(self.k.grid_shape))
+        per_substep = self.n_particles * TAPE_WIDTH + nodes * TAPE_NODE_WIDTH
+        return self.k.n_sub * per_substep * np.dtype(self._np_dtype).itemsize
+
+    def _tape_entry(self, entry: int) -> tuple:
+        """Tape entry ``entry``, allocated on first use and kept for later runs until `close`."""
+        while len(self._tape_entries) <= entry:
+            dtype, n = self.runtime.dtype, self.k.n_sub
+            self._tape_entries.append(
+                (
+                    ti.ndarray(dtype, shape=(n, self.n_particles, TAPE_WIDTH)),
+                    ti.ndarray(dtype, shape=(n, *self.k.grid_shape, TAPE_NODE_WIDTH)),
+                )
+            )
+        return self._tape_entries[entry]
+
+    def _advance_step(self, entry: int | None = None) -> None:
+        """The substeps of one step; with a tape ``entry`` each is recorded in the replay window and
+        the window copied onto the entry whenever it is full and at the step's end."""
+        k, n, W = self.k, self.k.n_sub, self.k.window
         for s in range(n):
-            k.substep(s % 2, s, None if first_slot is None else first_slot + s)
+            k.substep(s % 2, s, None if entry is None else s % W)
+            if entry is not None and (s % W == W - 1 or s == n - 1):
+                k.stash(s % W + 1, *self._tape_entry(entry), s - s % W)
         if n % 2:
             k.copy_frame(1, 0)
 
@@ -355,8 +387,9 @@ class Simulator:
         """Advance one control step per row of ``controls`` (T×6) from the current state.
 
         With ``requires_grad`` the run is recorded for one following `backward` (not with
-        ``solver.sleep``: sleeping particles have no adjoint yet); its last ``solver.tape_steps``
-        steps keep their replay slots, so that the backward need not replay them.
+        ``solver.sleep``: sleeping particles have no adjoint yet); its last simulated steps stay
+        whole on the tape, as many as ``solver.tape_memory_mb`` holds, so that the backward need
+        not replay them.
         """
         k = self._live()
         if requires_grad and self.scene.solver.sleep:
@@ -372,8 +405,8 @@ class Simulator:
         P, R = substep_poses(self._position, rotvec0, controls, n)
         tape = None
         if requires_grad:
-            taped_from = max(len(controls) - self.scene.solver.tape_steps, 0)
-            tape = _Tape(controls.copy(), self._position.copy(), rotvec0, R, P, taped_from=taped_from)
+            capacity = int(self.scene.solver.tape_memory_mb * 2**20 // self.tape_step_bytes)
+            tape = _Tape(controls.copy(), self._position.copy(), rotvec0, R, P, capacity=capacity)
         self._tape = None
         stats = RunStats(steps=len(controls))
         t0 = time.perf_counter()
@@ -402,7 +435,7 @@ class Simulator:
                     k.refresh_sleep()
                 stats.simulated_steps += 1
                 stats.awake_particle_steps += awake
-                self._advance_step(None if tape is None else tape.tape_slot(step, k.n_sub))
+                self._advance_step(tape.keep(step) if tape is not None and tape.capacity else None)
             if tape is not None:
                 tape.skipped.append(skipped)
             if skipped:
@@ -411,6 +444,7 @@ class Simulator:
         stats.wall_s = time.perf_counter() - t0
         if tape is not None:
             stats.checkpoints = tape.n_saved
+            stats.taped_steps = len(tape.kept)
             tape.final = ti.ndarray(self.runtime.dtype, shape=(1, self.n_particles, STATE_WIDTH))
             k.save_checkpoint(0, tape.final, 0)
             stats.checkpoint_bytes = (
@@ -466,7 +500,7 @@ class Simulator:
             segment = segments[slot]
             # re-run the segment from its checkpoint, keeping the state at each of its steps that the
             # forward did not keep whole (those come first: the kept ones are the run's last)
-            replayed = [step for step in segment if tape.tape_slot(step, n) is None]
+            replayed = [step for step in segment if step not in tape.kept]
             if replayed:
                 k.load_checkpoint(0, tape.chunks[slot // CHECKPOINT_CHUNK], slot % CHECKPOINT_CHUNK)
             for j, step in enumerate(replayed):
@@ -512,7 +546,7 @@ class Simulator:
     def _backward_step(self, tape: _Tape, step: int, j: int, grad_P: np.ndarray, grad_R: np.ndarray) -> None:
         """Adjoint of one simulated step: the incoming adjoint sits in frame 0's gradients and leaves
         as the adjoint of the step's start state in frame 0 again. A step the forward kept whole
-        (`_Tape.tape_slot`) is reversed from its slots; any other is replayed from slot ``j`` of the
+        (`_Tape.kept`) is reversed from its tape entry; any other is replayed from slot ``j`` of the
         segment store (`_replay_and_reverse`)."""
         k, n = self.k, self.k.n_sub
         self._set_tool_poses(*self._step_poses(tape, step))
@@ -520,15 +554,23 @@ class Simulator:
         k.tool_R.grad.fill(0.0)
         if n % 2:  # the incoming adjoint belongs to frame 1, where an odd step's last substep writes
             k.move_grad(0, 1)
-        kept = tape.tape_slot(step, n)
-        if kept is None:
-            self._replay_and_reverse(j)
+        if step in tape.kept:
+            self._reverse_kept(tape.kept[step])
         else:
-            for s in range(n - 1, -1, -1):
-                k.substep_grad(s % 2, s, kept + s)
+            self._replay_and_reverse(j)
         lo = step * n
         grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
         grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
+
+    def _reverse_kept(self, entry: int) -> None:
+        """The substeps of a step on tape entry ``entry`` reversed, last window first, each window
+        copied back into the replay slots."""
+        k, n, W = self.k, self.k.n_sub, self.k.window
+        for lo in reversed(range(0, n, W)):
+            hi = min(lo + W, n)
+            k.unstash(hi - lo, *self._tape_entry(entry), lo)
+            for s in range(hi - 1, lo - 1, -1):
+                k.substep_grad(s % 2, s, s - lo)
 
     def _replay_and_reverse(self, j: int) -> None:
         """The substeps before the last window are run once from slot ``j`` of the segment store to
@@ -553,19 +595,25 @@ class Simulator:
     # ------------------------------------------------------------------ resources
 
     def memory_bytes(self) -> dict[str, int]:
-        """Bytes of simulator storage: fields (values, gradients, replay buffers) and last checkpoints."""
+        """Bytes of simulator storage: fields (values, gradients, the replay window), the last run's
+        checkpoints and the tape (`SolverConfig.tape_memory_mb`: entries allocated so far)."""
         segment = (  # the segment store, the window starts and the rest state
             (self.scene.solver.checkpoint_every + self._n_windows + 1)
             * self.n_particles
             * STATE_WIDTH
             * np.dtype(self._np_dtype).itemsize
         )
-        return {"fields": self.k.field_bytes + segment, "checkpoints": self.stats.checkpoint_bytes}
+        return {
+            "fields": self.k.field_bytes + segment,
+            "checkpoints": self.stats.checkpoint_bytes,
+            "tape": len(self._tape_entries) * self.tape_step_bytes,
+        }
 
     def close(self) -> None:
         """Free the fields of this simulator (the Taichi runtime stays up for others)."""
         if not self._closed:
             self._tape = None
+            self._tape_entries = []
             self.k.destroy()
             self._closed = True
 

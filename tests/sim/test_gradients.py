@@ -15,15 +15,16 @@ from .conftest import make_sim, tiny_scene
 REL_TOL = 0.01
 
 
-def push_and_tilt(precision: str = "f64", material: dict | None = None):
+def push_and_tilt(precision: str = "f64", material: dict | None = None, tape_memory_mb: float = 0.0):
     """A 4-step push-and-tilt with the blade 1 cm deep: (simulator, controls, readout c of the loss
-    L = Σ c·x_T); each 20-substep step is replayed in two windows of 10 (the memory-lean path). The
-    soil is not settled, so a material finite difference starts from the same state as the gradient."""
+    L = Σ c·x_T); each 20-substep step goes through two replay windows of 10: replayed without a tape
+    (the memory-lean path), copied back from the tape with one. The soil is not settled, so a
+    material finite difference starts from the same state as the gradient."""
     sim = make_sim(
         tiny_scene(
             soil={"settle_steps": 0},
             tool={"position": [0.025, 0.02, 0.02]},
-            solver={"replay_window": 10},
+            solver={"replay_window": 10, "tape_memory_mb": tape_memory_mb},
             material=material or {},
         ),
         precision=precision,
@@ -35,9 +36,9 @@ def push_and_tilt(precision: str = "f64", material: dict | None = None):
     return sim, u, c
 
 
-def record(material: dict | None = None):
+def record(material: dict | None = None, tape_memory_mb: float = 0.0):
     """`push_and_tilt` in float64, its gradient, and the loss function."""
-    sim, u, c = push_and_tilt(material=material)
+    sim, u, c = push_and_tilt(material=material, tape_memory_mb=tape_memory_mb)
 
     def loss(controls=u, pose=None) -> float:
         sim.reset(tool_pose=pose)
@@ -51,7 +52,7 @@ def record(material: dict | None = None):
 
 @pytest.fixture(scope="module")
 def recorded():
-    sim, *rest = record()  # sand, the default material
+    sim, *rest = record()  # sand, the default material; replayed
     yield sim, *rest
     sim.close()
 
@@ -59,8 +60,8 @@ def recorded():
 @pytest.fixture(scope="module")
 def recorded_clay():
     """The same push in clay that yields under its own weight (σ_Y = 200 Pa < ρgh ≈ 440 Pa) and at the
-    blade, so the yield stress acts everywhere."""
-    sim, *rest = record({"model": "clay", "yield_stress": 200.0})
+    blade, so the yield stress acts everywhere. Its steps are reversed from the tape (the default)."""
+    sim, *rest = record({"model": "clay", "yield_stress": 200.0}, tape_memory_mb=1024.0)
     yield sim, *rest
     sim.close()
 
@@ -186,21 +187,25 @@ def counted(fn, calls: list):
 @pytest.mark.slow  # ~2-4 min: compiles the adjoint kernels of three more simulators
 def test_sparser_checkpoints_a_smaller_replay_window_and_a_tape_give_the_same_gradients():
     """checkpoint_every = 3 re-runs steps and a 7-substep replay window (7 + 7 + 6 of 20) re-runs
-    substeps, to save memory; tape_steps = 5 keeps the last five steps' slots from the forward (a
-    checkpoint segment half kept, half replayed), to save time. The gradient must not change, and
-    the kept steps must not be replayed."""
+    substeps, to save memory; a tape of 5.5 steps' memory keeps the last five of the seven steps whole
+    (a ring: steps 0 and 1 lose their entries to 5 and 6; a checkpoint segment half kept, half
+    replayed), to save time. The gradient must not change, and the kept steps must not be replayed."""
     u = np.zeros((7, 6))
     u[:, 0] = 0.0008
     grads, replayed = {}, {}
+    step_mb = None
     for every, window, tape in ((1, 20, 0), (3, 7, 0), (3, 7, 5)):
-        solver = {"checkpoint_every": every, "replay_window": window, "tape_steps": tape}
+        tape_mb = 0.0 if tape == 0 else (tape + 0.5) * step_mb
+        solver = {"checkpoint_every": every, "replay_window": window, "tape_memory_mb": tape_mb}
         sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}, solver=solver))
+        step_mb = sim.tape_step_bytes / 2**20
         try:
             sim.run(u, requires_grad=True)
             calls = []
             sim.k.substep = counted(sim.k.substep, calls)
             grads[every, tape] = (sim.backward(grad_x=np.ones((sim.n_particles, 3))), sim.stats.checkpoints)
             replayed[every, tape] = len(calls)
+            assert sim.memory_bytes()["tape"] == tape * sim.tape_step_bytes, "entries for 5 steps only"
         finally:
             sim.close()
     reference = grads[1, 0][0]

@@ -37,10 +37,11 @@ def test_the_report_has_every_figure_and_both_floors():
         "celebi": {"particles": 8192, "rate": 1e6, "arch": "cpu"},
         "grad": {"recorded_s": 1.0, "backward_s": 2.0, "forward_s": 1.0, "substeps": 20, "window": 20,
                  "ratios": [3.0], "ratio": 3.0, "cpu_ratios": [2.9], "cpu_ratio": 2.9,
-                 "tape_steps": 0, "fields": 50 * 2**20},
-        "grad_tape": {"recorded_s": 1.0, "backward_s": 1.2, "forward_s": 1.0, "substeps": 20, "window": 20,
-                      "ratios": [2.2], "ratio": 2.2, "cpu_ratios": [2.1], "cpu_ratio": 2.1,
-                      "tape_steps": 10, "fields": 400 * 2**20},
+                 "steps": 10, "kept_steps": 10, "tape_memory_mb": 1024.0, "fields": 50 * 2**20,
+                 "tape": 360 * 2**20},
+        "grad_lean": {"recorded_s": 1.0, "backward_s": 2.2, "forward_s": 1.0, "substeps": 20, "window": 20,
+                      "ratios": [3.2], "ratio": 3.2, "cpu_ratios": [3.1], "cpu_ratio": 3.1,
+                      "steps": 10, "kept_steps": 0, "tape_memory_mb": 0.0, "fields": 50 * 2**20, "tape": 0},
         "memory_steps": memory,
         "memory_substeps": memory,
         "free_air": {
@@ -56,8 +57,9 @@ def test_the_report_has_every_figure_and_both_floors():
     }
     text = render(results)
     assert "**0.50** | ≥ 0.8" in text
-    assert "`solver.tape_steps = 10`: no replay; simulator storage 400.0 MB against 50.0 MB" in text
-    assert "in CPU time 2.10 | **2.20** |" in text
+    assert "(tape ≤ 1024 MB: 10 steps kept, 360.0 MB; fields 50.0 MB)" in text
+    assert "| **3.00** | ≤ 3 |" in text
+    assert "every step replayed, replay window 20; no tape); median of 3.20; in CPU time 3.10 | **3.20** |" in text
     assert "| every step simulated, run to run | | | | | | 0.05 (1.0) mm | 2.00 mm |" in text
     perturbed = "| every step simulated, soil sampled up to 1 µm away | | | | | | 0.40 (9.0) mm | 7.00 mm |"
     assert perturbed in text
