@@ -522,7 +522,8 @@ def render(r: dict) -> str:
         lines += [
             f"Paper-scale gradient ({p['particles']} particles, {p['steps']} steps × 20 substeps, "
             f"{p['simulated']} simulated, backend {p['arch']}): forward {p['forward_s']:.0f} s, "
-            f"forward + backward {p['gradient_s']:.0f} s, memory-lean (`tape_memory_mb = 0`); simulator storage "
+            f"forward + backward {p['gradient_s']:.0f} s, memory-lean (`tape_memory_mb = 0`); "
+            f"simulator storage "
             f"{_mb(p['fields'] + p['checkpoints'])} (checkpoints {_mb(p['checkpoints'])}); process peak RSS "
             f"{_mb(p['rss_peak'])}, of which {_mb(p['rss_before'])} before the run (Python, Taichi, fields). "
             f"Target: under 1 GB. Gradients finite: {p['finite']}.",

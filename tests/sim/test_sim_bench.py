@@ -59,7 +59,8 @@ def test_the_report_has_every_figure_and_both_floors():
     assert "**0.50** | ≥ 0.8" in text
     assert "(tape ≤ 1024 MB: 10 steps kept, 360.0 MB; fields 50.0 MB)" in text
     assert "| **3.00** | ≤ 3 |" in text
-    assert "every step replayed, replay window 20; no tape); median of 3.20; in CPU time 3.10 | **3.20** |" in text
+    lean = "every step replayed, replay window 20; no tape); median of 3.20; in CPU time 3.10 | **3.20** |"
+    assert lean in text
     assert "| every step simulated, run to run | | | | | | 0.05 (1.0) mm | 2.00 mm |" in text
     perturbed = "| every step simulated, soil sampled up to 1 µm away | | | | | | 0.40 (9.0) mm | 7.00 mm |"
     assert perturbed in text
