@@ -184,19 +184,20 @@ def counted(fn, calls: list):
     return wrapper
 
 
-@pytest.mark.slow  # ~2-4 min: compiles the adjoint kernels of three more simulators
-def test_sparser_checkpoints_a_smaller_replay_window_and_a_tape_give_the_same_gradients():
-    """checkpoint_every = 3 re-runs steps and a 7-substep replay window (7 + 7 + 6 of 20) re-runs
-    substeps, to save memory; a tape of 5.5 steps' memory keeps the last five of the seven steps whole
-    (a ring: steps 0 and 1 lose their entries to 5 and 6; a checkpoint segment half kept, half
-    replayed), to save time. The gradient must not change, and the kept steps must not be replayed."""
+@pytest.mark.slow  # ~1-2 min: three more recorded runs (the kernels are `push_and_tilt`'s)
+def test_sparser_checkpoints_and_a_tape_give_the_same_gradients_and_replay_only_what_they_must():
+    """checkpoint_every = 3 re-runs steps, to save memory; a tape of 5.5 steps' memory keeps the last
+    five of the seven steps whole (a ring: steps 0 and 1 lose their entries to 5 and 6; a checkpoint
+    segment half kept, half replayed), to save time. The gradient must not change, and the kept steps
+    must not be replayed. Each step goes through two replay windows of 10 substeps (as in
+    `push_and_tilt`, whose finite differences check the windows; the same fields, so no new kernels)."""
     u = np.zeros((7, 6))
     u[:, 0] = 0.0008
     grads, replayed = {}, {}
     step_mb = None
-    for every, window, tape in ((1, 20, 0), (3, 7, 0), (3, 7, 5)):
+    for every, tape in ((1, 0), (3, 0), (3, 5)):
         tape_mb = 0.0 if tape == 0 else (tape + 0.5) * step_mb
-        solver = {"checkpoint_every": every, "replay_window": window, "tape_memory_mb": tape_mb}
+        solver = {"checkpoint_every": every, "replay_window": 10, "tape_memory_mb": tape_mb}
         sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}, solver=solver))
         step_mb = sim.tape_step_bytes / 2**20
         try:
@@ -218,6 +219,6 @@ def test_sparser_checkpoints_a_smaller_replay_window_and_a_tape_give_the_same_gr
         )
     assert (grads[1, 0][1], grads[3, 0][1]) == (7, 3), "7 simulated steps: 7 checkpoints, or 3 with K = 3"
     # steps 2-6 kept: only the segment [0, 1, 2] is re-run to step 1 (20 substeps), and steps 0 and 1
-    # are replayed (14 substeps to the last window's start, then 20 into the slots, each)
-    assert replayed[3, 5] == 20 + 2 * (14 + 20)
-    assert replayed[3, 0] == 2 * 2 * 20 + 7 * (14 + 20), "without a tape every step is replayed"
+    # are replayed (10 substeps to the last window's start, then 20 into the slots, each)
+    assert replayed[3, 5] == 20 + 2 * (10 + 20)
+    assert replayed[3, 0] == 2 * 2 * 20 + 7 * (10 + 20), "without a tape every step is replayed"
