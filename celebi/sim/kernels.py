@@ -44,6 +44,7 @@ import taichi as ti
 from celebi.sim.config import SceneConfig
 from celebi.sim.materials.base import DENSITY, POISSON, YOUNGS
 from celebi.sim.shovel import NORMAL_EPS, ShovelGeometry
+from celebi.sim.svd import make_svd
 
 GRID_PAD = 3  # cells of grid beyond each container wall: room for the B-spline stencil
 MASS_EPS = 1e-12  # (kg) node masses are floored at this before momentum is divided by them
@@ -83,6 +84,7 @@ class MPMKernels:
         self.band = max(self.skin, 0.05 * self.dx)  # width of the fade-out beyond the skin
         self.wall_mu = scene.container.friction
         self.boundary = scene.container.boundary
+        self.svd = make_svd(dtype)
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
         self.window = min(scene.solver.replay_window, self.n_sub)
         self.n_slabs = -(-self.grid_shape[0] // SLAB_CELLS)
@@ -282,10 +284,10 @@ class MPMKernels:
 
     @ti.func
     def store_svd(self, p, F_tmp):
-        U, S, V = ti.svd(F_tmp, self.dtype)
+        U, sig, V = self.svd(F_tmp)
         self.U[p] = U
         self.V[p] = V
-        self.sig[p] = ti.Vector([S[0, 0], S[1, 1], S[2, 2]])
+        self.sig[p] = sig
 
     @ti.func
     def svd_adjoint(self, p):

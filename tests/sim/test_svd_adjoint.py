@@ -22,6 +22,29 @@ def sim():
     sim.close()
 
 
+def test_the_svd_of_the_trial_F_is_exact_orthogonal_and_has_the_singular_values(sim):
+    """`celebi.sim.svd` (Jacobi on FᵀF, U = F V Σ⁻¹) on rotated stretches, nearly isotropic ones
+    (resting sand: the ill-conditioned case for the eigenvectors) and exact rotations."""
+    from scipy.spatial.transform import Rotation
+
+    k, n = sim.k, sim.n_particles
+    rng = np.random.default_rng(5)
+    stretch = np.exp(0.1 * rng.normal(size=(n, 3)))
+    stretch[: n // 3] = 1.0 + 1e-6 * rng.normal(size=(n // 3, 3))
+    stretch[n // 3 : n // 3 + 10] = 1.0
+    R1, R2 = (Rotation.random(n, random_state=seed).as_matrix() for seed in (1, 2))
+    F = np.einsum("nij,nj,nkj->nik", R1, stretch, R2)
+    k.F.from_numpy(np.stack([F, F]))
+    k.C.fill(0.0)
+    k.substep(0, 0)
+    U, V, s = k.U.to_numpy(), k.V.to_numpy(), k.sig.to_numpy()
+    np.testing.assert_allclose(U @ (s[:, :, None] * np.swapaxes(V, 1, 2)), F, atol=1e-12)
+    for Q in (U, V):
+        np.testing.assert_allclose(np.swapaxes(Q, 1, 2) @ Q, np.broadcast_to(np.eye(3), Q.shape), atol=1e-10)
+    assert np.all(np.linalg.det(V) > 0.0)
+    np.testing.assert_allclose(np.sort(s, axis=1)[:, ::-1], np.linalg.svd(F, compute_uv=False), atol=1e-12)
+
+
 def test_svd_adjoint_recovers_the_identity_map(sim):
     k, n = sim.k, sim.n_particles
     rng = np.random.default_rng(3)
