@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 
 from celebi.errors import ConfigError, SimulationError
 from celebi.geometry import Pose
+from celebi.sim import kernel_pool
 from celebi.sim.config import SceneConfig, load_scene, with_overrides
 from celebi.sim.kernels import STATE_WIDTH, TAPE_NODE_WIDTH, TAPE_WIDTH, MPMKernels
 from celebi.sim.kinematics import pose_vjp, substep_poses
@@ -141,7 +142,10 @@ class Simulator:
         self._np_dtype = np.float64 if precision == "f64" else np.float32
         self._initial_particles, self._particle_volume = self._initial_state(particles, particle_volume)
         self.n_particles = len(self._initial_particles)
-        self.k = MPMKernels(self.scene, self.n_particles, self.runtime.dtype)
+        # kernels of a closed simulator of the same layout, if one waits (no compiling: `kernel_pool`)
+        self._pool_key, self.k = kernel_pool.acquire(
+            self.scene, self.n_particles, self.runtime.dtype, self.runtime.generation
+        )
         self._segment_store = ti.ndarray(
             self.runtime.dtype, shape=(self.scene.solver.checkpoint_every, self.n_particles, STATE_WIDTH)
         )
@@ -610,11 +614,12 @@ class Simulator:
         }
 
     def close(self) -> None:
-        """Free the fields of this simulator (the Taichi runtime stays up for others)."""
+        """Close this simulator: its tape is freed, its kernels and fields go to `kernel_pool` for the
+        next simulator of the same layout (`kernel_pool.clear` frees them; the runtime stays up)."""
         if not self._closed:
             self._tape = None
             self._tape_entries = []
-            self.k.destroy()
+            kernel_pool.release(self._pool_key, self.k)
             self._closed = True
 
     def __enter__(self) -> Simulator:

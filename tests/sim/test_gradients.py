@@ -208,6 +208,7 @@ def test_sparser_checkpoints_and_a_tape_give_the_same_gradients_and_replay_only_
             replayed[every, tape] = len(calls)
             assert sim.memory_bytes()["tape"] == tape * sim.tape_step_bytes, "entries for 5 steps only"
         finally:
+            vars(sim.k).pop("substep", None)  # the kernels outlive the simulator (`kernel_pool`)
             sim.close()
     reference = grads[1, 0][0]
     for key in ((3, 0), (3, 5)):
