@@ -45,10 +45,10 @@ def _drop_dead() -> int | None:
     return generation
 
 
-def acquire(scene: SceneConfig, n_particles: int, dtype, generation: int) -> tuple[tuple, MPMKernels]:
-    """``(key, kernels)`` for a new simulator: an idle instance of the same layout, or a new one."""
-    _drop_dead()
-    key = layout_key(scene, n_particles, dtype, generation)
+def acquire(scene: SceneConfig, n_particles: int, dtype) -> tuple[tuple, MPMKernels]:
+    """``(key, kernels)`` for a new simulator in the live runtime: an idle instance of the same
+    layout, or a new one."""
+    key = layout_key(scene, n_particles, dtype, _drop_dead())
     for i, (idle_key, kernels) in enumerate(_idle):
         if idle_key == key:
             del _idle[i]

@@ -143,9 +143,7 @@ class Simulator:
         self._initial_particles, self._particle_volume = self._initial_state(particles, particle_volume)
         self.n_particles = len(self._initial_particles)
         # kernels of a closed simulator of the same layout, if one waits (no compiling: `kernel_pool`)
-        self._pool_key, self.k = kernel_pool.acquire(
-            self.scene, self.n_particles, self.runtime.dtype, self.runtime.generation
-        )
+        self._pool_key, self.k = kernel_pool.acquire(self.scene, self.n_particles, self.runtime.dtype)
         self._segment_store = ti.ndarray(
             self.runtime.dtype, shape=(self.scene.solver.checkpoint_every, self.n_particles, STATE_WIDTH)
         )
