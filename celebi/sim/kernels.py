@@ -3,7 +3,7 @@
 One substep reads particle frame ``a`` and writes frame ``b = 1 - a``, at tool poses s → s+1
 of the current step:
 
-    trial_F, store_svd      F_tmp = (I + Δt C) F = U Σ Vᵀ
+    trial_F, store_svd      F_tmp = (I + Δt C) F = U Σ Vᵀ (Jacobi, warm-started from the last V)
     return_map_and_stress   return map → F', Jp', Kirchhoff stress τ → affine = −Δt V⁰ (4/Δx²) τ + m C
     scatter                 P2G of momentum and mass to the 3×3×3 nodes
     free_velocity, node_contact, node_output
@@ -283,8 +283,12 @@ class MPMKernels:
         return (ti.Matrix.identity(self.dtype, 3) + self.dt * self.C[a, p]) @ self.F[a, p]
 
     @ti.func
-    def store_svd(self, p, F_tmp):
-        U, sig, V = self.svd(F_tmp)
+    def store_svd(self, p, F_tmp, warm):
+        """SVD of F_tmp into U, sig, V of particle p. ``warm``: the Jacobi iteration starts from V[p],
+        the particle's right singular vectors of the previous substep (F changes little in a substep,
+        so one sweep or none finishes it), else from the identity."""
+        V0 = ti.select(warm, self.V[p], ti.Matrix.identity(self.dtype, 3))
+        U, sig, V = self.svd(F_tmp, V0)
         self.U[p] = U
         self.V[p] = V
         self.sig[p] = sig
@@ -487,10 +491,10 @@ class MPMKernels:
                 if self.asleep[p]:
                     self.sleeping_particle(a, p, slot)
                 else:
-                    self.stress_update(a, p, slot)
+                    self.stress_update(a, p, s, slot)
                     self.list_by_slab(a, p)
             else:
-                self.stress_update(a, p, slot)
+                self.stress_update(a, p, s, slot)
                 self.list_by_slab(a, p)
         # P2G without atomics (a CPU's atomic float add costs more than the rest of the stencil):
         # slabs in parallel, every other slab at a time (their stencils are disjoint), each slab's
@@ -519,9 +523,11 @@ class MPMKernels:
                 self.g2p(a, p, slot)
 
     @ti.func
-    def stress_update(self, a, p, slot):
-        """Trial F, its SVD, the return map and stress of particle p (kept in replay ``slot`` if ≥ 0)."""
-        self.store_svd(p, self.trial_F(a, p))
+    def stress_update(self, a, p, s, slot):
+        """Trial F, its SVD, the return map and stress of particle p at substep s (kept in replay
+        ``slot`` if ≥ 0). The SVD is warm-started except at a replay window's first substep: a
+        window's replay then starts from the state alone, as the forward did, and repeats it exactly."""
+        self.store_svd(p, self.trial_F(a, p), s % self.window != 0)
         if slot >= 0:
             self.pack(a, p, self.buf, slot)
             self.buf_U[slot, p] = self.U[p]
@@ -848,7 +854,7 @@ class MPMKernels:
             self.sleep_m[I] = 0.0
         for p in range(self.N):
             if self.asleep[p]:
-                self.store_svd(p, self.trial_F(0, p))
+                self.store_svd(p, self.trial_F(0, p), False)
                 eps_new, d = self.return_map_and_stress(0, p)  # (its F', Jp' in frame 1 are overwritten)
                 self.eps_new[p] = eps_new
                 self.stress[p] = d

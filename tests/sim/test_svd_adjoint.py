@@ -45,6 +45,36 @@ def test_the_svd_of_the_trial_F_is_exact_orthogonal_and_has_the_singular_values(
     np.testing.assert_allclose(np.sort(s, axis=1)[:, ::-1], np.linalg.svd(F, compute_uv=False), atol=1e-12)
 
 
+def test_a_warm_started_svd_is_as_exact_and_a_window_start_ignores_the_last_v(sim):
+    """Within a replay window the Jacobi iteration starts from the particle's last V: from any
+    rotation the result must be the SVD all the same. A window's first substep must not read V at
+    all (the replay of a window starts from the state alone), so stale V gives the same result."""
+    from scipy.spatial.transform import Rotation
+
+    k, n = sim.k, sim.n_particles
+    rng = np.random.default_rng(8)
+    R1, R2 = (Rotation.random(n, random_state=seed).as_matrix() for seed in (3, 4))
+    F = np.einsum("nij,nj,nkj->nik", R1, np.exp(0.1 * rng.normal(size=(n, 3))), R2)
+    k.F.from_numpy(np.stack([F, F]))
+    k.C.fill(0.0)
+    assert k.window > 1
+    k.V.from_numpy(Rotation.random(n, random_state=6).as_matrix())  # any rotation as the warm start
+    k.substep(0, 1)
+    U, V, s = k.U.to_numpy(), k.V.to_numpy(), k.sig.to_numpy()
+    np.testing.assert_allclose(U @ (s[:, :, None] * np.swapaxes(V, 1, 2)), F, atol=1e-12)
+    for Q in (U, V):
+        np.testing.assert_allclose(np.swapaxes(Q, 1, 2) @ Q, np.broadcast_to(np.eye(3), Q.shape), atol=1e-10)
+    np.testing.assert_allclose(np.sort(s, axis=1)[:, ::-1], np.linalg.svd(F, compute_uv=False), atol=1e-12)
+    results = []
+    for stale in (np.broadcast_to(np.eye(3), (n, 3, 3)), V):
+        k.F.from_numpy(np.stack([F, F]))
+        k.V.from_numpy(np.ascontiguousarray(stale))
+        k.substep(0, 0)
+        results.append([k.U.to_numpy(), k.V.to_numpy(), k.sig.to_numpy(), k.F.to_numpy()[1]])
+    for a, b in zip(*results, strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
 def test_svd_adjoint_recovers_the_identity_map(sim):
     k, n = sim.k, sim.n_particles
     rng = np.random.default_rng(3)
