@@ -30,13 +30,17 @@ a non-unrolled loop Taichi 1.7 gets it wrong, and its derived adjoint of the who
 took about four times as long as the hand-written assembly plus the derived material part
 (Taichi's kernel profiler).
 
-Only two particle frames carry gradients; the simulator replays substeps from checkpoints into a
-value-only window of ``replay_window`` substep slots (state, SVD, the material's ε' and
-principal stress, and grid). Names follow the MLS-MPM equations (x, v, C, F, Jp; grid_mv,
-grid_m, grid_v; Xp, base, fx, w, dpos, weight, affine).
+Only two particle frames carry gradients. A recorded substep writes what its adjoint reads (input
+state, SVD, the material's ε' and principal stress, gathered velocity, grid) into a row of
+`ReplaySlots`, ndarrays that the simulator owns: a tape entry of a step kept whole, or the
+value-only window of ``replay_window`` rows into which it replays the other steps from
+checkpoints. Names follow the MLS-MPM equations (x, v, C, F, Jp; grid_mv, grid_m, grid_v; Xp,
+base, fx, w, dpos, weight, affine).
 """
 
 # (no `from __future__ import annotations`: Taichi reads kernel annotations at definition time)
+
+from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
@@ -51,9 +55,21 @@ MASS_EPS = 1e-12  # (kg) node masses are floored at this before momentum is divi
 WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
 PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
-TAPE_WIDTH = STATE_WIDTH + 30  # ... in a replay slot: the state, U 9, V 9, σ 3, ε' 3, τ 3, v_pic 3
-TAPE_NODE_WIDTH = 7  # floats per grid node in a replay slot: momentum 3, mass 1, velocity 3
+SLOT_U, SLOT_V, SLOT_SIG, SLOT_EPS, SLOT_STRESS, SLOT_VPIC = 25, 34, 43, 46, 49, 52  # columns after the state
+SLOT_WIDTH = 55  # floats per particle in a replay slot: the state, U 9, V 9, σ 3, ε' 3, τ 3, v_pic 3
+SLOT_MV, SLOT_M, SLOT_GRID_V = 0, 3, 4  # columns of a grid node's replay slot ...
+SLOT_NODE_WIDTH = 7  # ... of momentum 3, mass 1, velocity 3
 SLAB_CELLS = 2  # (cells along x) slabs of the atomic-free scatters: alternate slabs have disjoint stencils
+
+
+@dataclass(frozen=True)
+class ReplaySlots:
+    """Rows of recorded substeps, each what one substep's adjoint reads: ``particles`` (rows, N,
+    SLOT_WIDTH) and ``nodes`` (rows, *grid_shape, SLOT_NODE_WIDTH), Taichi ndarrays. Kernels take
+    them as arguments, so a substep records straight onto whichever rows the simulator hands it."""
+
+    particles: object
+    nodes: object
 
 
 @ti.data_oriented
@@ -61,7 +77,8 @@ class MPMKernels:
     """Fields and kernels of one scene with ``n_particles`` particles (fixed at construction)."""
 
     def __init__(self, scene: SceneConfig, n_particles: int, dtype):
-        """``scene.solver.replay_window`` sets how many substeps the replay slots hold."""
+        """``scene.solver.replay_window``: the substeps a replay window holds (the warm-started SVD
+        restarts at each window's first substep)."""
         self.scene = scene
         self.N = int(n_particles)
         self.dtype = dtype
@@ -91,7 +108,7 @@ class MPMKernels:
         self.sleep = scene.solver.sleep  # compiled in: without it the substep has no sleeping code
         self.n_params = len(scene.material.parameter_names())
 
-        f, N, n_sub, W = dtype, self.N, self.n_sub, self.window
+        f, N, n_sub = dtype, self.N, self.n_sub
         self.x = ti.Vector.field(3, f, needs_grad=True)  # position
         self.v = ti.Vector.field(3, f, needs_grad=True)  # velocity
         self.C = ti.Matrix.field(3, 3, f, needs_grad=True)  # APIC affine velocity
@@ -121,16 +138,6 @@ class MPMKernels:
         # atomic adds would contend for (2.4× slower on two threads than on one)
         self.particle_params = ti.Vector.field(self.n_params, f, needs_grad=True)
         self.p_vol = ti.field(f)
-        self.buf = ti.field(f)  # replay slots: value-only substep input states ...
-        self.buf_U = ti.Matrix.field(3, 3, f)  # ... their SVDs, so that the adjoint need not redo them ...
-        self.buf_V = ti.Matrix.field(3, 3, f)
-        self.buf_sig = ti.Vector.field(3, f)
-        self.buf_eps = ti.Vector.field(3, f)  # ... the return map's strain and stress ...
-        self.buf_stress = ti.Vector.field(3, f)  # ... the gathered velocity (before the tool) ...
-        self.buf_vpic = ti.Vector.field(3, f)
-        self.buf_grid_mv = ti.Vector.field(3, f)  # ... and their grids
-        self.buf_grid_m = ti.field(f)
-        self.buf_grid_v = ti.Vector.field(3, f)
         self.v_tool = ti.Vector.field(3, f, needs_grad=True)  # velocity after tool contact (listed particles)
         self.grid_v_tool = ti.Vector.field(3, f, needs_grad=True)  # node velocity after tool contact (listed)
         self.tool_near = ti.field(ti.i32)  # 1 for particles in the tool list of the current substep
@@ -170,13 +177,10 @@ class MPMKernels:
         fb.dense(ti.i, N).place(self.asleep, self.calm)
         fb.dense(ti.ijk, self.grid_shape).place(self.node_hot, self.sleep_mv, self.sleep_m)
         fb.place(self.n_awake)
-        fb.dense(ti.ijk, (W, N, STATE_WIDTH)).place(self.buf)
-        fb.dense(ti.ij, (W, N)).place(self.buf_U, self.buf_V, self.buf_sig)
-        fb.dense(ti.ij, (W, N)).place(self.buf_eps, self.buf_stress, self.buf_vpic)
-        fb.dense(ti.axes(0, 1, 2, 3), (W, *self.grid_shape)).place(
-            self.buf_grid_mv, self.buf_grid_m, self.buf_grid_v
-        )
         self._tree = fb.finalize()
+        self.no_slots = ReplaySlots(  # for substeps that record nothing (row < 0): never written
+            ti.ndarray(f, shape=(1, 1, SLOT_WIDTH)), ti.ndarray(f, shape=(1, 1, 1, 1, SLOT_NODE_WIDTH))
+        )
         # the scene's material, compiled into the substep (the kernels never branch on material names)
         self.projection = scene.material.make_projection()
         self.principal_stress = scene.material.make_principal_stress()
@@ -192,9 +196,20 @@ class MPMKernels:
         nodes = int(np.prod(self.grid_shape))
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
-        replay = self.window * (self.N * TAPE_WIDTH + nodes * TAPE_NODE_WIDTH)
         lists = 4 * (4 * self.N + 5 * nodes + 3 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
-        return per * (2 * (grad_particle + grid + tool) + replay + 9 * self.N + 4 * nodes) + lists
+        return per * (2 * (grad_particle + grid + tool) + 9 * self.N + 4 * nodes) + lists
+
+    def new_slots(self, rows: int) -> ReplaySlots:
+        """Replay slots for ``rows`` substeps (zeroed)."""
+        return ReplaySlots(
+            ti.ndarray(self.dtype, shape=(rows, self.N, SLOT_WIDTH)),
+            ti.ndarray(self.dtype, shape=(rows, *self.grid_shape, SLOT_NODE_WIDTH)),
+        )
+
+    def slot_bytes(self, rows: int) -> int:
+        """Bytes of `new_slots` (``rows``)."""
+        per = 8 if self.dtype == ti.f64 else 4
+        return per * rows * (self.N * SLOT_WIDTH + int(np.prod(self.grid_shape)) * SLOT_NODE_WIDTH)
 
     # ------------------------------------------------------------------ helpers (ti.func)
 
@@ -472,10 +487,12 @@ class MPMKernels:
         self.R_end[None] = self.tool_R[s + 1]
 
     @ti.kernel
-    def substep_kernel(self, a: ti.i32, s: ti.i32, slot: ti.i32):
+    def substep_kernel(
+        self, a: ti.i32, s: ti.i32, row: ti.i32, particles: ti.types.ndarray(), nodes: ti.types.ndarray()
+    ):
         """One substep frame a → b at tool poses s → s+1, fused into one launch (Taichi's per-launch
-        cost from Python is ~0.1 ms). With ``slot >= 0`` the input state, SVD and grid are kept in
-        that replay slot for `substep_grad`."""
+        cost from Python is ~0.1 ms). With ``row >= 0`` what its adjoint reads is recorded in that row
+        of the replay slots ``particles``, ``nodes`` (`ReplaySlots`)."""
         self.set_pose(s)
         for I in ti.grouped(self.grid_m):
             if ti.static(self.sleep):  # the sleeping particles' share, scattered once per step
@@ -489,12 +506,12 @@ class MPMKernels:
         for p in range(self.N):
             if ti.static(self.sleep):
                 if self.asleep[p]:
-                    self.sleeping_particle(a, p, slot)
+                    self.sleeping_particle(a, p, row, particles)
                 else:
-                    self.stress_update(a, p, s, slot)
+                    self.stress_update(a, p, s, row, particles)
                     self.list_by_slab(a, p)
             else:
-                self.stress_update(a, p, s, slot)
+                self.stress_update(a, p, s, row, particles)
                 self.list_by_slab(a, p)
         # P2G without atomics (a CPU's atomic float add costs more than the rest of the stencil):
         # slabs in parallel, every other slab at a time (their stencils are disjoint), each slab's
@@ -511,71 +528,79 @@ class MPMKernels:
             if self.node_near_tool(xi):
                 v = self.node_contact(xi, v)
             self.node_output(I, xi, v)
-            if slot >= 0:
-                self.buf_grid_mv[slot, I[0], I[1], I[2]] = self.grid_mv[I]
-                self.buf_grid_m[slot, I[0], I[1], I[2]] = self.grid_m[I]
-                self.buf_grid_v[slot, I[0], I[1], I[2]] = self.grid_v[I]
+            if row >= 0:
+                for k in ti.static(range(3)):
+                    nodes[row, I[0], I[1], I[2], SLOT_MV + k] = self.grid_mv[I][k]
+                    nodes[row, I[0], I[1], I[2], SLOT_GRID_V + k] = self.grid_v[I][k]
+                nodes[row, I[0], I[1], I[2], SLOT_M] = self.grid_m[I]
         for p in range(self.N):
             if ti.static(self.sleep):
                 if not self.asleep[p]:
-                    self.g2p(a, p, slot)
+                    self.g2p(a, p, row, particles)
             else:
-                self.g2p(a, p, slot)
+                self.g2p(a, p, row, particles)
 
     @ti.func
-    def stress_update(self, a, p, s, slot):
-        """Trial F, its SVD, the return map and stress of particle p at substep s (kept in replay
-        ``slot`` if ≥ 0). The SVD is warm-started except at a replay window's first substep: a
+    def stress_update(self, a, p, s, row, particles: ti.template()):
+        """Trial F, its SVD, the return map and stress of particle p at substep s (recorded in ``row``
+        of the replay slots if ≥ 0). The SVD is warm-started except at a replay window's first substep: a
         window's replay then starts from the state alone, as the forward did, and repeats it exactly."""
         self.store_svd(p, self.trial_F(a, p), s % self.window != 0)
-        if slot >= 0:
-            self.pack(a, p, self.buf, slot)
-            self.buf_U[slot, p] = self.U[p]
-            self.buf_V[slot, p] = self.V[p]
-            self.buf_sig[slot, p] = self.sig[p]
         eps_new, d = self.return_map_and_stress(a, p)
-        if slot >= 0:
-            self.buf_eps[slot, p] = eps_new
-            self.buf_stress[slot, p] = d
+        if row >= 0:
+            self.record_particle(a, p, row, particles, eps_new, d)
 
     @ti.func
-    def sleeping_particle(self, a, p, slot):
+    def sleeping_particle(self, a, p, row, particles: ti.template()):
         """A sleeping particle stays as it is; its SVD, ε', τ and affine are `refresh_sleep`'s."""
         self.copy_particle(a, 1 - a, p)
-        if slot >= 0:
-            self.pack(a, p, self.buf, slot)
-            self.buf_U[slot, p] = self.U[p]
-            self.buf_V[slot, p] = self.V[p]
-            self.buf_sig[slot, p] = self.sig[p]
-            self.buf_eps[slot, p] = self.eps_new[p]
-            self.buf_stress[slot, p] = self.stress[p]
+        if row >= 0:
+            self.record_particle(a, p, row, particles, self.eps_new[p], self.stress[p])
 
     @ti.func
-    def g2p(self, a, p, slot):
-        """G2P, tool projection and advection of particle p (its gathered velocity kept in replay
-        ``slot`` if ≥ 0)."""
+    def record_particle(self, a, p, row, particles: ti.template(), eps_new, d):
+        """Particle p's input state (frame a), SVD, ε' and principal stress into ``row`` of the slots."""
+        self.pack(a, p, particles, row)
+        for i, j in ti.static(ti.ndrange(3, 3)):
+            particles[row, p, SLOT_U + 3 * i + j] = self.U[p][i, j]
+            particles[row, p, SLOT_V + 3 * i + j] = self.V[p][i, j]
+        for i in ti.static(range(3)):
+            particles[row, p, SLOT_SIG + i] = self.sig[p][i]
+            particles[row, p, SLOT_EPS + i] = eps_new[i]
+            particles[row, p, SLOT_STRESS + i] = d[i]
+
+    @ti.func
+    def g2p(self, a, p, row, particles: ti.template()):
+        """G2P, tool projection and advection of particle p (its gathered velocity recorded in ``row``
+        of the slots if ≥ 0)."""
         new_v, new_C = self.gather(a, p)
-        if slot >= 0:
-            self.buf_vpic[slot, p] = new_v
+        if row >= 0:
+            for i in ti.static(range(3)):
+                particles[row, p, SLOT_VPIC + i] = new_v[i]
         xp = self.x[a, p]
         if self.particle_near_tool(xp, new_v):
             new_v = self.particle_contact(xp, new_v)
         self.advect(a, p, new_v, new_C)
 
-    def substep(self, a: int, s: int, slot: int | None = None) -> None:
-        """One substep from frame a to frame b; with ``slot`` it is recorded for `substep_grad`."""
-        self.substep_kernel(a, s, -1 if slot is None else slot)
+    def substep(self, a: int, s: int, slots: ReplaySlots | None = None, row: int = -1) -> None:
+        """One substep from frame a to frame b; recorded for `substep_grad` in ``row`` of ``slots``
+        if given."""
+        if slots is None:
+            slots, row = self.no_slots, -1
+        self.substep_kernel(a, s, row, slots.particles, slots.nodes)
 
     # ------------------------------------------------------------------ the substep's adjoint
 
     @ti.kernel
-    def adjoint_inputs(self, a: ti.i32, s: ti.i32, slot: ti.i32):
+    def adjoint_inputs(
+        self, a: ti.i32, s: ti.i32, row: ti.i32, particles: ti.types.ndarray(), nodes: ti.types.ndarray()
+    ):
         """Everything the substep's adjoint kernels read, restored or recomputed in one launch, and
         the adjoint of the last stage (container clamp and advection), which is plain enough to
         write here.
 
         Restores frame a, the SVD, the material's strain and stress, the gathered velocity and the
-        grid from replay slot ``slot``; recomputes the tool lists and their contact velocities;
+        grid from ``row`` of the replay slots; recomputes the tool lists and their contact velocities;
         zeroes the accumulated temporaries; leaves dL/d(v after contact) and dL/dC_pic from
         dL/d(frame b).
         """
@@ -589,15 +614,17 @@ class MPMKernels:
         for i in range(self.n_slabs):
             self.slab_count[i] = 0
         for p in range(self.N):
-            self.unpack(a, p, self.buf, slot)
+            self.unpack(a, p, particles, row)
             self.zero_frame_grad(a, p)
-            self.U[p] = self.buf_U[slot, p]
-            self.V[p] = self.buf_V[slot, p]
-            self.sig[p] = self.buf_sig[slot, p]
-            self.eps_new[p] = self.buf_eps[slot, p]
-            self.stress[p] = self.buf_stress[slot, p]
+            for i, j in ti.static(ti.ndrange(3, 3)):
+                self.U[p][i, j] = particles[row, p, SLOT_U + 3 * i + j]
+                self.V[p][i, j] = particles[row, p, SLOT_V + 3 * i + j]
+            for i in ti.static(range(3)):
+                self.sig[p][i] = particles[row, p, SLOT_SIG + i]
+                self.eps_new[p][i] = particles[row, p, SLOT_EPS + i]
+                self.stress[p][i] = particles[row, p, SLOT_STRESS + i]
+                self.v_pic[p][i] = particles[row, p, SLOT_VPIC + i]
             self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
-            self.v_pic[p] = self.buf_vpic[slot, p]
             near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
             self.tool_near[p] = ti.cast(near, ti.i32)
             new_v = self.v_pic[p]
@@ -608,9 +635,10 @@ class MPMKernels:
             self.list_by_slab(a, p)
             self.advect_adjoint(a, p, new_v)
         for I in ti.grouped(self.grid_m):
-            self.grid_mv[I] = self.buf_grid_mv[slot, I[0], I[1], I[2]]
-            self.grid_m[I] = self.buf_grid_m[slot, I[0], I[1], I[2]]
-            self.grid_v[I] = self.buf_grid_v[slot, I[0], I[1], I[2]]
+            for k in ti.static(range(3)):
+                self.grid_mv[I][k] = nodes[row, I[0], I[1], I[2], SLOT_MV + k]
+                self.grid_v[I][k] = nodes[row, I[0], I[1], I[2], SLOT_GRID_V + k]
+            self.grid_m[I] = nodes[row, I[0], I[1], I[2], SLOT_M]
             self.grid_mv.grad[I] = ti.Vector.zero(self.dtype, 3)
             self.grid_m.grad[I] = 0.0
             self.grid_v.grad[I] = ti.Vector.zero(self.dtype, 3)
@@ -801,10 +829,10 @@ class MPMKernels:
                 ti.Matrix.identity(self.dtype, 3) + self.dt * self.C[a, p]
             ).transpose() @ g_F_tmp
 
-    def substep_grad(self, a: int, s: int, slot: int) -> None:
-        """Adjoint of substep s recorded in replay ``slot``: dL/d(frame b) → dL/d(frame a), the material
-        and the tool poses s, s+1 (accumulated)."""
-        self.adjoint_inputs(a, s, slot)
+    def substep_grad(self, a: int, s: int, slots: ReplaySlots, row: int) -> None:
+        """Adjoint of substep s recorded in ``row`` of ``slots``: dL/d(frame b) → dL/d(frame a), the
+        material and the tool poses s, s+1 (accumulated)."""
+        self.adjoint_inputs(a, s, row, slots.particles, slots.nodes)
         self.tool_contact_particles.grad(a)
         self.g2p_gather_adjoint(a)
         self.grid_velocity.grad()
@@ -893,64 +921,6 @@ class MPMKernels:
     def load_checkpoint(self, a: ti.i32, store: ti.types.ndarray(), i: ti.i32):
         for p in range(self.N):
             self.unpack(a, p, store, i)
-
-    @ti.func
-    def exchange_particle(self, j, p, particles: ti.template(), i, to_tape: ti.template()):
-        """Replay slot j of particle p to row (i, p) of a tape entry's ``particles`` (``to_tape``) or
-        back: the state, then U, V, σ, ε', τ and v_pic (`TAPE_WIDTH`)."""
-        for k in ti.static(range(STATE_WIDTH)):
-            if ti.static(to_tape):
-                particles[i, p, k] = self.buf[j, p, k]
-            else:
-                self.buf[j, p, k] = particles[i, p, k]
-        for q, m in ti.static(enumerate([self.buf_U, self.buf_V])):
-            for r, c in ti.static(ti.ndrange(3, 3)):
-                col = ti.static(STATE_WIDTH + 9 * q + 3 * r + c)
-                if ti.static(to_tape):
-                    particles[i, p, col] = m[j, p][r, c]
-                else:
-                    m[j, p][r, c] = particles[i, p, col]
-        for q, v in ti.static(enumerate([self.buf_sig, self.buf_eps, self.buf_stress, self.buf_vpic])):
-            for r in ti.static(range(3)):
-                col = ti.static(STATE_WIDTH + 18 + 3 * q + r)
-                if ti.static(to_tape):
-                    particles[i, p, col] = v[j, p][r]
-                else:
-                    v[j, p][r] = particles[i, p, col]
-
-    @ti.func
-    def exchange_node(self, j, I, nodes: ti.template(), i, to_tape: ti.template()):
-        """Replay slot j of grid node I to row i of a tape entry's ``nodes`` (``to_tape``) or back:
-        momentum, mass, velocity (`TAPE_NODE_WIDTH`)."""
-        J = ti.Vector([j, I[0], I[1], I[2]])
-        for r in ti.static(range(3)):
-            if ti.static(to_tape):
-                nodes[i, I[0], I[1], I[2], r] = self.buf_grid_mv[J][r]
-                nodes[i, I[0], I[1], I[2], 4 + r] = self.buf_grid_v[J][r]
-            else:
-                self.buf_grid_mv[J][r] = nodes[i, I[0], I[1], I[2], r]
-                self.buf_grid_v[J][r] = nodes[i, I[0], I[1], I[2], 4 + r]
-        if ti.static(to_tape):
-            nodes[i, I[0], I[1], I[2], 3] = self.buf_grid_m[J]
-        else:
-            self.buf_grid_m[J] = nodes[i, I[0], I[1], I[2], 3]
-
-    @ti.kernel
-    def stash(self, count: ti.i32, particles: ti.types.ndarray(), nodes: ti.types.ndarray(), at: ti.i32):
-        """Keep replay slots 0..count−1 as substeps at..at+count−1 of a tape entry (one step:
-        ``particles`` (substeps, N, TAPE_WIDTH), ``nodes`` (substeps, *grid_shape, TAPE_NODE_WIDTH))."""
-        for j, p in ti.ndrange(count, self.N):
-            self.exchange_particle(j, p, particles, at + j, True)
-        for j, i0, i1, i2 in ti.ndrange(count, *self.grid_shape):
-            self.exchange_node(j, ti.Vector([i0, i1, i2]), nodes, at + j, True)
-
-    @ti.kernel
-    def unstash(self, count: ti.i32, particles: ti.types.ndarray(), nodes: ti.types.ndarray(), at: ti.i32):
-        """Put substeps at..at+count−1 of a tape entry back into replay slots 0..count−1 (see `stash`)."""
-        for j, p in ti.ndrange(count, self.N):
-            self.exchange_particle(j, p, particles, at + j, False)
-        for j, i0, i1, i2 in ti.ndrange(count, *self.grid_shape):
-            self.exchange_node(j, ti.Vector([i0, i1, i2]), nodes, at + j, False)
 
     @ti.func
     def zero_frame_grad(self, a, p):

@@ -8,8 +8,8 @@ runs the substep adjoints with two gradient-carrying frames. A step with more su
 ``replay_window`` slots is replayed window by window, from saved window starts. Peak memory is
 the checkpoints plus the window, so it grows with the horizon, not with the substep count.
 With ``solver.tape_memory_mb`` the last simulated steps of a recorded run that fit in that budget
-stay whole on a tape (every substep's replay slots, copied out of the window as the forward makes
-them; memory for time): their backward replays nothing.
+stay whole on a tape (every substep's replay slots, which the forward records straight onto the
+tape; memory for time): their backward replays nothing.
 Steps that the tool spends in free air above resting soil are not simulated at all: their
 Jacobian is the identity and they need no checkpoint. Soil is settled under gravity before it
 is used (``soil.settle_steps``), so that resting soil is an equilibrium, not a sampled lattice.
@@ -34,7 +34,7 @@ from celebi.errors import ConfigError, SimulationError
 from celebi.geometry import Pose
 from celebi.sim import kernel_pool
 from celebi.sim.config import SceneConfig, load_scene, with_overrides
-from celebi.sim.kernels import STATE_WIDTH, TAPE_NODE_WIDTH, TAPE_WIDTH, MPMKernels
+from celebi.sim.kernels import STATE_WIDTH, MPMKernels, ReplaySlots
 from celebi.sim.kinematics import pose_vjp, substep_poses
 from celebi.sim.materials import Material
 from celebi.sim.runtime import Arch, Precision, current_runtime, ensure_runtime
@@ -156,7 +156,8 @@ class Simulator:
         self._at_rest = False  # whether the current soil is known to be an equilibrium (see `run`)
         self.stats = RunStats()
         self._tape: _Tape | None = None
-        self._tape_entries: list[tuple] = []  # one step each: (particles, nodes), see `MPMKernels.stash`
+        self._tape_entries: list[ReplaySlots] = []  # one step's substeps each
+        self._window: ReplaySlots | None = None  # the replay window, from the first recorded run on
         self._closed = False
         self.set_material(self.scene.material)
         self.reset(progress=progress)
@@ -358,30 +359,21 @@ class Simulator:
     @property
     def tape_step_bytes(self) -> int:
         """Bytes one step takes on the tape (`SolverConfig.tape_memory_mb`)."""
-        nodes = int(np.prod(self.k.grid_shape))
-        per_substep = self.n_particles * TAPE_WIDTH + nodes * TAPE_NODE_WIDTH
-        return self.k.n_sub * per_substep * np.dtype(self._np_dtype).itemsize
+        return self.k.slot_bytes(self.k.n_sub)
 
-    def _tape_entry(self, entry: int) -> tuple:
-        """Tape entry ``entry``, allocated on first use and kept for later runs until `close`."""
+    def _tape_entry(self, entry: int) -> ReplaySlots:
+        """Tape entry ``entry`` (one step's substeps), allocated on first use and kept for later runs
+        until `close`."""
         while len(self._tape_entries) <= entry:
-            dtype, n = self.runtime.dtype, self.k.n_sub
-            self._tape_entries.append(
-                (
-                    ti.ndarray(dtype, shape=(n, self.n_particles, TAPE_WIDTH)),
-                    ti.ndarray(dtype, shape=(n, *self.k.grid_shape, TAPE_NODE_WIDTH)),
-                )
-            )
+            self._tape_entries.append(self.k.new_slots(self.k.n_sub))
         return self._tape_entries[entry]
 
     def _advance_step(self, entry: int | None = None) -> None:
-        """The substeps of one step; with a tape ``entry`` each is recorded in the replay window and
-        the window copied onto the entry whenever it is full and at the step's end."""
-        k, n, W = self.k, self.k.n_sub, self.k.window
+        """The substeps of one step; with a tape ``entry`` each is recorded onto its row of the entry."""
+        k, n = self.k, self.k.n_sub
+        slots = None if entry is None else self._tape_entry(entry)
         for s in range(n):
-            k.substep(s % 2, s, None if entry is None else s % W)
-            if entry is not None and (s % W == W - 1 or s == n - 1):
-                k.stash(s % W + 1, *self._tape_entry(entry), s - s % W)
+            k.substep(s % 2, s, slots, s)
         if n % 2:
             k.copy_frame(1, 0)
 
@@ -407,6 +399,8 @@ class Simulator:
         P, R = substep_poses(self._position, rotvec0, controls, n)
         tape = None
         if requires_grad:
+            if self._window is None:
+                self._window = k.new_slots(k.window)
             capacity = int(self.scene.solver.tape_memory_mb * 2**20 // self.tape_step_bytes)
             tape = _Tape(controls.copy(), self._position.copy(), rotvec0, R, P, capacity=capacity)
         self._tape = None
@@ -565,19 +559,15 @@ class Simulator:
         grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
 
     def _reverse_kept(self, entry: int) -> None:
-        """The substeps of a step on tape entry ``entry`` reversed, last window first, each window
-        copied back into the replay slots."""
-        k, n, W = self.k, self.k.n_sub, self.k.window
-        for lo in reversed(range(0, n, W)):
-            hi = min(lo + W, n)
-            k.unstash(hi - lo, *self._tape_entry(entry), lo)
-            for s in range(hi - 1, lo - 1, -1):
-                k.substep_grad(s % 2, s, s - lo)
+        """The substeps of a step on tape entry ``entry`` reversed from their rows of the entry."""
+        k, slots = self.k, self._tape_entry(entry)
+        for s in range(k.n_sub - 1, -1, -1):
+            k.substep_grad(s % 2, s, slots, s)
 
     def _replay_and_reverse(self, j: int) -> None:
         """The substeps before the last window are run once from slot ``j`` of the segment store to
         save each window's start; then, last window first, each window is replayed into the replay
-        slots (values only) and its substeps reversed."""
+        window (values only) and its substeps reversed."""
         k, n, W = self.k, self.k.n_sub, self.k.window
         k.load_checkpoint(0, self._segment_store, j)
         starts = list(range(0, n, W))
@@ -590,23 +580,25 @@ class Simulator:
             if w < len(starts) - 1:
                 k.load_checkpoint(lo % 2, self._window_starts, w)
             for s in range(lo, hi):
-                k.substep(s % 2, s, slot=s - lo)
+                k.substep(s % 2, s, self._window, s - lo)
             for s in range(hi - 1, lo - 1, -1):
-                k.substep_grad(s % 2, s, s - lo)
+                k.substep_grad(s % 2, s, self._window, s - lo)
 
     # ------------------------------------------------------------------ resources
 
     def memory_bytes(self) -> dict[str, int]:
-        """Bytes of simulator storage: fields (values, gradients, the replay window), the last run's
-        checkpoints and the tape (`SolverConfig.tape_memory_mb`: entries allocated so far)."""
+        """Bytes of simulator storage: fields (values, gradients, the replay window once a recorded
+        run allocated it), the last run's checkpoints and the tape (`SolverConfig.tape_memory_mb`:
+        entries allocated so far)."""
         segment = (  # the segment store, the window starts and the rest state
             (self.scene.solver.checkpoint_every + self._n_windows + 1)
             * self.n_particles
             * STATE_WIDTH
             * np.dtype(self._np_dtype).itemsize
         )
+        window = 0 if self._window is None else self.k.slot_bytes(self.k.window)
         return {
-            "fields": self.k.field_bytes + segment,
+            "fields": self.k.field_bytes + segment + window,
             "checkpoints": self.stats.checkpoint_bytes,
             "tape": len(self._tape_entries) * self.tape_step_bytes,
         }
@@ -617,6 +609,7 @@ class Simulator:
         if not self._closed:
             self._tape = None
             self._tape_entries = []
+            self._window = None
             kernel_pool.release(self._pool_key, self.k)
             self._closed = True
 

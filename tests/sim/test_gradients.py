@@ -18,7 +18,7 @@ REL_TOL = 0.01
 def push_and_tilt(precision: str = "f64", material: dict | None = None, tape_memory_mb: float = 0.0):
     """A 4-step push-and-tilt with the blade 1 cm deep: (simulator, controls, readout c of the loss
     L = Σ c·x_T); each 20-substep step goes through two replay windows of 10: replayed without a tape
-    (the memory-lean path), copied back from the tape with one. The soil is not settled, so a
+    (the memory-lean path), reversed from the tape's rows with one. The soil is not settled, so a
     material finite difference starts from the same state as the gradient."""
     sim = make_sim(
         tiny_scene(

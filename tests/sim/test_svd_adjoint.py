@@ -122,14 +122,15 @@ def test_substep_adjoint_matches_finite_differences(sim):
         return sum(float((seeds[nm] * getattr(k, nm).to_numpy()[1]).sum()) for nm in FIELDS)
 
     load(state)
-    k.substep(0, 0, slot=0)
+    slots = k.new_slots(1)
+    k.substep(0, 0, slots, 0)
     for name in FIELDS:
         grad = np.zeros((2, *state[name].shape))
         grad[1] = seeds[name]
         getattr(k, name).grad.from_numpy(grad)
     for fld in (k.params, k.tool_p, k.tool_R):
         fld.grad.fill(0.0)
-    k.substep_grad(0, 0, 0)
+    k.substep_grad(0, 0, slots, 0)
     grads = {name: getattr(k, name).grad.to_numpy()[0] for name in FIELDS}
     x, near = state["x"], k.tool_near.to_numpy()
     particles = [int(np.flatnonzero(near)[0]), int(np.argmin(x[:, 2])), int(np.argmax(x[:, 2]))]
