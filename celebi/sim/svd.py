@@ -6,12 +6,13 @@ a given rotation V₀ — the particle's V of the previous substep, in which V�
 but for the substep's small change — rotates only the pairs that are not yet diagonal at the
 precision's resolution and stops at the first sweep without a rotation; U = F V Σ⁻¹ makes
 F = U Σ Vᵀ hold to rounding by construction. From V₀ = I it is the plain cyclic Jacobi.
-Measured on 8,192 deformation gradients (docs/simulator.md): from V₀ = I ~3.7× faster than `ti.svd`
-in float32, with smaller reconstruction and orthogonality errors; warm-started in the benchmark
-push, the stress-update loop takes 0.6 of its cold-started time. V is a product of rotations (det V = 1) and
-σᵢ ≥ 0; for an inverted F (det F < 0) U is a reflection instead of σ₃ being negative, which the
-sand model's log-strain could not take either way. The singular values are not sorted: everything
-downstream is isotropic, and `MPMKernels.svd_adjoint` needs no order.
+Measured on 8,192 deformation gradients (docs/simulator.md): from V₀ = I ~3.7× faster than
+`ti.svd` in float32, with smaller reconstruction and orthogonality errors; warm-started, the
+benchmark push's stress-update loop takes 0.6-0.65 of its time from V₀ = I (kernel profiler, one
+thread). V is a product of rotations (det V = 1) and σᵢ ≥ 0; for an inverted F (det F < 0) U is
+a reflection instead of σ₃ being negative, which the sand model's log-strain could not take
+either way. The singular values are not sorted: everything downstream is isotropic, and
+`MPMKernels.svd_adjoint` needs no order.
 """
 
 import taichi as ti
