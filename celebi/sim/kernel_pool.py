@@ -26,13 +26,9 @@ _idle: list[tuple[tuple, MPMKernels]] = []  # (layout key, kernels), oldest firs
 
 
 def layout_key(scene: SceneConfig, n_particles: int, dtype, generation: int) -> tuple:
-    """What `MPMKernels` compiles in: the scene without the fields it never reads (the tool's pose,
-    the soil's sampling, the solver's run-time options), the particle count, the precision and the
-    Taichi runtime it lives in."""
-    data = scene.model_dump(mode="json")
-    data["tool"] = {k: v for k, v in data["tool"].items() if k not in ("position", "rotvec")}
-    data.pop("soil")
-    data["solver"] = {k: data["solver"][k] for k in ("replay_window", "sleep")}
+    """What `MPMKernels` compiles in (`MPMKernels.compiled_scene`, the particle count, the
+    precision) and the Taichi runtime it lives in."""
+    data = MPMKernels.compiled_scene(scene)
     return generation, int(n_particles), str(dtype), json.dumps(data, sort_keys=True)
 
 

@@ -76,6 +76,18 @@ class ReplaySlots:
 class MPMKernels:
     """Fields and kernels of one scene with ``n_particles`` particles (fixed at construction)."""
 
+    @staticmethod
+    def compiled_scene(scene: SceneConfig) -> dict:
+        """The part of ``scene`` that the constructor below compiles in (keep the two in step): all
+        of it but the tool's pose, the soil's sampling and the solver's run-time options, which the
+        simulator sets at run time. The material stays whole: its functions may close over its
+        values. `kernel_pool` reuses kernels across simulators by this."""
+        data = scene.model_dump(mode="json")
+        data["tool"] = {k: v for k, v in data["tool"].items() if k not in ("position", "rotvec")}
+        data.pop("soil")
+        data["solver"] = {k: data["solver"][k] for k in ("replay_window", "sleep")}
+        return data
+
     def __init__(self, scene: SceneConfig, n_particles: int, dtype):
         """``scene.solver.replay_window``: the substeps a replay window holds (the warm-started SVD
         restarts at each window's first substep)."""
@@ -398,6 +410,13 @@ class MPMKernels:
                 grid_m[node] += weight * p_mass
 
     @ti.func
+    def clear_slab_counts(self):
+        """Unrolled, so that it joins a kernel's serial part: a parallel loop of a few stores would
+        cost a launch on the thread pool (~40 µs on a CPU) for nothing."""
+        for i in ti.static(range(self.n_slabs)):
+            self.slab_count[i] = 0
+
+    @ti.func
     def list_by_slab(self, a, p):
         """List particle p under the x-slab of its stencil's base node (`slab_count` zeroed first)."""
         base, _ = self.stencil(self.x[a, p])
@@ -494,6 +513,7 @@ class MPMKernels:
         cost from Python is ~0.1 ms). With ``row >= 0`` what its adjoint reads is recorded in that row
         of the replay slots ``particles``, ``nodes`` (`ReplaySlots`)."""
         self.set_pose(s)
+        self.clear_slab_counts()
         for I in ti.grouped(self.grid_m):
             if ti.static(self.sleep):  # the sleeping particles' share, scattered once per step
                 self.grid_mv[I] = self.sleep_mv[I]
@@ -501,8 +521,6 @@ class MPMKernels:
             else:
                 self.grid_mv[I] = ti.Vector.zero(self.dtype, 3)
                 self.grid_m[I] = 0.0
-        for i in range(self.n_slabs):
-            self.slab_count[i] = 0
         for p in range(self.N):
             if ti.static(self.sleep):
                 if self.asleep[p]:
@@ -611,8 +629,7 @@ class MPMKernels:
         self.R_start.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
         self.p_end.grad[None] = ti.Vector.zero(self.dtype, 3)
         self.R_end.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
-        for i in range(self.n_slabs):
-            self.slab_count[i] = 0
+        self.clear_slab_counts()
         for p in range(self.N):
             self.unpack(a, p, particles, row)
             self.zero_frame_grad(a, p)
