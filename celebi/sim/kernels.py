@@ -55,8 +55,14 @@ MASS_EPS = 1e-12  # (kg) node masses are floored at this before momentum is divi
 WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
 PENETRATION_RAMP = 0.1  # (cells) depth over which a particle inside the tool comes under full friction
 STATE_WIDTH = 25  # floats per particle in a checkpoint: x 3, v 3, C 9, F 9, Jp 1
-SLOT_U, SLOT_V, SLOT_SIG, SLOT_EPS, SLOT_STRESS, SLOT_VPIC = 25, 34, 43, 46, 49, 52  # columns after the state
-SLOT_WIDTH = 55  # floats per particle in a replay slot: the state, U 9, V 9, σ 3, ε' 3, τ 3, v_pic 3
+# a particle's replay slot: the state, then U 9, V 9, σ 3, ε' 3, τ 3, v_pic 3 (first columns of each)
+SLOT_U = STATE_WIDTH
+SLOT_V = SLOT_U + 9
+SLOT_SIG = SLOT_V + 9
+SLOT_EPS = SLOT_SIG + 3
+SLOT_STRESS = SLOT_EPS + 3
+SLOT_VPIC = SLOT_STRESS + 3
+SLOT_WIDTH = SLOT_VPIC + 3  # floats per particle in a replay slot
 SLOT_MV, SLOT_M, SLOT_GRID_V = 0, 3, 4  # columns of a grid node's replay slot ...
 SLOT_NODE_WIDTH = 7  # ... of momentum 3, mass 1, velocity 3
 SLAB_CELLS = 2  # (cells along x) slabs of the atomic-free scatters: alternate slabs have disjoint stencils
@@ -201,9 +207,13 @@ class MPMKernels:
         self._tree.destroy()
 
     @property
+    def float_bytes(self) -> int:
+        return 8 if self.dtype == ti.f64 else 4
+
+    @property
     def field_bytes(self) -> int:
         """Bytes held by these fields (values and gradients)."""
-        per = 8 if self.dtype == ti.f64 else 4
+        per = self.float_bytes
         grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 3 + 3 + 3 + 3 + 9 + 3 + self.n_params)
         nodes = int(np.prod(self.grid_shape))
         grid = nodes * 10
@@ -220,7 +230,7 @@ class MPMKernels:
 
     def slot_bytes(self, rows: int) -> int:
         """Bytes of `new_slots` (``rows``)."""
-        per = 8 if self.dtype == ti.f64 else 4
+        per = self.float_bytes
         return per * rows * (self.N * SLOT_WIDTH + int(np.prod(self.grid_shape)) * SLOT_NODE_WIDTH)
 
     # ------------------------------------------------------------------ helpers (ti.func)
