@@ -557,10 +557,7 @@ class MPMKernels:
                 v = self.node_contact(xi, v)
             self.node_output(I, xi, v)
             if row >= 0:
-                for k in ti.static(range(3)):
-                    nodes[row, I[0], I[1], I[2], SLOT_MV + k] = self.grid_mv[I][k]
-                    nodes[row, I[0], I[1], I[2], SLOT_GRID_V + k] = self.grid_v[I][k]
-                nodes[row, I[0], I[1], I[2], SLOT_M] = self.grid_m[I]
+                self.record_node(I, row, nodes)
         for p in range(self.N):
             if ti.static(self.sleep):
                 if not self.asleep[p]:
@@ -596,6 +593,36 @@ class MPMKernels:
             particles[row, p, SLOT_SIG + i] = self.sig[p][i]
             particles[row, p, SLOT_EPS + i] = eps_new[i]
             particles[row, p, SLOT_STRESS + i] = d[i]
+
+    @ti.func
+    def restore_particle(self, a, p, row, particles: ti.template()):
+        """The inverse of `record_particle`, and of `g2p`'s record of the gathered velocity: particle
+        p's frame a, SVD, ε', principal stress and v_pic from ``row`` of the slots."""
+        self.unpack(a, p, particles, row)
+        for i, j in ti.static(ti.ndrange(3, 3)):
+            self.U[p][i, j] = particles[row, p, SLOT_U + 3 * i + j]
+            self.V[p][i, j] = particles[row, p, SLOT_V + 3 * i + j]
+        for i in ti.static(range(3)):
+            self.sig[p][i] = particles[row, p, SLOT_SIG + i]
+            self.eps_new[p][i] = particles[row, p, SLOT_EPS + i]
+            self.stress[p][i] = particles[row, p, SLOT_STRESS + i]
+            self.v_pic[p][i] = particles[row, p, SLOT_VPIC + i]
+
+    @ti.func
+    def record_node(self, I, row, nodes: ti.template()):
+        """Grid node I's momentum, mass and velocity into ``row`` of the slots."""
+        for k in ti.static(range(3)):
+            nodes[row, I[0], I[1], I[2], SLOT_MV + k] = self.grid_mv[I][k]
+            nodes[row, I[0], I[1], I[2], SLOT_GRID_V + k] = self.grid_v[I][k]
+        nodes[row, I[0], I[1], I[2], SLOT_M] = self.grid_m[I]
+
+    @ti.func
+    def restore_node(self, I, row, nodes: ti.template()):
+        """The inverse of `record_node`."""
+        for k in ti.static(range(3)):
+            self.grid_mv[I][k] = nodes[row, I[0], I[1], I[2], SLOT_MV + k]
+            self.grid_v[I][k] = nodes[row, I[0], I[1], I[2], SLOT_GRID_V + k]
+        self.grid_m[I] = nodes[row, I[0], I[1], I[2], SLOT_M]
 
     @ti.func
     def g2p(self, a, p, row, particles: ti.template()):
@@ -641,16 +668,8 @@ class MPMKernels:
         self.R_end.grad[None] = ti.Matrix.zero(self.dtype, 3, 3)
         self.clear_slab_counts()
         for p in range(self.N):
-            self.unpack(a, p, particles, row)
+            self.restore_particle(a, p, row, particles)
             self.zero_frame_grad(a, p)
-            for i, j in ti.static(ti.ndrange(3, 3)):
-                self.U[p][i, j] = particles[row, p, SLOT_U + 3 * i + j]
-                self.V[p][i, j] = particles[row, p, SLOT_V + 3 * i + j]
-            for i in ti.static(range(3)):
-                self.sig[p][i] = particles[row, p, SLOT_SIG + i]
-                self.eps_new[p][i] = particles[row, p, SLOT_EPS + i]
-                self.stress[p][i] = particles[row, p, SLOT_STRESS + i]
-                self.v_pic[p][i] = particles[row, p, SLOT_VPIC + i]
             self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
             near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
             self.tool_near[p] = ti.cast(near, ti.i32)
@@ -662,10 +681,7 @@ class MPMKernels:
             self.list_by_slab(a, p)
             self.advect_adjoint(a, p, new_v)
         for I in ti.grouped(self.grid_m):
-            for k in ti.static(range(3)):
-                self.grid_mv[I][k] = nodes[row, I[0], I[1], I[2], SLOT_MV + k]
-                self.grid_v[I][k] = nodes[row, I[0], I[1], I[2], SLOT_GRID_V + k]
-            self.grid_m[I] = nodes[row, I[0], I[1], I[2], SLOT_M]
+            self.restore_node(I, row, nodes)
             self.grid_mv.grad[I] = ti.Vector.zero(self.dtype, 3)
             self.grid_m.grad[I] = 0.0
             self.grid_v.grad[I] = ti.Vector.zero(self.dtype, 3)

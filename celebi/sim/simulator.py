@@ -157,7 +157,7 @@ class Simulator:
         self.stats = RunStats()
         self._tape: _Tape | None = None
         self._tape_entries: list[ReplaySlots] = []  # one step's substeps each
-        self._window: ReplaySlots | None = None  # the replay window, from the first recorded run on
+        self._window: ReplaySlots | None = None  # the replay window, from the first replay on
         self._closed = False
         self.set_material(self.scene.material)
         self.reset(progress=progress)
@@ -399,8 +399,6 @@ class Simulator:
         P, R = substep_poses(self._position, rotvec0, controls, n)
         tape = None
         if requires_grad:
-            if self._window is None:
-                self._window = k.new_slots(k.window)
             capacity = int(self.scene.solver.tape_memory_mb * 2**20 // self.tape_step_bytes)
             tape = _Tape(controls.copy(), self._position.copy(), rotvec0, R, P, capacity=capacity)
         self._tape = None
@@ -569,6 +567,8 @@ class Simulator:
         save each window's start; then, last window first, each window is replayed into the replay
         window (values only) and its substeps reversed."""
         k, n, W = self.k, self.k.n_sub, self.k.window
+        if self._window is None:  # allocated by the first replay: a run kept whole on the tape needs none
+            self._window = k.new_slots(W)
         k.load_checkpoint(0, self._segment_store, j)
         starts = list(range(0, n, W))
         for s in range(starts[-1]):

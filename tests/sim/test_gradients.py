@@ -188,14 +188,15 @@ def counted(fn, calls: list):
 def test_sparser_checkpoints_and_a_tape_give_the_same_gradients_and_replay_only_what_they_must():
     """checkpoint_every = 3 re-runs steps, to save memory; a tape of 5.5 steps' memory keeps the last
     five of the seven steps whole (a ring: steps 0 and 1 lose their entries to 5 and 6; a checkpoint
-    segment half kept, half replayed), to save time. The gradient must not change, and the kept steps
-    must not be replayed. Each step goes through two replay windows of 10 substeps (as in
-    `push_and_tilt`, whose finite differences check the windows; the same fields, so no new kernels)."""
+    segment half kept, half replayed), to save time, and one of 7.5 steps keeps them all. The gradient
+    must not change, the kept steps must not be replayed, and only a replay allocates the window.
+    Each step goes through two replay windows of 10 substeps (as in `push_and_tilt`, whose finite
+    differences check the windows; the same fields, so no new kernels)."""
     u = np.zeros((7, 6))
     u[:, 0] = 0.0008
-    grads, replayed = {}, {}
+    grads, replayed, window_mb = {}, {}, {}
     step_mb = None
-    for every, tape in ((1, 0), (3, 0), (3, 5)):
+    for every, tape in ((1, 0), (3, 0), (3, 5), (1, 7)):
         tape_mb = 0.0 if tape == 0 else (tape + 0.5) * step_mb
         solver = {"checkpoint_every": every, "replay_window": 10, "tape_memory_mb": tape_mb}
         sim = make_sim(tiny_scene(tool={"position": [0.025, 0.02, 0.02]}, solver=solver))
@@ -204,14 +205,16 @@ def test_sparser_checkpoints_and_a_tape_give_the_same_gradients_and_replay_only_
             sim.run(u, requires_grad=True)
             calls = []
             sim.k.substep = counted(sim.k.substep, calls)
+            fields = sim.memory_bytes()["fields"]
             grads[every, tape] = (sim.backward(grad_x=np.ones((sim.n_particles, 3))), sim.stats.checkpoints)
             replayed[every, tape] = len(calls)
+            window_mb[every, tape] = (sim.memory_bytes()["fields"] - fields) / 2**20
             assert sim.memory_bytes()["tape"] == tape * sim.tape_step_bytes, "entries for 5 steps only"
         finally:
             vars(sim.k).pop("substep", None)  # the kernels outlive the simulator (`kernel_pool`)
             sim.close()
     reference = grads[1, 0][0]
-    for key in ((3, 0), (3, 5)):
+    for key in ((3, 0), (3, 5), (1, 7)):
         g = grads[key][0]
         np.testing.assert_allclose(g.controls, reference.controls, rtol=1e-10, atol=1e-12)
         np.testing.assert_allclose(g.initial_x, reference.initial_x, rtol=1e-10, atol=1e-12)
@@ -223,3 +226,5 @@ def test_sparser_checkpoints_and_a_tape_give_the_same_gradients_and_replay_only_
     # are replayed (10 substeps to the last window's start, then 20 into the slots, each)
     assert replayed[3, 5] == 20 + 2 * (10 + 20)
     assert replayed[3, 0] == 2 * 2 * 20 + 7 * (10 + 20), "without a tape every step is replayed"
+    assert replayed[1, 7] == 0 and window_mb[1, 7] == 0.0, "a run kept whole needs no replay window"
+    assert window_mb[3, 5] > 0.0, "the first replay allocates the window"
