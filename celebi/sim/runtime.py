@@ -5,6 +5,12 @@ Taichi's ``ti.init`` is process-global, so every simulator of a process shares o
 Taichi and invalidates simulators built before it, which then refuse to run (see
 `Runtime.generation`). ``arch="auto"`` asks for CUDA and falls back to the CPU cleanly — unlike
 ``ti.gpu``, whose Vulkan/OpenGL probe can crash machines without a GPU.
+
+Taichi's own ``TI_*`` environment variables apply, with one exception: a float32 runtime keeps
+Taichi's advanced optimisations on whatever ``TI_ADVANCED_OPTIMIZATION`` says, because Taichi 1.7
+derives wrong float32 reverse-mode kernels without them (the gradient of v·v comes out zero;
+`tests/sim/test_runtime.py`). Float64 honours it: ``TI_ADVANCED_OPTIMIZATION=0`` compiles about
+2.5× faster and runs 5–15 % slower, which the test suite uses.
 """
 
 from __future__ import annotations
@@ -66,6 +72,13 @@ def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", determinis
     )
     if deterministic:
         kwargs["cpu_max_num_threads"] = 1
+    if precision == "f32":
+        kwargs["advanced_optimization"] = True  # see the module's docstring
+        if os.environ.get("TI_ADVANCED_OPTIMIZATION", "").strip() == "0":
+            logger.warning(
+                "TI_ADVANCED_OPTIMIZATION=0 is ignored for float32: Taichi 1.7 derives wrong float32 "
+                "gradients without its advanced optimisations"
+            )
     ti.init(arch=ti.cpu if arch == "cpu" else ti.cuda, **kwargs)
     live = "cuda" if ti.lang.impl.current_cfg().arch == ti.cuda else "cpu"
     if arch == "cuda" and live != "cuda":
