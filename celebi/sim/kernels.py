@@ -66,6 +66,10 @@ SLOT_WIDTH = SLOT_VPIC + 3  # floats per particle in a replay slot
 SLOT_MV, SLOT_M, SLOT_GRID_V = 0, 3, 4  # columns of a grid node's replay slot ...
 SLOT_NODE_WIDTH = 7  # ... of momentum 3, mass 1, velocity 3
 SLAB_CELLS = 2  # (cells along x) slabs of the atomic-free scatters: alternate slabs have disjoint stencils
+# Taichi's CPU range-for hands each of its threads one contiguous block of at least this many
+# iterations (its make_cpu_multithreaded_range_for pass), so a loop over a few slabs runs on one
+# thread: the slab loops give each slab this many iterations, all but its first empty
+CPU_MIN_BLOCK = 512
 
 
 @dataclass(frozen=True)
@@ -123,6 +127,10 @@ class MPMKernels:
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
         self.window = min(scene.solver.replay_window, self.n_sub)
         self.n_slabs = -(-self.grid_shape[0] // SLAB_CELLS)
+        cfg = ti.lang.impl.current_cfg()
+        on_cpu = cfg.arch in (ti.x64, ti.arm64)
+        self.slab_threads = cfg.cpu_max_num_threads if on_cpu else 1  # see `slab_at`
+        self.slab_spread = CPU_MIN_BLOCK if on_cpu else 1
         self.sleep = scene.solver.sleep  # compiled in: without it the substep has no sleeping code
         self.n_params = len(scene.material.parameter_names())
 
@@ -165,6 +173,7 @@ class MPMKernels:
         self.n_near = ti.field(ti.i32)  # lengths of the two lists: particles, nodes
         self.slab_ids = ti.field(ti.i32)  # particles by the x-slab of their stencil's base node ...
         self.slab_count = ti.field(ti.i32)  # ... and how many in each slab
+        self.slab_loop = ti.field(ti.i32)  # `slab_loop_length` per colour, read at run time (see there)
         self.asleep = ti.field(ti.i32)  # 1: the particle sleeps through the current step (see `update_sleep`)
         self.calm = ti.field(ti.i32)  # step boundaries in a row at which it and its stencil were calm (≤ 2)
         self.node_hot = ti.field(ti.i32)  # 1: a particle faster than the rest speed scatters to this node
@@ -185,6 +194,7 @@ class MPMKernels:
         fb.dense(ti.i, 2).place(self.n_near)
         fb.dense(ti.ij, (self.n_slabs, N)).place(self.slab_ids)
         fb.dense(ti.i, self.n_slabs).place(self.slab_count)
+        fb.dense(ti.i, 2).place(self.slab_loop)
         fb.dense(ti.i, n_sub + 1).place(self.tool_p, self.tool_R)
         fb.place(self.p_start, self.R_start, self.p_end, self.R_end)
         fb.dense(ti.i, self.n_params).place(self.params)
@@ -196,6 +206,7 @@ class MPMKernels:
         fb.dense(ti.ijk, self.grid_shape).place(self.node_hot, self.sleep_mv, self.sleep_m)
         fb.place(self.n_awake)
         self._tree = fb.finalize()
+        self.slab_loop.from_numpy(np.array([self.slab_loop_length(c) for c in range(2)], dtype=np.int32))
         self.no_slots = ReplaySlots(  # for substeps that record nothing (row < 0): never written
             ti.ndarray(f, shape=(1, 1, SLOT_WIDTH)), ti.ndarray(f, shape=(1, 1, 1, 1, SLOT_NODE_WIDTH))
         )
@@ -218,7 +229,7 @@ class MPMKernels:
         nodes = int(np.prod(self.grid_shape))
         grid = nodes * 10
         tool = (self.n_sub + 3) * 12
-        lists = 4 * (4 * self.N + 5 * nodes + 3 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
+        lists = 4 * (4 * self.N + 5 * nodes + 5 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
         return per * (2 * (grad_particle + grid + tool) + 9 * self.N + 4 * nodes) + lists
 
     def new_slots(self, rows: int) -> ReplaySlots:
@@ -426,6 +437,29 @@ class MPMKernels:
         for i in ti.static(range(self.n_slabs)):
             self.slab_count[i] = 0
 
+    def slab_loop_length(self, colour: int) -> int:
+        """Iterations of the loop over the slabs of one colour (``colour`` = 0: even slabs, 1: odd);
+        `slab_at` maps them to slabs. The loops read it from `slab_loop` at run time: as a constant
+        trip count it made LLVM spend 8 s more compiling the forward kernel of a tiny scene."""
+        slabs = (self.n_slabs - colour + 1) // 2
+        return -(-slabs // self.slab_threads) * self.slab_threads * self.slab_spread
+
+    @ti.func
+    def slab_at(self, i, colour: ti.template()):
+        """The slab that iteration i of the colour's slab loop scatters, and how many of its particles
+        it scatters: all of them at the slab's first iteration, none at the others. A slab owns
+        ``slab_spread`` iterations, so that Taichi's CPU threads, each given one contiguous block of
+        iterations, take a slab each in turn: thread t gets slabs t, t + T, t + 2T, ... of the
+        colour (T threads), and the soil, which fills some of the container's length only, is
+        shared among them. On a GPU, one iteration per slab."""
+        T = ti.static(self.slab_threads)
+        per_thread = ti.static(self.slab_loop_length(colour) // (self.slab_spread * T))
+        k = i // self.slab_spread
+        j = (k % per_thread) * T + k // per_thread
+        slab = ti.min(2 * j + colour, self.n_slabs - 1)
+        first = i % self.slab_spread == 0 and 2 * j + colour < self.n_slabs
+        return slab, ti.select(first, self.slab_count[slab], 0)
+
     @ti.func
     def list_by_slab(self, a, p):
         """List particle p under the x-slab of its stencil's base node (`slab_count` zeroed first)."""
@@ -542,13 +576,12 @@ class MPMKernels:
                 self.stress_update(a, p, s, row, particles)
                 self.list_by_slab(a, p)
         # P2G without atomics (a CPU's atomic float add costs more than the rest of the stencil):
-        # slabs in parallel, every other slab at a time (their stencils are disjoint), each slab's
-        # particles in order
+        # slabs in parallel (`slab_at` deals them to the threads), every other slab at a time (their
+        # stencils are disjoint), each slab's particles in order
         for colour in ti.static(range(2)):
-            ti.loop_config(block_dim=1)
-            for j in range((self.n_slabs - colour + 1) // 2):
-                slab = 2 * j + colour
-                for q in range(self.slab_count[slab]):
+            for i in range(self.slab_loop[colour]):
+                slab, count = self.slab_at(i, colour)
+                for q in range(count):
                     self.scatter(a, self.slab_ids[slab, q], self.grid_mv, self.grid_m, True)
         for I in ti.grouped(self.grid_m):
             v = self.free_velocity(I)
@@ -739,10 +772,9 @@ class MPMKernels:
         (`adjoint_inputs`), slabs in parallel, every other slab at a time — their stencils are
         disjoint — and each slab's particles in order."""
         for colour in ti.static(range(2)):
-            ti.loop_config(block_dim=1)
-            for j in range((self.n_slabs - colour + 1) // 2):
-                slab = 2 * j + colour
-                for q in range(self.slab_count[slab]):
+            for i in range(self.slab_loop[colour]):
+                slab, count = self.slab_at(i, colour)
+                for q in range(count):
                     self.gather_adjoint_particle(a, self.slab_ids[slab, q])
 
     @ti.func
