@@ -247,12 +247,10 @@ def free_air_saving(arch: str) -> dict:
     out = {"steps": len(controls), "phases": {}}
     sims = {name: Simulator(_scene(solver=solver), arch=arch) for name, solver in CONFIGS.items()}
     try:
-        recorded = [name for name, sim in sims.items() if not sim.scene.solver.sleep]  # sleep: forward only
-        for name, sim in sims.items():  # compile
+        for sim in sims.values():  # compile
             sim.reset(tool_pose=start)
-            sim.run(controls[:2], requires_grad=name in recorded)
-            if name in recorded:
-                sim.backward(np.ones((sim.n_particles, 3)))
+            sim.run(controls[:2], requires_grad=True)
+            sim.backward(np.ones((sim.n_particles, 3)))
         forward = {name: [] for name in sims}
         gradient = {name: [] for name in sims}
         finals = {name: [] for name in sims}
@@ -263,8 +261,7 @@ def free_air_saving(arch: str) -> dict:
                 finals[name].append(sim.run(controls).x)
                 forward[name].append(time.perf_counter() - t0)
         for _ in range(2):
-            for name in recorded:
-                sim = sims[name]
+            for name, sim in sims.items():
                 sim.reset(tool_pose=start)
                 t0 = time.perf_counter()
                 sim.run(controls, requires_grad=True)
@@ -276,10 +273,10 @@ def free_air_saving(arch: str) -> dict:
         for name, sim in sims.items():
             out[name] = {
                 "forward_s": float(np.median(forward[name])),
-                "gradient_s": float(np.mean(gradient[name])) if gradient[name] else None,
+                "gradient_s": float(np.mean(gradient[name])),
                 "skipped": sim.stats.skipped_steps,
                 "particle_steps": sim.stats.awake_particle_steps,
-                "checkpoints": sim.stats.checkpoint_bytes if name in recorded else None,
+                "checkpoints": sim.stats.checkpoint_bytes,
                 **_differences(finals[name][-1], reference, size),
             }
         out["particles"] = sims["full"].n_particles
@@ -473,15 +470,10 @@ def render(r: dict) -> str:
     ]
     for name, label in labels.items():
         c = fa[name]
-        gradient = (
-            f"{c['gradient_s']:.1f} s ({full['gradient_s'] / c['gradient_s']:.2f}×)"
-            if c["gradient_s"] is not None
-            else "forward only"
-        )
         lines.append(
             f"| {label} | {c['forward_s']:.1f} s ({full['forward_s'] / c['forward_s']:.2f}×) | "
-            f"{gradient} | {c['skipped']} | {c['particle_steps'] / (n * fa['steps']):.0%} | "
-            f"{_mb(c['checkpoints']) if c['checkpoints'] is not None else '—'} | "
+            f"{c['gradient_s']:.1f} s ({full['gradient_s'] / c['gradient_s']:.2f}×) | {c['skipped']} | "
+            f"{c['particle_steps'] / (n * fa['steps']):.0%} | {_mb(c['checkpoints'])} | "
             f"{c['surface_diff'] * 1e3:.2f} ({c['surface_diff_max'] * 1e3:.1f}) mm | "
             f"{c['max_displacement_diff'] * 1e3:.2f} mm |"
         )

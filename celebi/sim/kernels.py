@@ -28,7 +28,9 @@ iteration, taken or not. The stencil transfers, the stress update's assembly (F'
 Taichi's derived adjoint of the unrolled 27-node stencil takes minutes to compile on a CPU, with
 a non-unrolled loop Taichi 1.7 gets it wrong, and its derived adjoint of the whole stress update
 took about four times as long as the hand-written assembly plus the derived material part
-(Taichi's kernel profiler).
+(Taichi's kernel profiler). A sleeping particle (`update_sleep`) is frozen, so in every substep
+its adjoint is the copy's; the share of the grid it scattered once per step is reversed once per
+step too (`refresh_sleep_grad`), from the gradient the substeps' grids summed into it.
 
 Only two particle frames carry gradients. A recorded substep writes what its adjoint reads (input
 state, SVD, the material's ε' and principal stress, gathered velocity, grid) into a row of
@@ -177,8 +179,8 @@ class MPMKernels:
         self.asleep = ti.field(ti.i32)  # 1: the particle sleeps through the current step (see `update_sleep`)
         self.calm = ti.field(ti.i32)  # step boundaries in a row at which it and its stencil were calm (≤ 2)
         self.node_hot = ti.field(ti.i32)  # 1: a particle faster than the rest speed scatters to this node
-        self.sleep_mv = ti.Vector.field(3, f)  # the sleeping particles' (constant) share of grid_mv ...
-        self.sleep_m = ti.field(f)  # ... and of grid_m, scattered once per step
+        self.sleep_mv = ti.Vector.field(3, f, needs_grad=True)  # the sleeping particles' (constant) share
+        self.sleep_m = ti.field(f, needs_grad=True)  # of grid_mv and grid_m, scattered once per step
         self.n_awake = ti.field(ti.i32)
         self.max_speed2 = ti.field(f)
         self.min_dist = ti.field(f)
@@ -200,10 +202,11 @@ class MPMKernels:
         fb.dense(ti.i, self.n_params).place(self.params)
         fb.dense(ti.i, N).place(self.particle_params)
         fb.place(self.p_vol, self.max_speed2, self.min_dist)
+        fb.dense(ti.ijk, self.grid_shape).place(self.sleep_mv, self.sleep_m)
         fb.lazy_grad()
         fb.dense(ti.i, N).place(self.affine)
         fb.dense(ti.i, N).place(self.asleep, self.calm)
-        fb.dense(ti.ijk, self.grid_shape).place(self.node_hot, self.sleep_mv, self.sleep_m)
+        fb.dense(ti.ijk, self.grid_shape).place(self.node_hot)
         fb.place(self.n_awake)
         self._tree = fb.finalize()
         self.slab_loop.from_numpy(np.array([self.slab_loop_length(c) for c in range(2)], dtype=np.int32))
@@ -227,10 +230,10 @@ class MPMKernels:
         per = self.float_bytes
         grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 3 + 3 + 3 + 3 + 9 + 3 + self.n_params)
         nodes = int(np.prod(self.grid_shape))
-        grid = nodes * 10
+        grid = nodes * 14
         tool = (self.n_sub + 3) * 12
         lists = 4 * (4 * self.N + 5 * nodes + 5 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
-        return per * (2 * (grad_particle + grid + tool) + 9 * self.N + 4 * nodes) + lists
+        return per * (2 * (grad_particle + grid + tool) + 9 * self.N) + lists
 
     def new_slots(self, rows: int) -> ReplaySlots:
         """Replay slots for ``rows`` substeps (zeroed)."""
@@ -702,17 +705,14 @@ class MPMKernels:
         self.clear_slab_counts()
         for p in range(self.N):
             self.restore_particle(a, p, row, particles)
-            self.zero_frame_grad(a, p)
             self.sig.grad[p] = ti.Vector.zero(self.dtype, 3)
-            near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
-            self.tool_near[p] = ti.cast(near, ti.i32)
-            new_v = self.v_pic[p]
-            if near:
-                self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
-                new_v = self.particle_contact(self.x[a, p], new_v)
-                self.v_tool[p] = new_v
-            self.list_by_slab(a, p)
-            self.advect_adjoint(a, p, new_v)
+            if ti.static(self.sleep):
+                if self.asleep[p]:
+                    self.sleeping_particle_adjoint(a, p)
+                else:
+                    self.awake_particle_inputs(a, p)
+            else:
+                self.awake_particle_inputs(a, p)
         for I in ti.grouped(self.grid_m):
             self.restore_node(I, row, nodes)
             self.grid_mv.grad[I] = ti.Vector.zero(self.dtype, 3)
@@ -725,6 +725,33 @@ class MPMKernels:
             if near:
                 self.near_nodes[ti.atomic_add(self.n_near[1], 1)] = I
                 self.grid_v_tool[I] = self.node_contact(xi, self.free_velocity(I))
+
+    @ti.func
+    def awake_particle_inputs(self, a, p):
+        """`adjoint_inputs` for a particle that moved: its tool-list entry, contact velocity, slab and
+        the adjoint of its advection."""
+        self.zero_frame_grad(a, p)
+        near = self.particle_near_tool(self.x[a, p], self.v_pic[p])
+        self.tool_near[p] = ti.cast(near, ti.i32)
+        new_v = self.v_pic[p]
+        if near:
+            self.near_ids[ti.atomic_add(self.n_near[0], 1)] = p
+            new_v = self.particle_contact(self.x[a, p], new_v)
+            self.v_tool[p] = new_v
+        self.list_by_slab(a, p)
+        self.advect_adjoint(a, p, new_v)
+
+    @ti.func
+    def sleeping_particle_adjoint(self, a, p):
+        """Adjoint of `sleeping_particle`'s copy: frame a's gradients are frame b's. What its frozen
+        share of the grid contributed is collected over the step (``sleep_mv.grad``, ``sleep_m.grad``)
+        and reversed once, at the step's start (`refresh_sleep_grad`)."""
+        b = 1 - a
+        self.x.grad[a, p] = self.x.grad[b, p]
+        self.v.grad[a, p] = self.v.grad[b, p]
+        self.C.grad[a, p] = self.C.grad[b, p]
+        self.F.grad[a, p] = self.F.grad[b, p]
+        self.Jp.grad[a, p] = self.Jp.grad[b, p]
 
     @ti.func
     def advect_adjoint(self, a, p, new_v):
@@ -831,64 +858,96 @@ class MPMKernels:
         """Hand-written adjoints of `scatter` (see `g2p_gather_adjoint`) and of the stress update's
         assembly from the material's principal values — F' = U exp(ε') Vᵀ, τ = U diag(τᵢ) Uᵀ,
         affine = −Δt V⁰ (4/Δx²) τ + m C — leaving dL/dε' and dL/dτᵢ for the material's derived
-        adjoint (`material_kernel`) and dL/dU, dL/dV for the SVD's."""
-        b = 1 - a
+        adjoint (`material_kernel`) and dL/dU, dL/dV for the SVD's. With sleeping particles, the grid's
+        gradient is also summed into their share's (`sleeping_particle_adjoint`)."""
         for p in range(self.N):
-            p_vol = self.p_vol[None]
-            p_mass = self.params[DENSITY] * p_vol
-            d = self.stress[p]
-            xp, vp, A = self.x[a, p], self.v[a, p], self.affine_matrix(a, p, d)
-            base, fx = self.stencil(xp)
-            w, dw = self.weights(fx), self.dweights(fx)
-            g_w = ti.Vector.zero(self.dtype, 3)  # dL/dfx through the weights
-            g_mv_sum = ti.Vector.zero(self.dtype, 3)  # Σᵢ wᵢ dL/d(mv)ᵢ
-            g_m_sum = 0.0  # Σᵢ wᵢ dL/dmᵢ
-            A_dx = A * self.dx  # the node's momentum p_mass vp + A dpos = mv0 + A_dx offset
-            mv0 = p_mass * vp - A_dx @ fx
-            g_A_offset = ti.Matrix.zero(self.dtype, 3, 3)  # Σᵢ wᵢ dL/d(mv)ᵢ ⊗ offsetᵢ
-            for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
-                weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
-                g_mv = self.grid_mv.grad[base + offset]
-                g_m = self.grid_m.grad[base + offset]
-                g_w += dweight * (self.at_offset(mv0, A_dx, offset).dot(g_mv) + p_mass * g_m)
-                w_g_mv = weight * g_mv
-                g_mv_sum += w_g_mv
-                g_m_sum += weight * g_m
-                for d in ti.static(range(3)):
-                    if ti.static(offset[d] > 0):
-                        for r in ti.static(range(3)):
-                            g_A_offset[r, d] += self.times_offset(w_g_mv[r], offset[d])
-            g_A = self.dx * (g_A_offset - g_mv_sum.outer_product(fx))  # Σᵢ wᵢ dL/d(mv)ᵢ ⊗ dposᵢ
-            # dpos = (offset − fx) Δx moves with x: −Aᵀ Σᵢ wᵢ dL/d(mv)ᵢ
-            self.x.grad[a, p] += self.inv_dx * g_w - A.transpose() @ g_mv_sum
-            self.v.grad[a, p] += p_mass * g_mv_sum
-            g_mass = vp.dot(g_mv_sum) + g_m_sum
-            # the stress update's assembly, from dL/daffine = g_A and dL/dF' (frame b)
-            U, V, sig_new, C = self.U[p], self.V[p], ti.exp(self.eps_new[p]), self.C[a, p]
-            S_new = ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]])
-            D = ti.Matrix([[d[0], 0.0, 0.0], [0.0, d[1], 0.0], [0.0, 0.0, d[2]]])
-            g_tau = self.stress_scale() * g_A
+            if ti.static(self.sleep):
+                if not self.asleep[p]:
+                    self.p2g_adjoint_particle(a, p, self.grid_mv, self.grid_m, True)
+            else:
+                self.p2g_adjoint_particle(a, p, self.grid_mv, self.grid_m, True)
+        if ti.static(self.sleep):
+            for I in ti.grouped(self.grid_m):
+                self.sleep_mv.grad[I] += self.grid_mv.grad[I]
+                self.sleep_m.grad[I] += self.grid_m.grad[I]
+
+    @ti.func
+    def p2g_adjoint_particle(self, a, p, grid_mv: ti.template(), grid_m: ti.template(), moved: ti.template()):
+        """`p2g_adjoint` of particle p, from the gradients of the grid share it was scattered into
+        (``grid_mv``, ``grid_m``). ``moved``: its F' = U exp(ε') Vᵀ went into frame b (False for a
+        sleeping particle, whose F stays as it is)."""
+        b = 1 - a
+        p_vol = self.p_vol[None]
+        p_mass = self.params[DENSITY] * p_vol
+        d = self.stress[p]
+        xp, vp, A = self.x[a, p], self.v[a, p], self.affine_matrix(a, p, d)
+        base, fx = self.stencil(xp)
+        w, dw = self.weights(fx), self.dweights(fx)
+        g_w = ti.Vector.zero(self.dtype, 3)  # dL/dfx through the weights
+        g_mv_sum = ti.Vector.zero(self.dtype, 3)  # Σᵢ wᵢ dL/d(mv)ᵢ
+        g_m_sum = 0.0  # Σᵢ wᵢ dL/dmᵢ
+        A_dx = A * self.dx  # the node's momentum p_mass vp + A dpos = mv0 + A_dx offset
+        mv0 = p_mass * vp - A_dx @ fx
+        g_A_offset = ti.Matrix.zero(self.dtype, 3, 3)  # Σᵢ wᵢ dL/d(mv)ᵢ ⊗ offsetᵢ
+        for offset in ti.static(ti.grouped(ti.ndrange(3, 3, 3))):
+            weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
+            g_mv = grid_mv.grad[base + offset]
+            g_m = grid_m.grad[base + offset]
+            g_w += dweight * (self.at_offset(mv0, A_dx, offset).dot(g_mv) + p_mass * g_m)
+            w_g_mv = weight * g_mv
+            g_mv_sum += w_g_mv
+            g_m_sum += weight * g_m
+            for d in ti.static(range(3)):
+                if ti.static(offset[d] > 0):
+                    for r in ti.static(range(3)):
+                        g_A_offset[r, d] += self.times_offset(w_g_mv[r], offset[d])
+        g_A = self.dx * (g_A_offset - g_mv_sum.outer_product(fx))  # Σᵢ wᵢ dL/d(mv)ᵢ ⊗ dposᵢ
+        # dpos = (offset − fx) Δx moves with x: −Aᵀ Σᵢ wᵢ dL/d(mv)ᵢ
+        self.x.grad[a, p] += self.inv_dx * g_w - A.transpose() @ g_mv_sum
+        self.v.grad[a, p] += p_mass * g_mv_sum
+        g_mass = vp.dot(g_mv_sum) + g_m_sum
+        # the stress update's assembly, from dL/daffine = g_A and dL/dF' (frame b)
+        U, V, sig_new, C = self.U[p], self.V[p], ti.exp(self.eps_new[p]), self.C[a, p]
+        S_new = ti.Matrix([[sig_new[0], 0.0, 0.0], [0.0, sig_new[1], 0.0], [0.0, 0.0, sig_new[2]]])
+        D = ti.Matrix([[d[0], 0.0, 0.0], [0.0, d[1], 0.0], [0.0, 0.0, d[2]]])
+        g_tau = self.stress_scale() * g_A
+        UgU = U.transpose() @ g_tau @ U
+        self.stress.grad[p] = ti.Vector([UgU[i, i] for i in ti.static(range(3))])
+        if ti.static(moved):
             g_F = self.F.grad[b, p]
             UgV = U.transpose() @ g_F @ V
-            UgU = U.transpose() @ g_tau @ U
             self.eps_new.grad[p] = ti.Vector([UgV[i, i] * sig_new[i] for i in ti.static(range(3))])
-            self.stress.grad[p] = ti.Vector([UgU[i, i] for i in ti.static(range(3))])
             self.U.grad[p] = g_F @ V @ S_new + (g_tau + g_tau.transpose()) @ U @ D
             self.V.grad[p] = g_F.transpose() @ U @ S_new
-            self.C.grad[a, p] += p_mass * g_A
-            g_mass += (g_A * C).sum()
-            self.particle_params.grad[p][DENSITY] += g_mass * p_vol  # (per particle: see its field)
+        else:
+            self.eps_new.grad[p] = ti.Vector.zero(self.dtype, 3)
+            self.U.grad[p] = (g_tau + g_tau.transpose()) @ U @ D
+            self.V.grad[p] = ti.Matrix.zero(self.dtype, 3, 3)
+        self.C.grad[a, p] += p_mass * g_A
+        g_mass += (g_A * C).sum()
+        self.particle_params.grad[p][DENSITY] += g_mass * p_vol  # (per particle: see its field)
 
     @ti.kernel
-    def material_kernel(self, a: ti.i32):
+    def material_kernel(self, a: ti.i32, sleeping: ti.template()):
         """The material's return map and principal stress (differentiated by Taichi: the material's
         functions are the user's, so their adjoint is derived): sig, Jp, parameters → ε', Jp', τᵢ, with
-        the parameters read from the particle's own copy (`particle_params`)."""
+        the parameters read from the particle's own copy (`particle_params`). ``sleeping``: for the
+        sleeping particles at their step's start (`refresh_sleep`, which keeps their Jp), else for the
+        others."""
         for p in range(self.N):
-            eps_new, jp_new, d = self.material_response(a, p, self.particle_params[p])
+            if ti.static(self.sleep):
+                if self.asleep[p] == ti.static(int(sleeping)):
+                    self.material_particle(a, p, sleeping)
+            else:
+                self.material_particle(a, p, sleeping)
+
+    @ti.func
+    def material_particle(self, a, p, sleeping: ti.template()):
+        eps_new, jp_new, d = self.material_response(a, p, self.particle_params[p])
+        if ti.static(not sleeping):
             self.Jp[1 - a, p] = jp_new
-            self.eps_new[p] = eps_new
-            self.stress[p] = d
+        self.eps_new[p] = eps_new
+        self.stress[p] = d
 
     @ti.kernel
     def trial_F_adjoint(self, a: ti.i32, s: ti.i32):
@@ -898,11 +957,19 @@ class MPMKernels:
         self.tool_p.grad[s + 1] += self.p_end.grad[None]
         self.tool_R.grad[s + 1] += self.R_end.grad[None]
         for p in range(self.N):
-            g_F_tmp = self.svd_adjoint(p)
-            self.C.grad[a, p] += self.dt * g_F_tmp @ self.F[a, p].transpose()
-            self.F.grad[a, p] += (
-                ti.Matrix.identity(self.dtype, 3) + self.dt * self.C[a, p]
-            ).transpose() @ g_F_tmp
+            if ti.static(self.sleep):
+                if not self.asleep[p]:
+                    self.trial_F_adjoint_particle(a, p)
+            else:
+                self.trial_F_adjoint_particle(a, p)
+
+    @ti.func
+    def trial_F_adjoint_particle(self, a, p):
+        g_F_tmp = self.svd_adjoint(p)
+        self.C.grad[a, p] += self.dt * g_F_tmp @ self.F[a, p].transpose()
+        self.F.grad[a, p] += (
+            ti.Matrix.identity(self.dtype, 3) + self.dt * self.C[a, p]
+        ).transpose() @ g_F_tmp
 
     def substep_grad(self, a: int, s: int, slots: ReplaySlots, row: int) -> None:
         """Adjoint of substep s recorded in ``row`` of ``slots``: dL/d(frame b) → dL/d(frame a), the
@@ -912,8 +979,29 @@ class MPMKernels:
         self.g2p_gather_adjoint(a)
         self.grid_velocity.grad()
         self.p2g_adjoint(a)
-        self.material_kernel.grad(a)
+        self.material_kernel.grad(a, False)
         self.trial_F_adjoint(a, s)
+
+    @ti.kernel
+    def sleeping_share_adjoint(self):
+        """Adjoint of `refresh_sleep`'s scatter: the sleeping particles' frame-0 state from the gradient of
+        their share of the grid, summed over the step's substeps."""
+        for p in range(self.N):
+            if self.asleep[p]:
+                self.p2g_adjoint_particle(0, p, self.sleep_mv, self.sleep_m, False)
+
+    @ti.kernel
+    def sleeping_svd_adjoint(self):
+        for p in range(self.N):
+            if self.asleep[p]:
+                self.trial_F_adjoint_particle(0, p)
+
+    def refresh_sleep_grad(self) -> None:
+        """Adjoint of `refresh_sleep` (scatter, material, SVD of the sleeping particles), after the
+        adjoint of a step's first substep, from the step's ``sleep_mv.grad`` and ``sleep_m.grad``."""
+        self.sleeping_share_adjoint()
+        self.material_kernel.grad(0, True)
+        self.sleeping_svd_adjoint()
 
     # ------------------------------------------------------------------ sleeping particles
 

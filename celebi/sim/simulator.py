@@ -99,6 +99,7 @@ class _Tape:
     R: np.ndarray
     P: np.ndarray
     skipped: list[bool] = field(default_factory=list)
+    asleep: dict[int, np.ndarray] = field(default_factory=dict)  # step → which particles slept (solver.sleep)
     capacity: int = 0  # how many steps the tape entries hold (`Simulator._tape_entries`)
     kept: dict[int, int] = field(default_factory=dict)  # step → its tape entry, for the steps kept whole
     n_kept: int = 0
@@ -380,17 +381,11 @@ class Simulator:
     def run(self, controls: np.ndarray, requires_grad: bool = False, progress: bool = False) -> SimState:
         """Advance one control step per row of ``controls`` (T×6) from the current state.
 
-        With ``requires_grad`` the run is recorded for one following `backward` (not with
-        ``solver.sleep``: sleeping particles have no adjoint yet); its last simulated steps stay
-        whole on the tape, as many as ``solver.tape_memory_mb`` holds, so that the backward need
-        not replay them.
+        With ``requires_grad`` the run is recorded for one following `backward`; its last simulated
+        steps stay whole on the tape, as many as ``solver.tape_memory_mb`` holds, so that the backward
+        need not replay them.
         """
         k = self._live()
-        if requires_grad and self.scene.solver.sleep:
-            raise ConfigError(
-                "solver.sleep = true runs forward only: gradients through sleeping particles are not "
-                "implemented; build the simulator with solver.sleep = false for run(requires_grad=True)"
-            )
         controls = np.asarray(controls, dtype=float)
         if controls.ndim != 2 or controls.shape[1] != 6:
             raise ConfigError(f"controls must have shape (T, 6), got {controls.shape}")
@@ -422,6 +417,8 @@ class Simulator:
                 k.update_sleep(sleep_reach, self.scene.solver.rest_speed)
                 awake = int(k.n_awake[None])
                 skipped = awake == 0  # every particle sleeps: nothing moves but the tool
+                if tape is not None and not skipped and awake < self.n_particles:
+                    tape.asleep[step] = k.asleep.to_numpy().astype(bool)
             if not skipped:
                 if tape is not None and stats.simulated_steps % self.scene.solver.checkpoint_every == 0:
                     self._save_checkpoint(tape)
@@ -501,6 +498,7 @@ class Simulator:
                 k.save_checkpoint(0, self._segment_store, j)
                 if j < len(replayed) - 1:
                     self._set_tool_poses(*self._step_poses(tape, step))
+                    self._set_sleep(tape, step, refresh=True)
                     self._advance_step()
             for j in range(len(segment) - 1, -1, -1):
                 self._backward_step(tape, segment[j], j, grad_P, grad_R)
@@ -548,13 +546,30 @@ class Simulator:
         k.tool_R.grad.fill(0.0)
         if n % 2:  # the incoming adjoint belongs to frame 1, where an odd step's last substep writes
             k.move_grad(0, 1)
+        self._set_sleep(tape, step, refresh=False)  # a replay refreshes the share from the step's start
         if step in tape.kept:
             self._reverse_kept(tape.kept[step])
         else:
             self._replay_and_reverse(j)
+        if step in tape.asleep:
+            k.refresh_sleep_grad()  # the sleeping particles' share of the grid, reversed
         lo = step * n
         grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
         grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
+
+    def _set_sleep(self, tape: _Tape, step: int, refresh: bool) -> None:
+        """Which particles slept through ``step`` (as the forward decided), for its replay or adjoint;
+        ``refresh``: also their share of the grid, from the step's start state in frame 0."""
+        if not self.scene.solver.sleep:
+            return
+        self.k.sleep_mv.grad.fill(0.0)  # summed by the step's substep adjoints (`MPMKernels.p2g_adjoint`)
+        self.k.sleep_m.grad.fill(0.0)
+        asleep = tape.asleep.get(step)
+        self.k.asleep.from_numpy(
+            np.zeros(self.n_particles, np.int32) if asleep is None else asleep.astype(np.int32)
+        )
+        if refresh:
+            self.k.refresh_sleep()
 
     def _reverse_kept(self, entry: int) -> None:
         """The substeps of a step on tape entry ``entry`` reversed from their rows of the entry."""
@@ -570,6 +585,8 @@ class Simulator:
         if self._window is None:  # allocated by the first replay: a run kept whole on the tape needs none
             self._window = k.new_slots(W)
         k.load_checkpoint(0, self._segment_store, j)
+        if self.scene.solver.sleep:
+            k.refresh_sleep()  # the sleeping share of the step being replayed (`_set_sleep`'s particles)
         starts = list(range(0, n, W))
         for s in range(starts[-1]):
             if s % W == 0:

@@ -23,9 +23,9 @@ def test_differences_are_zero_for_the_same_particles_and_see_one_moved_grain():
     assert 0.0 < d["surface_diff"] < 0.01 / 100  # one cell of 48 × 24
 
 
-def _free_air_row(t: float, gradient: float | None) -> dict:
+def _free_air_row(t: float, gradient: float) -> dict:
     return {"forward_s": t, "gradient_s": gradient, "skipped": 10, "particle_steps": 500,
-            "checkpoints": 1e6 if gradient else None, "surface_diff": 1e-4, "surface_diff_max": 2e-3,
+            "checkpoints": 1e6, "surface_diff": 1e-4, "surface_diff_max": 2e-3,
             "max_displacement_diff": 3e-3}
 
 
@@ -48,7 +48,7 @@ def test_the_report_has_every_figure_and_both_floors():
             "steps": 10, "particles": 100, "rest_speed": 0.01,
             "full": _free_air_row(2.0, 6.0),
             "skip": _free_air_row(1.0, 3.0),
-            "sleep": _free_air_row(0.5, None),
+            "sleep": _free_air_row(0.5, 2.0),
             "run_to_run": {"surface_diff": 5e-5, "surface_diff_max": 1e-3, "max_displacement_diff": 2e-3},
             "perturbed": {"surface_diff": 4e-4, "surface_diff_max": 9e-3, "max_displacement_diff": 7e-3},
             "phases": {"skill": {"steps": 10, "skip": {"skipped": 0, "moving_at_end": 3},
@@ -64,4 +64,5 @@ def test_the_report_has_every_figure_and_both_floors():
     assert "| every step simulated, run to run | | | | | | 0.05 (1.0) mm | 2.00 mm |" in text
     perturbed = "| every step simulated, soil sampled up to 1 µm away | | | | | | 0.40 (9.0) mm | 7.00 mm |"
     assert perturbed in text
-    assert "forward only" in text and "Paper-scale" not in text
+    assert "| 0.5 s (4.00×) | 2.0 s (3.00×) |" in text, "the sleeping row has its gradient's time"
+    assert "Paper-scale" not in text
