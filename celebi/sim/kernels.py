@@ -746,12 +746,7 @@ class MPMKernels:
         """Adjoint of `sleeping_particle`'s copy: frame a's gradients are frame b's. What its frozen
         share of the grid contributed is collected over the step (``sleep_mv.grad``, ``sleep_m.grad``)
         and reversed once, at the step's start (`refresh_sleep_grad`)."""
-        b = 1 - a
-        self.x.grad[a, p] = self.x.grad[b, p]
-        self.v.grad[a, p] = self.v.grad[b, p]
-        self.C.grad[a, p] = self.C.grad[b, p]
-        self.F.grad[a, p] = self.F.grad[b, p]
-        self.Jp.grad[a, p] = self.Jp.grad[b, p]
+        self.copy_particle_grad(1 - a, a, p)
 
     @ti.func
     def advect_adjoint(self, a, p, new_v):
@@ -1110,12 +1105,17 @@ class MPMKernels:
     def move_grad(self, src: ti.i32, dst: ti.i32):
         """Adjoint of `copy_frame(dst, src)`: gradients move from frame src to frame dst; src's are zeroed."""
         for p in range(self.N):
-            self.x.grad[dst, p] = self.x.grad[src, p]
-            self.v.grad[dst, p] = self.v.grad[src, p]
-            self.C.grad[dst, p] = self.C.grad[src, p]
-            self.F.grad[dst, p] = self.F.grad[src, p]
-            self.Jp.grad[dst, p] = self.Jp.grad[src, p]
+            self.copy_particle_grad(src, dst, p)
             self.zero_frame_grad(src, p)
+
+    @ti.func
+    def copy_particle_grad(self, src, dst, p):
+        """Adjoint of `copy_particle` (src → dst) into an unset frame: dst's gradients are src's."""
+        self.x.grad[dst, p] = self.x.grad[src, p]
+        self.v.grad[dst, p] = self.v.grad[src, p]
+        self.C.grad[dst, p] = self.C.grad[src, p]
+        self.F.grad[dst, p] = self.F.grad[src, p]
+        self.Jp.grad[dst, p] = self.Jp.grad[src, p]
 
     @ti.kernel
     def copy_params_to_particles(self):

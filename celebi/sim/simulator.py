@@ -370,8 +370,11 @@ class Simulator:
         return self._tape_entries[entry]
 
     def _advance_step(self, entry: int | None = None) -> None:
-        """The substeps of one step; with a tape ``entry`` each is recorded onto its row of the entry."""
+        """The substeps of one step (after the sleeping particles' share of the grid, with
+        ``solver.sleep``); with a tape ``entry`` each is recorded onto its row of the entry."""
         k, n = self.k, self.k.n_sub
+        if self.scene.solver.sleep:
+            k.refresh_sleep()
         slots = None if entry is None else self._tape_entry(entry)
         for s in range(n):
             k.substep(s % 2, s, slots, s)
@@ -422,8 +425,6 @@ class Simulator:
             if not skipped:
                 if tape is not None and stats.simulated_steps % self.scene.solver.checkpoint_every == 0:
                     self._save_checkpoint(tape)
-                if self.scene.solver.sleep:
-                    k.refresh_sleep()
                 stats.simulated_steps += 1
                 stats.awake_particle_steps += awake
                 self._advance_step(tape.keep(step) if tape is not None and tape.capacity else None)
@@ -498,7 +499,7 @@ class Simulator:
                 k.save_checkpoint(0, self._segment_store, j)
                 if j < len(replayed) - 1:
                     self._set_tool_poses(*self._step_poses(tape, step))
-                    self._set_sleep(tape, step, refresh=True)
+                    self._set_sleep(tape, step)
                     self._advance_step()
             for j in range(len(segment) - 1, -1, -1):
                 self._backward_step(tape, segment[j], j, grad_P, grad_R)
@@ -546,7 +547,10 @@ class Simulator:
         k.tool_R.grad.fill(0.0)
         if n % 2:  # the incoming adjoint belongs to frame 1, where an odd step's last substep writes
             k.move_grad(0, 1)
-        self._set_sleep(tape, step, refresh=False)  # a replay refreshes the share from the step's start
+        self._set_sleep(tape, step)
+        if self.scene.solver.sleep:  # summed by the step's substep adjoints (`MPMKernels.p2g_adjoint`)
+            k.sleep_mv.grad.fill(0.0)
+            k.sleep_m.grad.fill(0.0)
         if step in tape.kept:
             self._reverse_kept(tape.kept[step])
         else:
@@ -557,19 +561,14 @@ class Simulator:
         grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
         grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
 
-    def _set_sleep(self, tape: _Tape, step: int, refresh: bool) -> None:
-        """Which particles slept through ``step`` (as the forward decided), for its replay or adjoint;
-        ``refresh``: also their share of the grid, from the step's start state in frame 0."""
+    def _set_sleep(self, tape: _Tape, step: int) -> None:
+        """Which particles slept through ``step`` (as the forward decided), for its replay or adjoint."""
         if not self.scene.solver.sleep:
             return
-        self.k.sleep_mv.grad.fill(0.0)  # summed by the step's substep adjoints (`MPMKernels.p2g_adjoint`)
-        self.k.sleep_m.grad.fill(0.0)
         asleep = tape.asleep.get(step)
         self.k.asleep.from_numpy(
             np.zeros(self.n_particles, np.int32) if asleep is None else asleep.astype(np.int32)
         )
-        if refresh:
-            self.k.refresh_sleep()
 
     def _reverse_kept(self, entry: int) -> None:
         """The substeps of a step on tape entry ``entry`` reversed from their rows of the entry."""
