@@ -30,7 +30,7 @@ class LoopModel:
     """What the model process holds: the model of the soil, and the running phase's task and optimiser."""
 
     def __init__(self, config: LoopConfig, scene, grid: HeightMapGrid, hardware: HardwareConfig, height_map):
-        """``height_map``: the task's `HeightMapSpec` (its ``tau_m`` and ``footprint_m``)."""
+        """``height_map``: the task's `HeightMapSpec` (its ``kernel_spacings``)."""
         self.config = config
         self.model = SoilModel(
             scene,
@@ -38,8 +38,7 @@ class LoopModel:
             hardware,
             arch=config.model.arch,
             precision=config.model.precision,
-            tau_m=height_map.tau_m,
-            footprint_m=height_map.footprint_m,
+            kernel_spacings=height_map.kernel_spacings,
         )
         self.task: Task | None = None
         self.optimiser = None

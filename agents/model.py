@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from celebi.geometry import Pose
-from celebi.perception import HeightMapGrid, ParticleHeightMap, l1_loss, particles_from_height_map
+from celebi.perception import HeightMapGrid, SoilSurface, l1_loss, particles_from_height_map
+from celebi.perception.reconstruct import fit_columns_to_surface
 from celebi.skills import Skill
 from hw import plan_skill
 from hw.config import HardwareConfig
@@ -28,7 +29,9 @@ from sim_mocks.tool_motion import controls_from_poses, resample_indices
 
 
 def reconstruct_fixed_count(heights: np.ndarray, grid: HeightMapGrid, scene, n: int, seed: int) -> np.ndarray:
-    """``n`` particles below the surface ``heights``: the scene's lattice reconstruction, subsampled."""
+    """``n`` particles below the surface ``heights``: the scene's lattice reconstruction, subsampled,
+    its columns fitted again so that the model's surface (the scene's particle volume) reads
+    ``heights``."""
     rng = np.random.default_rng(seed)
     ppc = scene.soil.particles_per_cell
     for refine in (1, 8, 27):
@@ -41,7 +44,9 @@ def reconstruct_fixed_count(heights: np.ndarray, grid: HeightMapGrid, scene, n: 
             seed=seed,
         )
         if len(x) >= n:
-            return x[np.sort(rng.choice(len(x), n, replace=False))]
+            kept = x[np.sort(rng.choice(len(x), n, replace=False))]
+            surface = SoilSurface(grid, scene.lattice_spacing, particle_volume_m3=scene.particle_volume)
+            return fit_columns_to_surface(kept, heights, surface)
     raise ValueError(f"the measured surface holds fewer than {n} particle sites even 3× finer")
 
 
@@ -63,19 +68,15 @@ class SoilModel:
         *,
         arch: str = "cpu",
         precision: str = "f32",
-        tau_m: float = 0.001,
-        footprint_m: float = 0.008,
+        kernel_spacings: float = 1.0,
     ):
         from celebi.sim import Simulator
 
         self.scene, self.grid, self.hardware = scene, grid, hardware
         self.sim = Simulator(scene, arch=arch, precision=precision)
         self.n = self.sim.n_particles
-        spacing = scene.lattice_spacing
-        # The footprint must cover a particle spacing or cells between particles read the floor.
-        self.height_map = ParticleHeightMap(
-            grid, footprint_m=max(footprint_m, 1.25 * spacing), tau_m=tau_m, surface_offset_m=spacing / 2
-        )
+        self.height_map = SoilSurface(grid, scene.lattice_spacing, kernel_spacings=kernel_spacings,
+                                      particle_volume_m3=scene.particle_volume)
         self.start = self.sim.particles()
         self.kin = CellKinematics(
             load_model(hardware.cell.shovel.flange_T_tool), hardware.cell.container.base_T_container

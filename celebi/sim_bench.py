@@ -200,23 +200,40 @@ CONFIGS = {  # free-air / sleeping configurations of the whole-excavation case
 }
 
 
-def _surface(x: np.ndarray, size, cell: float = 0.005) -> np.ndarray:
-    """Highest particle per (x, y) cell of ``cell`` m; NaN where a cell is empty."""
-    n = [int(round(size[a] / cell)) for a in (0, 1)]
-    ij = [np.clip((x[:, a] / cell).astype(int), 0, n[a] - 1) for a in (0, 1)]
-    h = np.full(n[0] * n[1], np.nan)
-    np.fmax.at(h, ij[0] * n[1] + ij[1], x[:, 2])
-    return h
+def _differences(x: np.ndarray, reference: np.ndarray, scene) -> dict:
+    """How far the final particles ``x`` are from ``reference``: the soil surface (`SoilSurface`,
+    the yardstick every loss is read on) on average and at most, and the particles."""
+    from celebi.perception import SoilSurface, default_grid
 
-
-def _differences(x: np.ndarray, reference: np.ndarray, size) -> dict:
-    """How far the final particles ``x`` are from ``reference``: surface mean / largest, particles."""
-    h, h_ref = _surface(x, size), _surface(reference, size)
+    surface = SoilSurface(default_grid(tuple(scene.container.size[:2])), scene.lattice_spacing,
+                          particle_volume_m3=scene.particle_volume)
+    h, h_ref = surface.heights(x), surface.heights(reference)
     return {
-        "surface_diff": float(np.nanmean(np.abs(h - h_ref))),
-        "surface_diff_max": float(np.nanmax(np.abs(h - h_ref))),
+        "surface_diff": float(np.mean(np.abs(h - h_ref))),
+        "surface_diff_max": float(np.max(np.abs(h - h_ref))),
         "max_displacement_diff": float(np.abs(x - reference).max()),
     }
+
+
+def whole_excavation() -> tuple:
+    """The whole excavation (Θ = 0) of the default skill as the robot would run it: the start pose
+    6 cm above the skill's start, and the controls of the approach, the skill, the lift and the
+    return (a dict of phases)."""
+    from celebi.geometry import Pose
+    from celebi.skills import default_skill_config, make_skill
+
+    skill = make_skill(default_skill_config("excavate"))
+    theta = np.zeros(skill.n_params)
+    start = skill.plan(theta).start
+    end = np.array(skill.waypoints(theta).poses[-1].position)
+    park = np.array(start.position) + [0.0, 0.0, 0.06]
+    phases = {
+        "approach": _straight(np.array(start.position) - park),
+        "skill": skill.controls(theta).controls,
+        "lift": _straight([0.0, 0.0, park[2] - end[2]]),
+        "return": _straight([park[0] - end[0], park[1] - end[1], 0.0]),
+    }
+    return Pose(tuple(park), start.rotvec), phases
 
 
 def free_air_saving(arch: str) -> dict:
@@ -226,24 +243,10 @@ def free_air_saving(arch: str) -> dict:
     simulated, how many particles were still moving faster than the rest speed when each phase
     ended, and how far the final surface is from the full simulation's — beside how far two runs of
     the full simulation are from each other (parallel float32 sums in a varying order: the floor)."""
-    from celebi.geometry import Pose
     from celebi.sim import Simulator
-    from celebi.skills import default_skill_config, make_skill
 
-    skill = make_skill(default_skill_config("excavate"))
-    theta = np.zeros(skill.n_params)
-    start = skill.plan(theta).start
-    path = skill.waypoints(theta)
-    end = np.array(path.poses[-1].position)
-    park = np.array(start.position) + [0.0, 0.0, 0.06]
-    phases = {
-        "approach": _straight(np.array(start.position) - park),
-        "skill": skill.controls(theta).controls,
-        "lift": _straight([0.0, 0.0, park[2] - end[2]]),
-        "return": _straight([park[0] - end[0], park[1] - end[1], 0.0]),
-    }
+    start, phases = whole_excavation()
     controls = np.vstack(list(phases.values()))
-    start = Pose(tuple(park), start.rotvec)
     out = {"steps": len(controls), "phases": {}}
     sims = {name: Simulator(_scene(solver=solver), arch=arch) for name, solver in CONFIGS.items()}
     try:
@@ -267,9 +270,9 @@ def free_air_saving(arch: str) -> dict:
                 sim.run(controls, requires_grad=True)
                 sim.backward(np.ones((sim.n_particles, 3)))
                 gradient[name].append(time.perf_counter() - t0)
-        size = sims["full"].scene.container.size
+        scene = sims["full"].scene
         reference = finals["full"][-1]
-        out["run_to_run"] = _differences(finals["full"][0], reference, size)
+        out["run_to_run"] = _differences(finals["full"][0], reference, scene)
         for name, sim in sims.items():
             out[name] = {
                 "forward_s": float(np.median(forward[name])),
@@ -277,7 +280,7 @@ def free_air_saving(arch: str) -> dict:
                 "skipped": sim.stats.skipped_steps,
                 "particle_steps": sim.stats.awake_particle_steps,
                 "checkpoints": sim.stats.checkpoint_bytes,
-                **_differences(finals[name][-1], reference, size),
+                **_differences(finals[name][-1], reference, scene),
             }
         out["particles"] = sims["full"].n_particles
         rest = sims["skip"].scene.solver.rest_speed
@@ -297,7 +300,7 @@ def free_air_saving(arch: str) -> dict:
         sim = sims["full"]
         jitter = np.random.default_rng(0).uniform(-1e-6, 1e-6, (sim.n_particles, 3))
         sim.reset(particles=sim.initial_particles + jitter, tool_pose=start)
-        out["perturbed"] = _differences(sim.run(controls).x, reference, size)
+        out["perturbed"] = _differences(sim.run(controls).x, reference, scene)
     finally:
         for sim in sims.values():
             sim.close()
@@ -527,6 +530,25 @@ def render(r: dict) -> str:
 bench_app = typer.Typer(
     help="Benchmarks (figures are printed and written to docs/benchmarks.md).", no_args_is_help=True
 )
+
+
+@bench_app.command("heightmap")
+def bench_heightmap_command(
+    doc: Annotated[Path, typer.Option(help="Markdown file that receives the table.")]
+    = Path("docs/benchmarks.md"),
+    samplings: Annotated[int, typer.Option(min=4, max=64, help="Samplings of the soil per resolution.")] = 8,
+    cpu_profile: Annotated[bool, typer.Option(help="Also measure the CPU experiment profile.")] = True,
+    from_json: Annotated[bool, typer.Option(help="Only re-render from celebi/perception/floors.json.")]
+    = False,
+    arch: Annotated[str, typer.Option(help="Taichi backend: cpu or cuda.")] = "cpu",
+) -> None:
+    """Noise floors of the height map by resolution (flat and after a dig), surface against particle
+    tops, the samplings a decision needs, their cost, and free-air skipping's error on that yardstick."""
+    from celebi.heightmap_bench import bench_heightmap, render
+
+    data = bench_heightmap(doc, from_json=from_json, samplings=samplings, include_cpu_profile=cpu_profile,
+                           arch=arch)
+    typer.echo(render(data))
 
 
 @bench_app.command("sim")

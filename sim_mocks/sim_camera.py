@@ -3,13 +3,13 @@
 It implements :class:`hw.protocols.Camera` like the RealSense and Zivid drivers. A pinhole
 camera at the cell's camera mount (``base_T_camera``, optical frame: z forward, x right, y down)
 casts one ray per pixel onto the soil surface of the world process's particles (the surface is
-`celebi.perception.ParticleHeightMap` on a fine grid; each ray is intersected by fixed-point
-iteration, exact for a camera looking down at a surface of moderate slope) and onto the shovel
-solid — the cell's shovel boxes at the world's current tool pose — which hides what lies behind
-it, as it would from a real camera (the arm itself is not rendered). Depth gets Gaussian noise
-along the optical axis and a random fraction of pixels returns nothing, as on a real sensor;
-rays that meet neither soil nor shovel are dropped. Faults: capture latency, every n-th capture
-timing out.
+`celebi.perception.SoilSurface`, the definition every simulated height map uses, on a fine
+grid; each ray is intersected by fixed-point iteration, exact for a camera looking down at a
+surface of moderate slope) and onto the shovel solid — the cell's shovel boxes at the world's
+current tool pose — which hides what lies behind it, as it would from a real camera (the arm
+itself is not rendered). Depth gets Gaussian noise along the optical axis and a random fraction
+of pixels returns nothing, as on a real sensor; rays that meet neither soil nor shovel are
+dropped. Faults: capture latency, every n-th capture timing out.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from celebi.geometry import Pose
-from celebi.perception import HeightMapGrid, ParticleHeightMap
+from celebi.perception import HeightMapGrid, SoilSurface
 from hw.config import HardwareConfig
 from hw.protocols import Camera, CameraPose, PointCloud, check_if_already_connected, check_if_not_connected
 from sim_mocks.config import SimConfig
@@ -110,9 +110,7 @@ class SimDepthCamera(Camera):
         s, hw = self.config.sim.camera, self.config.hardware
         size = hw.cell.container.size
         grid = HeightMapGrid.covering(size[:2], s.surface_cell_m)
-        surface = ParticleHeightMap(
-            grid, footprint_m=max(0.008, 1.25 * spacing_m), tau_m=0.001, surface_offset_m=spacing_m / 2
-        ).heights(particles)
+        surface = SoilSurface(grid, spacing_m).heights(particles)
         cTcam = (
             np.linalg.inv(hw.cell.container.base_T_container.matrix()) @ self.config.base_T_camera.matrix()
         )

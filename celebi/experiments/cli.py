@@ -36,16 +36,21 @@ def optimise_command(
     = "cpu",
     out: Annotated[Path, typer.Option(help="Experiment folder (the run lands in OUT/runs/...).")]
     = Path("experiment"),
+    samplings: Annotated[int | None, typer.Option(
+        help="Environment draws per epoch: each epoch reads the mean height map of K rollouts "
+             "(default: the profile's).")] = None,
 ) -> None:
     """Optimise one task's skill with one method and seed; writes the per-epoch JSON/CSV and a loss plot."""
     from celebi.experiments.optimise import METHODS
     from celebi.experiments.report import plot_loss_curves
     from celebi.experiments.runner import RunSpec, run_experiment
+    from celebi.perception.floor import format_floor
 
     try:
         if method not in METHODS:
             raise ConfigError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
-        run_experiment(out, profile=profile, tasks=[task], seeds=[seed], methods=[method], epochs=epochs)
+        run_experiment(out, profile=profile, tasks=[task], seeds=[seed], methods=[method], epochs=epochs,
+                       samplings=samplings)
     except CelebiError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from e
@@ -54,7 +59,8 @@ def optimise_command(
     for r in run["records"]:
         extra = f"  phase {r['phase']}" if r.get("phase") else ""
         typer.echo(f"epoch {r['epoch']:3d}  loss {r['loss_m'] * 1e3:7.3f} mm  "
-                   f"best {r['best_loss_m'] * 1e3:7.3f} mm  {r['wall_time_s']:7.1f} s{extra}")
+                   f"best {r['best_loss_m'] * 1e3:7.3f} mm  {format_floor(r.get('floor_m'))}  "
+                   f"{r['wall_time_s']:7.1f} s{extra}")
     png = plot_loss_curves([run], path.with_suffix(".png"))
     typer.echo(f"wrote {path}, {path.with_suffix('.csv').name}, {png.name}")
 
@@ -73,6 +79,8 @@ def experiment_command(
     executor: Annotated[str, typer.Option(help="local (process pool), ray or ray:ADDRESS.")] = "local",
     workers: Annotated[int, typer.Option(help="Local pool size.")] = 1,
     report_only: Annotated[bool, typer.Option(help="Only rewrite summary and figures.")] = False,
+    samplings: Annotated[int | None, typer.Option(
+        help="Environment draws per epoch (default: the profile's).")] = None,
 ) -> None:
     """Run the comparison (tasks × seeds × methods; finished runs are kept), then write the
     summary table (OUT/summary.md, .json) and the figures (OUT/figures: Fig. 5a, 5b, 6)."""
@@ -82,7 +90,8 @@ def experiment_command(
     try:
         if not report_only:
             run_experiment(out, profile=profile, tasks=_names(tasks), seeds=_int_list(seeds, "--seeds"),
-                           methods=_names(methods), epochs=epochs, executor=executor, workers=workers)
+                           methods=_names(methods), epochs=epochs, executor=executor, workers=workers,
+                           samplings=samplings)
         result = write_report(out)
     except CelebiError as e:
         typer.echo(f"error: {e}", err=True)

@@ -11,7 +11,10 @@ Methods (docs/optimisation.md):
   random directions), the remedy for the avalanche steps reverse mode does not see; an epoch then
   costs one gradient and 2K forward rollouts, all counted in ``rollouts``.
 
-An epoch is one rollout (with the gradient for the gradient methods). Its record holds the loss
+An epoch is one rollout (with the gradient for the gradient methods), or with ``settings.samplings
+= K`` an expected rollout over the seed's K environment draws (`celebi.tasks.rollout.expected_rollout`):
+the loss, features and gradient of the mean height map, its floor and the spread of the K losses
+recorded beside it. Its record holds the loss
 and features of the Θ rolled out, the best loss so far, Θ, the gradient, the step sizes and signs
 used, the levelling phase, the wall time, the CPU time of the process (all its threads: on a
 shared machine the figure that says what the run costs alone) and the rollouts used so far. The seed fixes Θ0
@@ -39,9 +42,10 @@ from celebi.optim.guidance import (
     excavation_guidance,
     levelling_guidance,
 )
-from celebi.tasks import Task, rollout
-from celebi.tasks.environment import EnvironmentNoise, EnvironmentSample
+from celebi.tasks import Task, expected_rollout
+from celebi.tasks.environment import EnvironmentNoise, environment_draws
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
+from celebi.tasks.rollout import reset_to
 
 GRADIENT_METHODS = ("causal", "rmsprop-0.1", "rmsprop-0.01")
 #: the paper's methods and CMA-ES: the default comparison
@@ -74,6 +78,8 @@ class EpochRecord:
     signs: list[int] | None = None
     phase: str | None = None
     reasons: list[str] = field(default_factory=list)
+    floor_m: float | None = None
+    loss_spread_m: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -89,19 +95,24 @@ class RunSettings:
     levelling: LevellingGuidanceConfig = field(default_factory=LevellingGuidanceConfig)
     cma_sigma0: float = 0.5
     estimator: GradientEstimator = field(default_factory=lambda: GradientEstimator(method="smoothed"))
+    samplings: int = 1
 
     CONFIGS = ("noise", "excavation", "levelling", "estimator")
+
+    def __post_init__(self) -> None:
+        if not 1 <= int(self.samplings) <= 64:
+            raise ConfigError(f"samplings must lie in [1, 64], got {self.samplings}")
 
     def to_dict(self) -> dict:
         """Everything but the epochs, as plain data (what an experiment records with its runs)."""
         return {name: getattr(self, name).model_dump(mode="json") for name in self.CONFIGS} | {
-            "cma_sigma0": self.cma_sigma0}
+            "cma_sigma0": self.cma_sigma0, "samplings": int(self.samplings)}
 
     @classmethod
     def from_dict(cls, epochs: int, data: dict) -> RunSettings:
         """The settings `to_dict` recorded (a run is made with what its experiment recorded)."""
         types = get_type_hints(cls)
-        return cls(epochs=epochs, cma_sigma0=data["cma_sigma0"],
+        return cls(epochs=epochs, cma_sigma0=data["cma_sigma0"], samplings=int(data.get("samplings", 1)),
                    **{name: validate_config(types[name], data[name], f"run setting {name}")
                       for name in cls.CONFIGS})
 
@@ -117,7 +128,7 @@ def _record(epoch, result, best, t0, rollouts, **extra) -> EpochRecord:
     return EpochRecord(epoch=epoch, loss_m=float(result.loss), best_loss_m=float(best),
                        theta=[float(t) for t in result.theta], features=_features(result),
                        wall_time_s=time.perf_counter() - wall0, cpu_time_s=time.process_time() - cpu0,
-                       rollouts=rollouts, **extra)
+                       rollouts=rollouts, floor_m=result.floor_m, loss_spread_m=result.loss_spread_m, **extra)
 
 
 def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | None = None, causal_map=None,
@@ -132,7 +143,7 @@ def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | No
     estimator = settings.estimator if variant == "smoothed" else GradientEstimator()
     if base == "causal" and causal_map is None:
         raise ConfigError("the causal method needs the task's causal map")
-    env = EnvironmentSample(int(seed), settings.noise)
+    envs = environment_draws(int(seed), settings.samplings, settings.noise)
     theta = initial_theta(task.skill.n_params, seed)
     t0, records, best = (time.perf_counter(), time.process_time()), [], math.inf
 
@@ -143,10 +154,10 @@ def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | No
 
     if method == "cma-es":
         for i, (x, report) in enumerate(cma_es(theta, settings.epochs, seed, settings.cma_sigma0), start=1):
-            result = rollout(task, x, sim, env=env)
+            result = expected_rollout(task, x, envs, sim=sim)
             report(float(result.loss))
             best = min(best, result.loss)
-            emit(_record(i, result, best, t0, i))
+            emit(_record(i, result, best, t0, i * len(envs)))
         return records
 
     opt = RMSprop(lr=0.1 if base in ("causal", "rmsprop-0.1") else 0.01)
@@ -154,14 +165,17 @@ def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | No
     rollouts = 0
     initial_features = None
     if base == "causal" and task.kind == "level":  # Table I compares with the settled start state
-        sim.reset(particles=env.particles(task.initial_particles, sim.scene))
-        initial_features = task.features(task.height_map.heights(sim.particles()))
+        starts = []
+        for env in envs:
+            reset_to(task, sim, env)
+            starts.append(task.height_map.heights(sim.particles()))
+        initial_features = task.features(np.mean(starts, axis=0))
     names = type(task.target_features()).NAMES
     target = dict(zip(names, task.target_features().as_array().tolist(), strict=True))
     for epoch in range(1, settings.epochs + 1):
-        estimate = estimate_gradient(task, theta, sim, estimator, rng, env=env)
+        estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs)
         result, grad = estimate.result, estimate.grad
-        rollouts += 1 + estimate.forward_rollouts
+        rollouts += len(envs) + estimate.forward_rollouts
         best = min(best, result.loss)
         lr = signs = phase = None
         reasons: list[str] = []

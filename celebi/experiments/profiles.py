@@ -38,6 +38,7 @@ class Profile(ConfigModel):
     scene_overrides: dict = Field(default_factory=dict)
     skill_overrides: dict[str, dict] = Field(default_factory=dict)
     epochs: int = Field(20, ge=1, le=1000)
+    samplings: int = Field(1, ge=1, le=64, description="environment draws per epoch (expected rollouts)")
 
     def model_post_init(self, _context) -> None:
         unknown = set(self.skill_overrides) - set(SKILLS)
@@ -75,7 +76,7 @@ class Profile(ConfigModel):
         base = Path(os.environ.get("CELEBI_CACHE", Path.home() / ".cache" / "celebi"))
         return base / "tasks" / f"{self.name}-{self.fingerprint()}"
 
-    def _write_configs(self, out: Path) -> tuple[Path, dict[str, Path | None]]:
+    def write_configs(self, out: Path) -> tuple[Path, dict[str, Path | None]]:
         """The merged scene and skill TOMLs of this profile, written into ``out``."""
         scene = out / "scene.toml"
         merged_scene = deep_merge(read_toml(self._base_scene(), "scene"), self.scene_overrides)
@@ -108,7 +109,7 @@ class Profile(ConfigModel):
         with FileLock(out.with_name(out.name + ".lock")):
             if len(list_tasks(out)) < 8:
                 out.mkdir(parents=True, exist_ok=True)
-                scene, skills = self._write_configs(out)
+                scene, skills = self.write_configs(out)
                 generate_tasks(out, scene=str(scene), excavate_config=skills["excavate"],
                                level_config=skills["level"])
         return out

@@ -6,6 +6,9 @@ of every method is kept beside it. **Epochs to converge** of a run: the first ep
 its best-so-far loss stays within max(0.1 mm, 5 % of its total decrease) of its final best loss
 — the epoch after which the run gains no more than that. The final loss of a run is its best
 loss (the Θ one would execute); the last epoch's loss is reported too for the gradient methods.
+Beside the final loss stands its **floor** (`celebi.perception.floor`): the mean |Δh| two readings
+of the best epoch's height map would differ by — differences between methods smaller than it
+rank nothing.
 """
 
 from __future__ import annotations
@@ -69,6 +72,13 @@ def epochs_to_converge(best: np.ndarray) -> int:
     return int(np.argmax(within)) + 1
 
 
+def _best_floor(run: dict) -> float:
+    """The floor of the run's best epoch's reading (NaN where the run recorded none)."""
+    best = min(run["records"], key=lambda x: x["loss_m"])
+    floor = best.get("floor_m")
+    return math.nan if floor is None else float(floor)
+
+
 def summarise(runs: list[dict]) -> list[dict]:
     rows = []
     groups: dict[tuple[str, str], list[dict]] = {}
@@ -90,23 +100,30 @@ def summarise(runs: list[dict]) -> list[dict]:
             "wall_time_s_per_run": float(np.mean([r.get("wall_time_s", r["records"][-1]["wall_time_s"])
                                                   for r in rs])),
             "cpu_time_s_per_run": float(np.mean([r["records"][-1].get("cpu_time_s", np.nan) for r in rs])),
+            "floor_mm": float(np.mean([_best_floor(r) for r in rs]) * 1e3),
+            "samplings": int(rs[0]["settings"]["run"].get("samplings", 1)),
         })
     return rows
 
 
 def summary_markdown(rows: list[dict]) -> str:
-    lines = ["| task | method | seeds | initial (mm) | final best loss (mm), mean ± std | last epoch (mm) | "
-             "epochs to converge | rollouts / run | wall / CPU time per run (s) |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| task | method | seeds | initial (mm) | final best loss (mm), mean ± std | its floor (mm), "
+             "draws | last epoch (mm) | epochs to converge | rollouts / run | wall / CPU time per run (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         last = f"{r['last_loss_mm_mean']:.2f} ± {r['last_loss_mm_std']:.2f}"
         last = "—" if r["method"] == "cma-es" else last
         lines.append(
             f"| {r['task']} | {r['method']} | {r['seeds']} | {r['initial_loss_mm']:.2f} | "
-            f"**{r['final_loss_mm_mean']:.2f}** ± {r['final_loss_mm_std']:.2f} | {last} | "
+            f"**{r['final_loss_mm_mean']:.2f}** ± {r['final_loss_mm_std']:.2f} | "
+            f"{_mm(r.get('floor_mm'))}, {r.get('samplings', 1)} | {last} | "
             f"{r['epochs_to_converge_mean']:.1f} ± {r['epochs_to_converge_std']:.1f} | "
             f"{r['rollouts_per_run']:.0f} | {r['wall_time_s_per_run']:.0f} / {r['cpu_time_s_per_run']:.0f} |")
     return "\n".join(lines)
+
+
+def _mm(value) -> str:
+    return "not measured" if value is None or not math.isfinite(value) else f"{value:.2f}"
 
 
 def ranking(rows: list[dict]) -> dict[str, list[str]]:

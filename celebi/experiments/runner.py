@@ -63,12 +63,12 @@ def method_fingerprint() -> str:
     return h.hexdigest()[:12]
 
 
-def _settings_dict(profile: Profile, epochs: int, ace: AceConfig) -> dict:
+def _settings_dict(profile: Profile, epochs: int, ace: AceConfig, samplings: int) -> dict:
     """What a finished run must have been run with to be kept: the profile's physics and tasks, the
     optimiser and guidance code and their configs (a changed rule reruns, never reuses, a run)."""
     return {"profile": profile.name, "fingerprint": profile.fingerprint(), "epochs": epochs,
             "ace": ace.model_dump(), "methods_fingerprint": method_fingerprint(),
-            "run": RunSettings(epochs=epochs).to_dict()}
+            "run": RunSettings(epochs=epochs, samplings=samplings).to_dict()}
 
 
 def is_finished(spec: RunSpec, out: Path, settings: dict) -> bool:
@@ -213,8 +213,11 @@ def _executor(kind: str, workers: int) -> Callable[[Callable, list[tuple]], Iter
 def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str] = ALL_TASKS,
                    seeds: Iterable[int] = range(5), methods: Iterable[str] = COMPARISON,
                    epochs: int | None = None, ace: AceConfig | None = None, executor: str = "local",
-                   workers: int = 1, progress: bool = True) -> list[RunSpec]:
-    """Run every (task, method, seed) not finished yet; returns the specs that were run now."""
+                   workers: int = 1, progress: bool = True, samplings: int | None = None) -> list[RunSpec]:
+    """Run every (task, method, seed) not finished yet; returns the specs that were run now.
+
+    ``samplings`` (default: the profile's): the environment draws each epoch's expected rollout
+    averages over (1: one rollout per epoch)."""
     prof = load_profile(profile)
     tasks, seeds, methods = list(tasks), [int(s) for s in seeds], list(methods)
     for t in tasks:
@@ -231,7 +234,7 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     task_dir = str(prof.ensure_tasks())
-    settings = _settings_dict(prof, epochs, ace)
+    settings = _settings_dict(prof, epochs, ace, samplings or prof.samplings)
     (out / "experiment.json").write_text(json.dumps(
         {"task_dir": task_dir, "tasks": tasks, "seeds": seeds, "methods": methods, **settings}, indent=1))
     # seeds before methods: an interrupted experiment leaves whole seed-by-seed comparisons

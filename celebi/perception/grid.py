@@ -15,6 +15,9 @@ import numpy as np
 
 from celebi.errors import ConfigError
 
+#: Cells of the default map (m): close to a Zivid/RealSense footprint over the default container.
+DEFAULT_CELL_SIZE_M = 0.005
+
 
 @dataclass(frozen=True)
 class HeightMapGrid:
@@ -64,6 +67,38 @@ class HeightMapGrid:
         inside = (ix >= 0) & (ix < self.shape[0]) & (iy >= 0) & (iy < self.shape[1])
         return ix, iy, inside
 
+    def cells_near(self, xy: np.ndarray, reach_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Every (point, cell) pair whose offset ``xy − cell centre`` is under ``reach_m`` on both
+        axes: the point's row, the flat cell index ``ix·ny + iy``, and the offsets (P, 2)."""
+        xy = np.asarray(xy, dtype=float)
+        c, r = self.cell_size, int(np.ceil(reach_m / self.cell_size)) + 1
+        steps = np.arange(-r, r + 1)
+        base = [np.floor((xy[:, a] - self.origin[a]) / c - 0.5).astype(np.int64) for a in range(2)]
+        ix, iy = np.broadcast_arrays(base[0][:, None, None] + steps[None, :, None],
+                                     base[1][:, None, None] + steps[None, None, :])
+        dx = xy[:, 0, None, None] - (self.origin[0] + (ix + 0.5) * c)
+        dy = xy[:, 1, None, None] - (self.origin[1] + (iy + 0.5) * c)
+        keep = ((np.abs(dx) < reach_m) & (np.abs(dy) < reach_m)
+                & (ix >= 0) & (ix < self.shape[0]) & (iy >= 0) & (iy < self.shape[1]))
+        rows = np.broadcast_to(np.arange(len(xy))[:, None, None], ix.shape)[keep]
+        return rows, (ix * self.shape[1] + iy)[keep], np.stack([dx[keep], dy[keep]], axis=1)
+
+    def sample(self, heights: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """``heights`` (this grid's shape) interpolated bilinearly between cell centres at points
+        ``xy`` (…×2); beyond the outer cell centres the edge cells' values hold."""
+        heights = self.check(heights)
+        xy = np.asarray(xy, dtype=float)
+        out = []
+        for axis in range(2):
+            f = (xy[..., axis] - self.origin[axis]) / self.cell_size - 0.5
+            f = np.clip(f, 0.0, self.shape[axis] - 1.0)
+            i0 = np.minimum(np.floor(f).astype(np.int64), max(self.shape[axis] - 2, 0))
+            out.append((i0, f - i0))
+        (i, fx), (j, fy) = out
+        i1, j1 = np.minimum(i + 1, self.shape[0] - 1), np.minimum(j + 1, self.shape[1] - 1)
+        return ((1 - fx) * (1 - fy) * heights[i, j] + fx * (1 - fy) * heights[i1, j]
+                + (1 - fx) * fy * heights[i, j1] + fx * fy * heights[i1, j1])
+
     def check(self, heights: np.ndarray, name: str = "height map") -> np.ndarray:
         """Return ``heights`` as a float array after checking it matches this grid's shape."""
         heights = np.asarray(heights, dtype=float)
@@ -80,3 +115,14 @@ class HeightMapGrid:
             return cls(tuple(data["origin"]), float(data["cell_size"]), tuple(data["shape"]))
         except KeyError as e:
             raise ConfigError(f"HeightMapGrid is missing the field {e.args[0]!r}") from e
+
+
+def default_grid(container_xy: tuple[float, float] | None = None,
+                 cell_size_m: float = DEFAULT_CELL_SIZE_M) -> HeightMapGrid:
+    """The grid with 5 mm cells covering the container floor: ``container_xy`` (m), by default the
+    default cell's container (48 × 24 cells)."""
+    if container_xy is None:
+        from celebi.cell import load_cell
+
+        container_xy = load_cell().container.size[:2]
+    return HeightMapGrid.covering(tuple(container_xy), cell_size_m)

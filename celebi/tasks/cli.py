@@ -63,22 +63,33 @@ def rollout_command(
     arch: Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")] = "auto",
     deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
     grad: Annotated[bool, typer.Option("--grad", help="Also back-propagate: print and save dL/dΘ.")] = False,
+    samplings: Annotated[int, typer.Option(
+        help="Read the mean height map of K environment draws (seed 0) instead of one rollout from "
+             "the nominal start.")] = 1,
 ) -> None:
-    """Run a skill of a task in the simulator; write its height map, features and loss (and dL/dΘ)."""
-    from celebi.tasks.rollout import make_simulator, rollout, rollout_with_grad
+    """Run a skill of a task in the simulator; write its height map, features and loss (and dL/dΘ),
+    with the loss's floor."""
+    from celebi.perception.floor import format_floor
+    from celebi.tasks.environment import environment_draws
+    from celebi.tasks.rollout import expected_rollout, make_simulator
     from celebi.tasks.task import Task
 
     try:
         values = parse_theta(theta)
         t = Task.load(task)
         t.skill.plan(values)                      # validate Θ before building a simulator
-        run = rollout_with_grad if grad else rollout
-        result = run(t, values, sim=make_simulator(t, arch=arch, deterministic=deterministic))
+        if not 1 <= samplings <= 64:
+            raise ConfigError(f"--samplings must lie in [1, 64], got {samplings}")
+        envs = [None] if samplings == 1 else environment_draws(0, samplings)
+        result = expected_rollout(t, values, envs, with_grad=grad,
+                                  sim=make_simulator(t, arch=arch, deterministic=deterministic))
         paths = write_rollout(result, t, out if out is not None else _default_out(task))
     except CelebiError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from e
-    typer.echo(f"{t.name}: loss {result.loss * 1e3:.3f} mm, features {result.features.to_dict()}")
+    spread = f", spread of the draws' losses {result.loss_spread_m * 1e3:.3f} mm" if samplings > 1 else ""
+    typer.echo(f"{t.name}: loss {result.loss * 1e3:.3f} mm ({format_floor(result.floor_m)}, "
+               f"{result.samplings} draw(s){spread}), features {result.features.to_dict()}")
     if grad:
         typer.echo("dL/dΘ (m per unit Θ): " + ", ".join(
             f"{name} {g:+.4g}" for name, g in zip(t.skill.param_names, result.grad_theta, strict=True)))
@@ -122,6 +133,7 @@ def gradcheck_command(
 ) -> None:
     """Compare dL/dΘ from reverse mode with central differences of the same loss (like gradcheck);
     ``--scan PARAM`` plots the loss along one parameter with reverse-mode slopes instead."""
+    from celebi.perception.floor import format_floor
     from celebi.tasks.gradcheck import check_gradient, check_inputs, scan_loss
     from celebi.tasks.rollout import make_simulator
     from celebi.tasks.task import Task
@@ -151,8 +163,9 @@ def gradcheck_command(
     except CelebiError as e:
         typer.echo(f"error: {e}", err=True)
         raise typer.Exit(2) from e
-    typer.echo(f"{t.name} at Θ = {values.tolist()}: loss {check.loss * 1e3:.3f} mm, "
-               f"{check.samples} environment sample(s), estimator {check.estimator}")
+    typer.echo(f"{t.name} at Θ = {values.tolist()}: loss {check.loss * 1e3:.3f} mm "
+               f"({format_floor(check.floor_m)}), {check.samples} environment sample(s), "
+               f"estimator {check.estimator}")
     typer.echo(check.table())
     if out is not None:
         out.parent.mkdir(parents=True, exist_ok=True)

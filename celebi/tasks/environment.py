@@ -14,7 +14,8 @@ optimisers are run under:
 
 The same seed gives the same sample on every machine, so every method of an experiment sees the
 same environment for a given seed. ``None`` (no sample) is the task's nominal state, the one its
-target was simulated from.
+target was simulated from. An expected value over K readings (`celebi.tasks.rollout.expected_rollout`)
+uses the K draws ``draw = 0 … K−1`` of a seed (`environment_draws`); draw 0 is the seed's sample.
 """
 
 from __future__ import annotations
@@ -42,9 +43,11 @@ class EnvironmentSample:
 
     seed: int
     noise: EnvironmentNoise = EnvironmentNoise()
+    draw: int = 0
 
     def _rng(self, stream: int) -> np.random.Generator:
-        return np.random.default_rng([int(self.seed), stream])
+        key = [int(self.seed), stream] if self.draw == 0 else [int(self.seed), stream, int(self.draw)]
+        return np.random.default_rng(key)
 
     def particles(self, initial: np.ndarray | None, scene) -> np.ndarray:
         """Perturbed start particles: ``initial`` (None: the scene's soil box) re-sampled, then the
@@ -79,3 +82,12 @@ class EnvironmentSample:
     def tool_pose(self, pose: Pose) -> Pose:
         offset = self._rng(2).uniform(-1.0, 1.0, 3) * self.noise.tool_offset_m
         return Pose(tuple(np.asarray(pose.position) + offset), pose.rotvec)
+
+
+def environment_draws(seed: int, count: int,
+                      noise: EnvironmentNoise | None = None) -> list[EnvironmentSample]:
+    """The ``count`` draws of ``seed`` an expected value averages over (draw 0 first)."""
+    if count < 1:
+        raise ValueError(f"count must be >= 1, got {count}")
+    noise = noise or EnvironmentNoise()
+    return [EnvironmentSample(int(seed), noise, draw) for draw in range(count)]

@@ -9,7 +9,8 @@ between steps of ~5·10⁻³ in Θ and falls at each, so the exact gradient poin
 average). What an optimiser needs is the slope of the loss smoothed over the scale of its steps,
 ∇L_σ(Θ) with L_σ(Θ) = E_ξ L(Θ + σξ).
 
-``exact``: `rollout_with_grad` — one gradient rollout.
+``exact``: `rollout_with_grad` — one gradient rollout (with K environment draws, `expected_rollout`:
+the gradient of the mean height map's loss).
 
 ``smoothed``: reverse mode plus a zeroth-order correction in a random K-dimensional subspace,
 
@@ -27,6 +28,7 @@ and 2K forward rollouts (forward ≈ ¼ of a gradient rollout on the CPU). Θ ±
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Literal
 
@@ -35,7 +37,7 @@ from pydantic import Field
 
 from celebi.config_io import ConfigModel
 from celebi.tasks.environment import EnvironmentSample
-from celebi.tasks.rollout import RolloutResult, rollout, rollout_with_grad
+from celebi.tasks.rollout import RolloutResult, expected_rollout
 from celebi.tasks.task import Task
 
 
@@ -53,7 +55,8 @@ class GradientEstimator(ConfigModel):
 
 @dataclass(frozen=True)
 class GradientEstimate:
-    """The rollout at Θ (its loss, features, ...) and the estimated dL/dΘ."""
+    """The rollout at Θ (its loss, features, ...), the estimated dL/dΘ, and the forward rollouts the
+    estimate took besides the gradient rollout of each draw."""
 
     result: RolloutResult
     grad: np.ndarray
@@ -74,20 +77,22 @@ def estimate_gradient(
     sim,
     estimator: GradientEstimator,
     rng: np.random.Generator,
-    env: EnvironmentSample | None = None,
+    envs: Sequence[EnvironmentSample | None] = (None,),
 ) -> GradientEstimate:
-    """dL/dΘ at ``theta`` by ``estimator``; ``rng`` draws the smoothed estimator's directions."""
-    result = rollout_with_grad(task, theta, sim=sim, env=env)
+    """dL/dΘ at ``theta`` by ``estimator`` for the loss of the mean height map over the draws
+    ``envs`` (one draw: a single rollout); ``rng`` draws the smoothed estimator's directions."""
+    result = expected_rollout(task, theta, envs, sim=sim, with_grad=True)
     exact = np.asarray(result.grad_theta, dtype=float)
+    extra = len(envs) if len(envs) > 1 else 0  # the mean map's gradient runs each draw forward first
     if estimator.method == "exact":
-        return GradientEstimate(result, exact, exact, 0)
+        return GradientEstimate(result, exact, exact, extra)
     theta = np.asarray(result.theta, dtype=float)
     n = theta.size
     k = min(estimator.directions, n)
     s = estimator.sigma
     correction = np.zeros(n)
     for q in random_subspace(n, k, rng):
-        up = rollout(task, np.clip(theta + s * q, -1.0, 1.0), sim=sim, env=env).loss
-        down = rollout(task, np.clip(theta - s * q, -1.0, 1.0), sim=sim, env=env).loss
+        up = expected_rollout(task, np.clip(theta + s * q, -1.0, 1.0), envs, sim=sim).loss
+        down = expected_rollout(task, np.clip(theta - s * q, -1.0, 1.0), envs, sim=sim).loss
         correction += ((up - down) / (2 * s) - exact @ q) * q
-    return GradientEstimate(result, exact + (n / k) * correction, exact, 2 * k)
+    return GradientEstimate(result, exact + (n / k) * correction, exact, extra + 2 * k * len(envs))

@@ -1,9 +1,12 @@
 """Regenerate the eight packaged tasks deterministically from the simulator.
 
-Excavation task k: simulate its demonstration Θ*_k from the scene's flat soil; the resulting
-height map is the target and the end particles are kept. Levelling task k: start from those
-particles; the target is the flat surface at their mean height. Same scene, same seed, same code
-→ the same files (the simulator runs deterministically on the CPU).
+Excavation task k: simulate its demonstration Θ*_k from the scene's flat soil, sampled
+``TARGET_SAMPLINGS`` ways (the scene's own sampling first, then re-samplings of the same soil:
+`Task.target_draws`); the mean of the resulting height maps is the target, so the target is the
+soil's expected surface, not one sampling's, and the end particles of the scene's own sampling
+are kept. Levelling task k: start from those particles; the target is the flat surface at their
+mean height. Same scene, same seed, same code → the same files (the simulator runs
+deterministically on the CPU).
 """
 
 from __future__ import annotations
@@ -13,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from celebi.cell import load_cell
 from celebi.errors import ConfigError
 from celebi.features import FeatureConfig, mean_level
-from celebi.perception import ParticleHeightMap, default_grid
-from celebi.skills import default_skill_config, load_skill_config, make_skill
-from celebi.tasks.task import DATA_DIR, GridSpec, HeightMapSpec, Task, TaskSpec
+from celebi.perception import default_grid
+from celebi.skills import load_skill_config
+from celebi.tasks.rollout import read_draws, reset_to
+from celebi.tasks.task import DATA_DIR, TARGET_SAMPLINGS, GridSpec, HeightMapSpec, Task, TaskSpec
 
 logger = logging.getLogger(__name__)
 
@@ -89,35 +92,37 @@ def generate_tasks(out_dir: str | Path = DATA_DIR, *, scene: str = "default", na
     sim = Simulator(scene_cfg, particles=x0, particle_volume=volume, arch=arch, precision="f32",
                     deterministic=deterministic)
     grid = default_grid(tuple(scene_cfg.container.size[:2]))
-    # the footprint must reach a particle from every cell centre under the soil: ≥ 1.25 spacings
-    spacing = scene_cfg.lattice_spacing
-    hm_spec = HeightMapSpec(footprint_m=max(0.008, 1.25 * spacing), surface_offset_m=0.5 * spacing)
-    hm = ParticleHeightMap(grid, footprint_m=hm_spec.footprint_m, tau_m=hm_spec.tau_m,
-                           surface_offset_m=hm_spec.surface_offset_m)
-    reference = mean_level(hm.heights(sim.particles()))  # the settled soil the demonstrations start from
+    hm_spec = HeightMapSpec(spacing_m=scene_cfg.lattice_spacing)
     ex_ref = None if excavate_config is None else str(Path(excavate_config).resolve())
     lv_ref = None if level_config is None else str(Path(level_config).resolve())
-    skill = make_skill(default_skill_config("excavate") if ex_ref is None else load_skill_config(ex_ref),
-                       load_cell(scene_cfg.cell))
-    if skill.name != "excavate":
-        raise ConfigError(f"excavate_config {excavate_config} holds a '{skill.name}' skill")
+    kind = None if ex_ref is None else load_skill_config(ex_ref).skill
+    if kind not in (None, "excavate"):
+        raise ConfigError(f"excavate_config {excavate_config} holds a '{kind}' skill")
     common = dict(scene=scene_ref, grid=GridSpec.of(grid), height_map=hm_spec, features=FeatureConfig(),
                   particle_volume_m3=volume)
+    # the demonstrations' soil, read like every rollout of the tasks: the mean over the target draws
+    probe = Task(TaskSpec(name="probe", kind="excavate", description="", skill_config=ex_ref, target="",
+                          reference_m=0.0, target_samplings=TARGET_SAMPLINGS, **common), out_dir)
+    draws = probe.target_draws()
+    flat = []
+    for env in draws:
+        reset_to(probe, sim, env)
+        flat.append(probe.height_map.heights(sim.particles()))
+    reference = mean_level(np.mean(flat, axis=0))  # the settled soil the demonstrations start from
     written = []
     for name in names:
         theta, description = DEMONSTRATIONS[name]
-        plan = skill.plan(theta)
-        sim.reset(particles=x0, tool_pose=plan.start)
-        x = np.asarray(sim.run(plan.controls().controls).x, dtype=np.float32)
+        _, _, x, maps, _ = read_draws(probe, theta, sim, draws)
         k = name.split("-")[1]
-        # heights from the stored (float32) particles, so a level task's start is exactly this state
+        # the level task starts from exactly the stored (float32) particles of the nominal draw
+        x = x.astype(np.float32)
         np.save(out_dir / f"{name}_end_particles.npy", x)
-        heights = hm.heights(x.astype(np.float64))
-        np.save(out_dir / f"{name}_target.npy", heights)
+        level_ref = mean_level(probe.height_map.heights(x.astype(np.float64)))
+        np.save(out_dir / f"{name}_target.npy", maps.mean(axis=0))
         written.append(_write_task(TaskSpec(
             name=name, kind="excavate", description=description, demonstration=list(theta),
-            skill_config=ex_ref, target=f"{name}_target.npy", reference_m=reference, **common), out_dir))
-        level_ref = mean_level(heights)
+            skill_config=ex_ref, target=f"{name}_target.npy", reference_m=reference,
+            target_samplings=TARGET_SAMPLINGS, **common), out_dir))
         np.save(out_dir / f"level-{k}_target.npy", np.full(grid.shape, level_ref))
         written.append(_write_task(TaskSpec(
             name=f"level-{k}", kind="level", description=f"flatten what {name} left ({description})",

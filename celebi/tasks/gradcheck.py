@@ -6,11 +6,11 @@ simulator → skill Jacobian) with central differences of the very same loss,
 two vectors and on how many parameters their signs agree. The differences run the real rollout,
 step-count rounding included, as an optimiser would meet it.
 
-With ``samples = K`` both sides are averaged over the same K environment samples
-(`celebi.tasks.environment.EnvironmentSample` seeds 0 … K−1): the reverse-mode side is then the
-gradient estimate that `rollout_with_grad(..., env=...)` averaged over K rollouts gives, and the
-difference side is that of the loss averaged over the same K starts (common random numbers), so
-the check measures how well the averaged gradient estimates the slope of the expected loss.
+With ``samples = K`` both sides are read off the mean height map of the same K environment
+samples (`celebi.tasks.environment.EnvironmentSample` seeds 0 … K−1, `expected_rollout`): the
+reverse-mode side is the gradient of the mean map's loss, the difference side that of the same
+loss at Θ ± ε from the same K starts (common random numbers) — the number an optimiser with K
+draws decides on. The loss is reported with its floor (`celebi.perception.floor`).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from celebi.errors import ConfigError
 from celebi.tasks.environment import EnvironmentSample
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
-from celebi.tasks.rollout import rollout, rollout_with_grad
+from celebi.tasks.rollout import expected_rollout, rollout, rollout_with_grad
 from celebi.tasks.task import Task
 
 
@@ -40,6 +40,7 @@ class GradientCheck:
     analytic: np.ndarray
     finite_differences: dict[float, np.ndarray] = field(default_factory=dict)
     estimator: str = "exact"
+    floor_m: float | None = None
 
     def cosine(self, eps: float) -> float:
         """Cosine between the reverse-mode gradient and the central differences at ``eps``."""
@@ -59,6 +60,7 @@ class GradientCheck:
             "samples": self.samples,
             "estimator": self.estimator,
             "loss_m": self.loss,
+            "floor_m": self.floor_m,
             "analytic": self.analytic.tolist(),
             "finite_differences": {
                 str(eps): {"gradient": fd.tolist(), "cosine": self.cosine(eps),
@@ -74,7 +76,7 @@ class GradientCheck:
         return cls(task=data["task"], theta=np.array(data["theta"], dtype=float),
                    names=tuple(data["parameters"]), samples=int(data["samples"]), loss=float(data["loss_m"]),
                    analytic=np.array(data["analytic"], dtype=float), finite_differences=fd,
-                   estimator=data.get("estimator", "exact"))
+                   estimator=data.get("estimator", "exact"), floor_m=data.get("floor_m"))
 
     def table(self) -> str:
         """A plain-text table: one row per parameter, then the cosine and sign agreement per ε."""
@@ -143,23 +145,20 @@ def check_gradient(
     grads, forwards = estimator.rollouts(len(names))
     total = len(envs) * (grads + forwards + 2 * len(steps) * len(names))
     bar = tqdm(total=total, desc=f"gradient check {task.name}", unit="rollout", disable=not progress)
-    analytic, loss = np.zeros(len(names)), 0.0
+    estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs)
+    bar.update(len(envs) * (grads + forwards))
     fd = {e: np.zeros(len(names)) for e in steps}
-    for env in envs:
-        estimate = estimate_gradient(task, theta, sim, estimator, rng, env=env)
-        analytic += estimate.grad / len(envs)
-        loss += estimate.result.loss / len(envs)
-        bar.update(grads + forwards)
-        for e in steps:
-            for n in range(len(names)):
-                delta = np.eye(len(names))[n] * e
-                up = rollout(task, theta + delta, sim=sim, env=env).loss
-                down = rollout(task, theta - delta, sim=sim, env=env).loss
-                fd[e][n] += (up - down) / (2 * e) / len(envs)
-                bar.update(2)
+    for e in steps:
+        for n in range(len(names)):
+            delta = np.eye(len(names))[n] * e
+            up = expected_rollout(task, theta + delta, envs, sim=sim).loss
+            down = expected_rollout(task, theta - delta, envs, sim=sim).loss
+            fd[e][n] = (up - down) / (2 * e)
+            bar.update(2 * len(envs))
     bar.close()
-    return GradientCheck(task=task.name, theta=theta, names=tuple(names), samples=len(envs), loss=loss,
-                         analytic=analytic, finite_differences=fd, estimator=estimator.method)
+    return GradientCheck(task=task.name, theta=theta, names=tuple(names), samples=len(envs),
+                         loss=estimate.result.loss, analytic=estimate.grad, finite_differences=fd,
+                         estimator=estimator.method, floor_m=estimate.result.floor_m)
 
 
 @dataclass(frozen=True)

@@ -30,11 +30,15 @@ from celebi.features import (
     excavation_features,
     levelling_features,
 )
-from celebi.perception import HeightMapGrid, ParticleHeightMap, l1_loss
+from celebi.perception import HeightMapGrid, SoilSurface, l1_loss
 from celebi.skills import Skill, default_skill_config, load_skill_config, make_skill
 
 DATA_DIR = Path(__file__).parent / "data"
 TaskKind = Literal["excavate", "level"]
+#: how many samplings of the soil a generated excavation target is the mean over
+TARGET_SAMPLINGS = 8
+#: the environment seed of a target's re-samplings (apart from the experiments' and the causal maps')
+TARGET_SEED = 20_000
 
 
 class GridSpec(ConfigModel):
@@ -51,11 +55,14 @@ class GridSpec(ConfigModel):
 
 
 class HeightMapSpec(ConfigModel):
-    """Settings of `ParticleHeightMap` (see there)."""
+    """How the task reads soil from particles: the settings of `SoilSurface` (see there).
 
-    footprint_m: Annotated[float, Field(gt=0.0)] = 0.008
-    tau_m: Annotated[float, Field(gt=0.0)] = 0.001
-    surface_offset_m: float = 0.003125
+    ``spacing_m``: the particle spacing the surface's kernel is scaled to (None: the task scene's
+    lattice spacing); ``kernel_spacings``: the kernel's width in spacings.
+    """
+
+    spacing_m: Annotated[float, Field(gt=0.0)] | None = None
+    kernel_spacings: Annotated[float, Field(gt=0.0, le=4.0)] = 1.0
 
 
 class TaskSpec(ConfigModel):
@@ -71,6 +78,7 @@ class TaskSpec(ConfigModel):
     particle_volume_m3: Annotated[float, Field(gt=0.0)] | None = None
     source_task: str | None = None
     target: str
+    target_samplings: Annotated[int, Field(ge=1, le=64)] = 1
     reference_m: float
     grid: GridSpec
     height_map: HeightMapSpec = HeightMapSpec()
@@ -145,10 +153,29 @@ class Task:
         return make_skill(config, self.cell)
 
     @cached_property
-    def height_map(self) -> ParticleHeightMap:
-        hm = self.spec.height_map
-        return ParticleHeightMap(self.grid, footprint_m=hm.footprint_m, tau_m=hm.tau_m,
-                                 surface_offset_m=hm.surface_offset_m)
+    def height_map(self) -> SoilSurface:
+        """The surface of the task's soil on its grid: what every rollout of the task is read with."""
+        hm, scene = self.spec.height_map, None
+        if hm.spacing_m is None or self.spec.particle_volume_m3 is None:
+            from celebi.sim.config import load_scene  # the scene's spacing, when the file does not fix it
+
+            scene = load_scene(self.scene_path())
+        size = self.cell.container.size
+        return SoilSurface(
+            self.grid, hm.spacing_m if hm.spacing_m is not None else scene.lattice_spacing,
+            kernel_spacings=hm.kernel_spacings,
+            particle_volume_m3=(self.spec.particle_volume_m3 if self.spec.particle_volume_m3 is not None
+                                else scene.particle_volume),
+            bounds_m=(0.0, float(size[0]), 0.0, float(size[1])))
+
+    def target_draws(self) -> list:
+        """The draws the target is the mean height map of (`celebi.tasks.rollout.expected_rollout`):
+        the task's own start (None), then ``target_samplings − 1`` re-samplings of the same soil."""
+        from celebi.tasks.environment import EnvironmentNoise, EnvironmentSample
+
+        sampling_only = EnvironmentNoise(surface_amplitude_m=0.0, tool_offset_m=0.0)
+        return [None] + [EnvironmentSample(TARGET_SEED, sampling_only, draw)
+                         for draw in range(1, self.spec.target_samplings)]
 
     def scene_path(self) -> Path:
         """The scene TOML: a packaged scene name (``default``) or a path relative to the task."""

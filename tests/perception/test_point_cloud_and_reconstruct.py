@@ -9,12 +9,13 @@ from celebi.cell import load_cell
 from celebi.errors import ConfigError
 from celebi.perception import (
     HeightMapGrid,
-    ParticleHeightMap,
+    SoilSurface,
     default_grid,
     height_map_from_points,
     l1_loss,
     particles_from_height_map,
 )
+from celebi.perception.reconstruct import lattice_below_surface
 
 
 def _surface_points(grid, height_fn, per_cell=20, seed=0):
@@ -75,18 +76,21 @@ def test_outlier_removal_with_open3d():
     np.testing.assert_allclose(hm.heights, 0.05)
 
 
-def test_reconstruction_round_trips_through_the_particle_height_map():
+@pytest.mark.parametrize("ppc", [1, 4])
+def test_reconstruction_round_trips_through_the_soil_surface(ppc):
+    """Particles made from a height map read that map back (the column fit), at the loop's
+    resolution and the default scene's; volume within a layer of the map's."""
     grid = default_grid()
     xs, ys = grid.cell_centres()
-    pit = ((xs[:, None] > 0.08) & (xs[:, None] < 0.14)) & ((ys[None, :] > 0.03) & (ys[None, :] < 0.09))
-    target = 0.05 - 0.02 * pit
-    x = particles_from_height_map(target, grid, dx=0.01, particles_per_cell=8, jitter=0.0)
-    spacing = 0.005
-    # every particle is below the surface and the volume matches to within a cell layer
-    volume = len(x) * spacing**3
-    assert abs(volume - (target * grid.cell_size**2).sum()) < 0.5 * spacing * 0.24 * 0.12
-    h = ParticleHeightMap(grid, footprint_m=0.004, surface_offset_m=spacing / 2).heights(x)
-    np.testing.assert_allclose(h, target, atol=spacing / 2 + 1e-9)
+    smooth = 0.045 + 0.005 * np.sin(xs[:, None] / 0.03) * np.cos(ys[None, :] / 0.04)
+    x = particles_from_height_map(smooth, grid, dx=0.01, particles_per_cell=ppc, seed=0)
+    spacing = 0.01 / ppc ** (1 / 3)
+    _, steps = lattice_below_surface(smooth, grid, spacing=spacing)
+    volume = float(np.prod(steps))
+    assert abs(len(x) * volume - (smooth * grid.cell_size**2).sum()) < 0.5 * spacing * 0.24 * 0.12
+    error = np.abs(SoilSurface(grid, spacing, particle_volume_m3=volume).heights(x) - smooth)
+    # measured: mean 0.27 / 0.17 mm, 99th percentile 1.1 / 0.75 mm; the unfitted lattice: 1.6–2.8 mm
+    assert error.mean() < 0.4e-3 and np.percentile(error, 99) < 1.5e-3
 
 
 def test_reconstruction_is_deterministic_and_jittered():

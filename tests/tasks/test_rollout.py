@@ -19,8 +19,9 @@ from typer.testing import CliRunner
 
 from celebi.experiments.profiles import load_profile
 from celebi.features import excavation_features
-from celebi.perception import ParticleHeightMap, particles_from_height_map
-from celebi.tasks import Task, make_simulator, rollout
+from celebi.perception import particles_from_height_map
+from celebi.tasks import Task, expected_rollout, make_simulator, rollout
+from celebi.tasks.task import TARGET_SAMPLINGS
 from celebi.tasks.cli import rollout_command
 from celebi.tasks.generate import generate_tasks
 
@@ -48,13 +49,19 @@ def test_generation_is_deterministic(tiny_tasks, tmp_path):
 
 
 def test_demonstration_reproduces_its_target(tiny_tasks):
+    """The target is the mean height map of the demonstration over the task's target draws: the
+    expected rollout over those draws gives it back exactly; one sampling alone does not."""
     task = Task.load(tiny_tasks / "excavate-1.toml")
     sim = make_simulator(task, arch="cpu", deterministic=True)
-    assert sim.n_particles < 2000
-    demo = rollout(task, task.spec.demonstration, sim=sim)
-    assert demo.loss == 0.0 and demo.features.found
+    assert sim.n_particles < 2000 and task.spec.target_samplings == TARGET_SAMPLINGS > 1
+    demo = expected_rollout(task, task.spec.demonstration, task.target_draws(), sim=sim)
+    assert demo.loss == 0.0 and demo.features.found and demo.samplings == TARGET_SAMPLINGS
+    assert 0 < demo.floor_m < demo.loss_spread_m * 10 + 1e-3
+    one = rollout(task, task.spec.demonstration, sim=sim)      # the nominal sampling alone
+    assert 0 < one.loss < 3e-3 and one.samplings == 1
+    assert one.loss == pytest.approx(demo.sample_losses[0], abs=1e-12)   # draw 0 is the nominal start
     other = rollout(task, [0.5, -0.9, 0.5, 0.5, 0.5], sim=sim)
-    assert other.loss > 1e-3
+    assert other.loss > one.loss
 
 
 def test_cli_writes_height_map_features_and_loss(tiny_tasks, tmp_path):
@@ -82,7 +89,7 @@ def test_simulation_starts_from_a_reconstructed_surface(tiny_tasks):
                                   particles_per_cell=scene.soil.particles_per_cell, seed=0)
     sim = Simulator(scene, particles=x, arch="cpu", deterministic=True)
     state = sim.run(np.zeros((5, 6)))          # the soil settles, the tool stays in the air
-    heights = ParticleHeightMap(task.grid, footprint_m=0.0125, surface_offset_m=0.005).heights(state.x)
+    heights = task.height_map.heights(state.x)
     assert excavation_features(heights, task.grid, task.spec.reference_m).found
-    # a lattice of spacing s reproduces a surface to within about s/2 on average
-    assert np.abs(heights - task.target).mean() < 0.5 * scene.lattice_spacing
+    # the reconstruction reads the map back; after settling it is within a fifth of a spacing of it
+    assert np.abs(heights - task.target).mean() < 0.2 * scene.lattice_spacing

@@ -48,11 +48,13 @@ def test_level_task_starts_where_its_excavation_ended(k):
     assert level.spec.source_task == excavate.name
     x = level.initial_particles
     assert x.ndim == 2 and x.shape[1] == 3
-    # the start state's height map is the excavation target; the level target is its mean level, flat
-    np.testing.assert_allclose(level.height_map.heights(x), excavate.target)
-    np.testing.assert_allclose(level.target, mean_level(excavate.target))
-    assert level.spec.reference_m == pytest.approx(mean_level(excavate.target))
-    f = level.features(excavate.target)
+    # the start state is the demonstration's nominal sampling, whose map is one of the eight the
+    # excavation target is the mean of; the level target is the start state's mean level, flat
+    start = level.height_map.heights(x)
+    assert np.abs(start - excavate.target).mean() < 1.5e-3
+    np.testing.assert_allclose(level.target, mean_level(start))
+    assert level.spec.reference_m == pytest.approx(mean_level(start))
+    f = level.features(start)
     assert f.hole_found
     assert not level.target_features().hole_found and not level.target_features().peak_found
 

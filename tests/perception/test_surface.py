@@ -1,0 +1,163 @@
+"""The soil surface from particles (`SoilSurface`): physical readings, the yardstick's noise against
+the particle-tops estimator it replaced, narrow pits, and the hand-written gradient."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from celebi.errors import ConfigError
+from celebi.perception import HeightMapGrid, SoilSurface, default_grid
+from celebi.perception.floor import mean_floor, pairwise_distance
+from celebi.perception.particle_tops import ParticleTopsHeightMap
+from celebi.sim.sampling import sample_box
+
+GRID = default_grid()  # 5 mm cells over the default 0.24 × 0.12 m container
+DEPTH = 0.05
+
+
+def _spacing(ppc: int, dx: float = 0.01) -> float:
+    return dx / ppc ** (1.0 / 3.0)
+
+
+def _soil(ppc: int, seed: int, jitter: float = 0.5, top: float = DEPTH):
+    """The simulator's own sampling of a flat soil box (positions, volume per particle)."""
+    return sample_box((0.0, 0.0, 0.0), (0.24, 0.12, top), _spacing(ppc), jitter, seed)
+
+
+def _surface(ppc: int, volume: float) -> SoilSurface:
+    return SoilSurface(GRID, _spacing(ppc), particle_volume_m3=volume)
+
+
+def _tops(ppc: int) -> ParticleTopsHeightMap:
+    """The estimator the tasks used before: 8 mm footprint, τ = 1 mm, offset half a spacing."""
+    return ParticleTopsHeightMap(GRID, footprint_m=0.008, tau_m=0.001, surface_offset_m=_spacing(ppc) / 2)
+
+
+@pytest.mark.parametrize("ppc", [1, 4, 8])
+def test_an_unjittered_lattice_reads_its_own_top_everywhere_walls_included(ppc):
+    x, volume = _soil(ppc, 0, jitter=0.0)
+    h = _surface(ppc, volume).heights(x)
+    # no offset to tune: the level set sits on the lattice's top face, by the walls as in the middle
+    np.testing.assert_allclose(h, DEPTH, atol=2e-5)
+
+
+@pytest.mark.parametrize("ppc", [1, 4, 8])
+def test_a_jittered_flat_soil_reads_its_height_without_bias(ppc):
+    maps = []
+    for seed in range(3):
+        x, volume = _soil(ppc, seed)
+        maps.append(_surface(ppc, volume).heights(x))
+    assert abs(np.mean(maps) - DEPTH) < 0.1e-3  # the tops estimator reads +0.5 to +1.2 mm here
+
+
+def test_two_samplings_of_a_flat_soil_are_closer_than_with_particle_tops_at_the_loops_scale():
+    """At 1 particle per cell (the loop's model and world), the surface is the steadier yardstick."""
+    surface, tops = [], []
+    for seed in range(3):
+        x, volume = _soil(1, seed)
+        surface.append(_surface(1, volume).heights(x))
+        tops.append(_tops(1).heights(x))
+    assert pairwise_distance(surface) < pairwise_distance(tops)   # measured: 1.40 against 1.47 mm
+
+
+def _pit(ppc: int, seed: int, jitter: float = 0.5, grid: HeightMapGrid = GRID):
+    """A square pit two lattice spacings wide, 20 mm deep to a lattice layer, in a flat soil: the
+    particles of the 2 × 2 lattice columns around the container's centre above that layer are
+    taken out. Returns particles, volume, the pit's bottom and the cells inside the pit."""
+    s, size = _spacing(ppc), np.array([0.24, 0.12, DEPTH])
+    x, volume = _soil(ppc, seed, jitter)
+    sites, _ = _soil(ppc, seed, 0.0)                       # the same lattice, in the same order
+    step = size / np.round(size / s)
+    first = [int(np.floor(c / st - 0.5)) for c, st in zip((0.12, 0.06), step[:2], strict=True)]
+    column = [np.floor(sites[:, a] / step[a]).astype(int) for a in range(2)]
+    bottom = step[2] * round((DEPTH - 0.02) / step[2])
+    inside = (np.isin(column[0], [first[0], first[0] + 1]) & np.isin(column[1], [first[1], first[1] + 1])
+              & (sites[:, 2] > bottom))
+    xs, ys = grid.cell_centres()
+    in_x = (xs > first[0] * step[0]) & (xs < (first[0] + 2) * step[0])
+    in_y = (ys > first[1] * step[1]) & (ys < (first[1] + 2) * step[1])
+    return x[~inside], volume, bottom, in_x[:, None] & in_y[None, :]
+
+
+@pytest.mark.parametrize("ppc", [1, 4, 8])
+def test_a_pit_two_spacings_wide_reads_back_within_1mm_of_its_depth(ppc):
+    """Without jitter, and as the mean of several samplings (one sampling adds its noise floor).
+    At 8 particles per cell the pit is two 5 mm map cells wide, each touching a wall, so the map
+    is read at 2.5 mm cells there: it is the surface that must keep the pit, not the map's grid."""
+    grid = GRID if ppc < 8 else HeightMapGrid((0.0, 0.0), 0.0025, (96, 48))
+
+    def pit_bottom(x, volume, cells):
+        return SoilSurface(grid, _spacing(ppc), particle_volume_m3=volume).heights(x)[cells]
+
+    x, volume, bottom, cells = _pit(ppc, 0, jitter=0.0, grid=grid)
+    assert abs(pit_bottom(x, volume, cells).min() - bottom) < 1e-3
+    maps = []
+    for seed in range(8):
+        x, volume, _, _ = _pit(ppc, seed, grid=grid)
+        maps.append(pit_bottom(x, volume, cells))
+    assert abs(np.mean(maps, axis=0).min() - bottom) < 1e-3
+
+
+@pytest.mark.parametrize("ppc", [4, 8])
+def test_particle_tops_fill_the_same_pit_in(ppc):
+    """What the surface was chosen over: the tops estimator's footprint dilates the walls."""
+    x, _, bottom, cells = _pit(ppc, 0, jitter=0.0)
+    assert _tops(ppc).heights(x)[cells].min() - bottom > 10e-3
+
+
+def test_cells_without_soil_read_the_floor_and_pass_no_gradient():
+    grid = HeightMapGrid((0.0, 0.0), 0.01, (6, 3))
+    x = np.array([[0.01, 0.01, 0.003]])                     # one particle: below half a volume fraction
+    surface = SoilSurface(grid, 0.01)
+    h, vjp = surface.heights_and_vjp(x)
+    assert not surface.soil_cells(x).any() and np.all(h == 0.0)
+    np.testing.assert_array_equal(vjp(np.ones(grid.shape)), 0.0)
+
+
+@pytest.mark.parametrize("near_walls", [False, True])
+def test_vjp_matches_central_differences(near_walls):
+    rng = np.random.default_rng(7)
+    grid = HeightMapGrid((0.0, 0.0), 0.005, (8, 6))
+    lo = np.array([0.0, 0.0, 0.0]) if near_walls else np.array([0.01, 0.008, 0.004])
+    hi = np.array([0.04, 0.03, 0.02]) if near_walls else np.array([0.03, 0.022, 0.02])
+    x = lo + rng.uniform(size=(150, 3)) * (hi - lo)
+    surface = SoilSurface(grid, 0.006)
+    weights = rng.normal(size=grid.shape)
+    h, vjp = surface.heights_and_vjp(x)
+    grad = vjp(weights)
+    eps, fd = 1e-7, np.zeros_like(x)
+    for i in range(len(x)):
+        for a in range(3):
+            xp, xm = x.copy(), x.copy()
+            xp[i, a] += eps
+            xm[i, a] -= eps
+            fd[i, a] = ((surface.heights(xp) - surface.heights(xm)) * weights).sum() / (2 * eps)
+    assert np.abs(grad).max() > 0.5, "the gradient should not vanish on a covered surface"
+    np.testing.assert_allclose(grad, fd, rtol=1e-5, atol=1e-6 * np.abs(fd).max())
+
+
+def test_mean_floor_of_independent_noise_matches_its_expectation():
+    rng = np.random.default_rng(3)
+    sigma, k = 1e-3, 8
+    maps = 0.05 + rng.normal(0.0, sigma, (k, 40, 30))
+    expected = 2 * sigma / np.sqrt(np.pi * k)             # E|mean_K − mean'_K| for normal noise
+    assert mean_floor(maps) == pytest.approx(expected, rel=0.05)
+    # and it is what two independent means of K maps really differ by
+    other = 0.05 + rng.normal(0.0, sigma, (k, 40, 30))
+    assert np.abs(maps.mean(0) - other.mean(0)).mean() == pytest.approx(expected, rel=0.05)
+
+
+def test_bad_input_is_refused_with_the_field_named():
+    with pytest.raises(ConfigError, match=r"\(N, 3\)"):
+        SoilSurface(GRID, 0.006).heights(np.zeros((4, 2)))
+    with pytest.raises(ConfigError, match="NaN"):
+        SoilSurface(GRID, 0.006).heights(np.full((2, 3), np.nan))
+    with pytest.raises(ConfigError, match="spacing_m"):
+        SoilSurface(GRID, 0.0)
+    with pytest.raises(ConfigError, match="kernel_spacings"):
+        SoilSurface(GRID, 0.006, kernel_spacings=-1.0)
+    with pytest.raises(ConfigError, match="bounds_m"):
+        SoilSurface(GRID, 0.006, bounds_m=(0.1, 0.0, 0.0, 0.1))
+    with pytest.raises(ConfigError, match="at least two"):
+        mean_floor(np.zeros((1, 3, 3)))
