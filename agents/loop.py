@@ -35,6 +35,7 @@ from agents.zenoh_config import ZenohSettings
 from celebi.causal.ace import AceConfig
 from celebi.config_io import ConfigModel, load_config
 from celebi.errors import ConfigError
+from celebi.perception.floor import format_floor
 from celebi.tasks.task import GridSpec, Task, TaskSpec
 
 DEFAULT_LOOP_CONFIG = Path(__file__).with_name("defaults") / "loop.toml"
@@ -51,6 +52,9 @@ class ModelConfig(ConfigModel):
     arch: str = "cpu"
     precision: str = "f32"
     scene_overrides: dict[str, dict] = Field(default_factory=dict)
+    # the predictions are the mean of this many samplings of the measured soil (the optimiser's
+    # rollouts use the first): the prediction's floor falls as 1/√K (celebi.perception.floor)
+    samplings: Annotated[int, Field(ge=1, le=64)] = 4
 
 
 def _loop_ace() -> AceConfig:
@@ -87,6 +91,8 @@ class RoundRecord:
     predicted_loss_planned: float
     prediction_error_ideal_m: float
     prediction_error_planned_m: float
+    prediction_floor_ideal_m: float | None
+    prediction_floor_planned_m: float | None
     measured_features: dict
     target_features: dict
     execution: dict
@@ -210,6 +216,8 @@ def run_loop(
                     predicted_loss_planned=planned.loss,
                     prediction_error_ideal_m=err_ideal,
                     prediction_error_planned_m=err_planned,
+                    prediction_floor_ideal_m=ideal.floor_m,
+                    prediction_floor_planned_m=planned.floor_m,
                     measured_features=m.features_dict(metrics.features),
                     target_features=m.features_dict(metrics.target_features),
                     execution=result_dict(ack, result),
@@ -238,7 +246,8 @@ def run_loop(
                     f"{rec.predicted_loss_ideal * 1e3:.2f} mm (ideal timing) / "
                     f"{rec.predicted_loss_planned * 1e3:.2f} mm (planned); prediction error "
                     f"{rec.prediction_error_ideal_m * 1e3:.2f} / "
-                    f"{rec.prediction_error_planned_m * 1e3:.2f} mm"
+                    f"{rec.prediction_error_planned_m * 1e3:.2f} mm (predictions: mean of "
+                    f"{config.model.samplings} samplings of the model's soil, {format_floor(ideal.floor_m)})"
                 )
                 save_loss_plot(report / "loss.png", records)
                 (report / "loop.json").write_text(

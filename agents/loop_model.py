@@ -48,7 +48,7 @@ class LoopModel:
 
     def restart_from(self, heights: np.ndarray, seed: int) -> np.ndarray:
         """Rebuild the model's soil from a measured height map; returns the particles."""
-        return self.model.restart_from(heights, seed=seed)
+        return self.model.restart_from(heights, seed=seed, samplings=self.config.model.samplings)
 
     def begin_phase(self, task: Task, measured: np.ndarray) -> None:
         """The phase's optimiser; for the causal method with the phase's causal map on this model."""
@@ -70,9 +70,11 @@ class LoopModel:
         return theta, losses, list(self.optimiser.reasons)
 
     def predict(self, theta: np.ndarray) -> tuple[Prediction, Prediction]:
-        """The phase's skill at Θ with the ideal and with the planned timing."""
+        """The phase's skill at Θ with the ideal and with the planned timing: the mean maps over the
+        model's samplings of the measured soil, with their floors."""
         skill, target = self.task.skill, self.task.target
-        return self.model.predict(skill, theta, target), self.model.predict_planned(skill, theta, target)
+        return (self.model.predict_mean(skill, theta, target),
+                self.model.predict_mean(skill, theta, target, planned=True))
 
 
 class ModelProcess(WorkerProcess):

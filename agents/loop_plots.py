@@ -67,7 +67,8 @@ def save_round_plot(
 
 
 def save_loss_plot(path: Path, records) -> Path:
-    """Measured and predicted loss per round, and each timing's prediction error."""
+    """Measured and predicted loss per round, and each timing's prediction error beside the
+    prediction's floor (what two predictions from other samplings of the soil differ by)."""
     k = [r.index for r in records]
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
     a.plot(k, [1e3 * r.measured_loss for r in records], "o-", label="measured")
@@ -78,6 +79,9 @@ def save_loss_plot(path: Path, records) -> Path:
     a.legend(fontsize=8)
     b.plot(k, [1e3 * r.prediction_error_ideal_m for r in records], "s-", label="ideal timing")
     b.plot(k, [1e3 * r.prediction_error_planned_m for r in records], "^-", label="planned timing")
+    floors = [np.nan if r.prediction_floor_ideal_m is None else 1e3 * r.prediction_floor_ideal_m
+              for r in records]
+    b.plot(k, floors, "k:", label="floor of the prediction")
     b.set_xlabel("round")
     b.set_ylabel("mean |predicted − measured| (mm)")
     b.legend(fontsize=8)

@@ -20,6 +20,7 @@ import numpy as np
 
 from celebi.geometry import Pose
 from celebi.perception import HeightMapGrid, SoilSurface, l1_loss, particles_from_height_map
+from celebi.perception.floor import mean_floor, single_reading_floor
 from celebi.perception.reconstruct import fit_columns_to_surface
 from celebi.skills import Skill
 from hw import plan_skill
@@ -52,9 +53,13 @@ def reconstruct_fixed_count(heights: np.ndarray, grid: HeightMapGrid, scene, n: 
 
 @dataclass
 class Prediction:
+    """A predicted height map and its loss; ``floor_m``: how far two such predictions from other
+    samplings of the model's soil would differ (`celebi.perception.floor`)."""
+
     heights: np.ndarray
     loss: float
     grad_theta: np.ndarray | None = None
+    floor_m: float | None = None
 
 
 class SoilModel:
@@ -78,14 +83,32 @@ class SoilModel:
         self.height_map = SoilSurface(grid, scene.lattice_spacing, kernel_spacings=kernel_spacings,
                                       particle_volume_m3=scene.particle_volume)
         self.start = self.sim.particles()
+        self.starts = [self.start]
         self.kin = CellKinematics(
             load_model(hardware.cell.shovel.flange_T_tool), hardware.cell.container.base_T_container
         )
 
-    def restart_from(self, heights: np.ndarray, seed: int = 0) -> np.ndarray:
-        """Rebuild the model's soil from a measured height map; returns the particles."""
-        self.start = reconstruct_fixed_count(heights, self.grid, self.scene, self.n, seed)
+    def restart_from(self, heights: np.ndarray, seed: int = 0, samplings: int = 1) -> np.ndarray:
+        """Rebuild the model's soil from a measured height map, ``samplings`` ways (the first, from
+        ``seed``, is the one the optimiser rolls out; `predict_mean` reads all); returns the first."""
+        self.starts = [reconstruct_fixed_count(heights, self.grid, self.scene, self.n, seed + 1000 * k)
+                       for k in range(samplings)]
+        self.start = self.starts[0]
         return self.start
+
+    def predict_mean(self, skill: Skill, theta, target: np.ndarray, planned: bool = False) -> Prediction:
+        """The mean predicted height map over the samplings of the last restart (ideal or planned
+        timing), its loss, and its floor (of the mean, or the measured single-reading floor)."""
+        maps = []
+        for start in self.starts:
+            self.start = start
+            run = self.predict_planned if planned else self.predict
+            maps.append(run(skill, theta, target).heights)
+        self.start = self.starts[0]
+        heights = np.mean(maps, axis=0)
+        floor = (mean_floor(np.stack(maps)) if len(maps) > 1 else
+                 single_reading_floor(self.scene.soil.particles_per_cell, self.scene.grid.dx))
+        return Prediction(heights, l1_loss(heights, target)[0], floor_m=floor)
 
     def predict(self, skill: Skill, theta, target: np.ndarray, with_grad: bool = False) -> Prediction:
         """Ideal timing: the skill's controls; with ``with_grad`` also dL/dΘ (step counts held constant)."""

@@ -143,7 +143,8 @@ def free_air_error(samplings: int = 2, arch: str = "cpu") -> dict:
 
     base = load_scene()
     reader = _readers(base)["surface"]
-    start, controls = whole_excavation()
+    start, phases = whole_excavation()
+    controls = np.vstack(list(phases.values()))
     sims = {flag: Simulator(with_overrides(base, solver={"free_air_skip": flag}), arch=arch)
             for flag in (False, True)}
     diffs, skipped, run_to_run = [], [], None
@@ -168,10 +169,25 @@ def free_air_error(samplings: int = 2, arch: str = "cpu") -> dict:
             "mean_difference_m": diffs, "run_to_run_m": run_to_run}
 
 
-def run_heightmap_bench(samplings: int = 8, include_cpu_profile: bool = True, arch: str = "cpu") -> dict:
-    rows = [measure_resolution(row, samplings, arch) for row in _resolutions(include_cpu_profile)]
-    return {"machine": f"{platform.machine()}, Python {platform.python_version()}", "theta": THETA,
-            "decision_floor_m": DECISION_FLOOR_M, "resolutions": rows, "free_air": free_air_error(arch=arch)}
+def run_heightmap_bench(samplings: int = 8, include_cpu_profile: bool = True, arch: str = "cpu",
+                        data_file: Path = FLOORS_FILE, resume: bool = False) -> dict:
+    """Measure every resolution and free-air skipping, writing ``data_file`` after each (with
+    ``resume``, what it already holds for these settings is kept, not measured again)."""
+    data = {"machine": f"{platform.machine()}, Python {platform.python_version()}", "theta": THETA,
+            "decision_floor_m": DECISION_FLOOR_M, "samplings": samplings, "resolutions": []}
+    if resume and Path(data_file).is_file():
+        old = json.loads(Path(data_file).read_text())
+        if old.get("samplings") == samplings and old.get("theta") == THETA:
+            data = old
+    done = {r["label"] for r in data["resolutions"]}
+    for row in _resolutions(include_cpu_profile):
+        if row["label"] not in done:
+            data["resolutions"].append(measure_resolution(row, samplings, arch))
+            Path(data_file).write_text(json.dumps(data, indent=1) + "\n")
+    if "free_air" not in data:
+        data["free_air"] = free_air_error(arch=arch)
+        Path(data_file).write_text(json.dumps(data, indent=1) + "\n")
+    return data
 
 
 def _mm(v) -> str:
@@ -187,8 +203,9 @@ def render(data: dict) -> str:
         f"{data['resolutions'][0]['samplings']} ways (the simulator's jittered lattice, other seeds), "
         f"settled (**flat**), then dug by excavate-1's skill at Θ = {data['theta']} (**dug**; the CPU "
         "profile: its own faster skill). Floor of one reading: the largest mean |Δh| between two of "
-        "three samplings; of a mean of K: mean |Δh| between two disjoint means of K. Surface: `SoilSurface`, the yardstick; tops: the particle-tops estimator it replaced "
-        "(8 mm footprint, τ = 1 mm). Data: `celebi/perception/floors.json`; "
+        "three samplings; of a mean of K: mean |Δh| between two disjoint means of K. Surface: "
+        "`SoilSurface`, the yardstick; tops: the particle-tops estimator it replaced (8 mm footprint, "
+        "τ = 1 mm). Data: `celebi/perception/floors.json`; "
         "`celebi bench heightmap --from-json` re-renders this block and the figure.",
         "",
         "| resolution | spacing | particles | flat: surface / tops (mm) | dug: surface / tops (mm) | "
@@ -249,15 +266,14 @@ def plot(data: dict, path: Path) -> Path:
 
 
 def bench_heightmap(doc: Path, from_json: bool = False, samplings: int = 8, include_cpu_profile: bool = True,
-                    arch: str = "cpu", data_file: Path = FLOORS_FILE) -> dict:
+                    arch: str = "cpu", data_file: Path = FLOORS_FILE, resume: bool = False) -> dict:
     """Measure (unless ``from_json``), write the data, the benchmarks block and the figure."""
     from celebi.report import update_benchmarks_doc
 
     if from_json:
         data = json.loads(Path(data_file).read_text())
     else:
-        data = run_heightmap_bench(samplings, include_cpu_profile, arch)
-        Path(data_file).write_text(json.dumps(data, indent=1) + "\n")
+        data = run_heightmap_bench(samplings, include_cpu_profile, arch, data_file, resume)
     update_benchmarks_doc("heightmap", render(data), doc)
     plot(data, Path(doc).parent / "figures" / "heightmap_floors.png")
     return data

@@ -541,13 +541,15 @@ def bench_heightmap_command(
     from_json: Annotated[bool, typer.Option(help="Only re-render from celebi/perception/floors.json.")]
     = False,
     arch: Annotated[str, typer.Option(help="Taichi backend: cpu or cuda.")] = "cpu",
+    resume: Annotated[bool, typer.Option(help="Keep what floors.json already holds for these settings.")]
+    = False,
 ) -> None:
     """Noise floors of the height map by resolution (flat and after a dig), surface against particle
     tops, the samplings a decision needs, their cost, and free-air skipping's error on that yardstick."""
     from celebi.heightmap_bench import bench_heightmap, render
 
     data = bench_heightmap(doc, from_json=from_json, samplings=samplings, include_cpu_profile=cpu_profile,
-                           arch=arch)
+                           arch=arch, resume=resume)
     typer.echo(render(data))
 
 

@@ -101,7 +101,7 @@ def summarise(runs: list[dict]) -> list[dict]:
                                                   for r in rs])),
             "cpu_time_s_per_run": float(np.mean([r["records"][-1].get("cpu_time_s", np.nan) for r in rs])),
             "floor_mm": float(np.mean([_best_floor(r) for r in rs]) * 1e3),
-            "samplings": int(rs[0]["settings"]["run"].get("samplings", 1)),
+            "samplings": int(rs[0].get("settings", {}).get("run", {}).get("samplings", 1)),
         })
     return rows
 

@@ -134,6 +134,13 @@ def rollout_with_grad(task: Task, theta, sim=None, env: EnvironmentSample | None
     return expected_rollout(task, theta, [env], sim=sim, with_grad=True)
 
 
+def _single_floor(scene) -> float | None:
+    """The measured floor of one reading at the scene's resolution (None: not measured, or no scene)."""
+    if scene is None:
+        return None
+    return single_reading_floor(scene.soil.particles_per_cell, scene.grid.dx)
+
+
 def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None], sim=None,
                      with_grad: bool = False) -> RolloutResult:
     """``theta`` rolled out from each of ``envs`` and measured on the mean height map (see the
@@ -162,9 +169,7 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
                 vjp = read_draws(task, theta, sim, [env], with_vjp=True)[4][0]
             grads = sim.backward(vjp(dL_dh / len(envs)))
             grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
-    scene = sim.scene
-    floor = (single_reading_floor(scene.soil.particles_per_cell, scene.grid.dx) if single
-             else mean_floor(maps))
+    floor = mean_floor(maps) if not single else _single_floor(sim.scene)
     return RolloutResult(
         task=task.name, theta=plan.theta, physical=task.skill.physical(plan.theta),
         waypoints=plan.waypoints(), controls=controls, particles=first, heights=heights,

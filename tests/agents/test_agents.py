@@ -470,6 +470,7 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
         "predicted_loss_planned",
         "prediction_error_ideal_m",
         "prediction_error_planned_m",
+        "prediction_floor_ideal_m",
     ):
         assert 0.0 < rnd[key] < 0.01, f"{key} = {rnd[key]}"
     assert summary["model_particles"] > 1000 and len(rnd["optimised_losses"]) == 1

@@ -106,7 +106,7 @@ def test_a_run_is_made_with_the_settings_its_experiment_recorded(tiny, tmp_path,
     from celebi.experiments import runner
 
     profile, task, sim = tiny
-    settings = runner._settings_dict(profile, 1, ACE)
+    settings = runner._settings_dict(profile, 1, ACE, 1)
     settings["run"]["cma_sigma0"] = 0.2
     settings["run"]["estimator"]["directions"] = 3
     seen = []

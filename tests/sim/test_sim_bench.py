@@ -5,22 +5,26 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from celebi.sim.config import load_scene
+from celebi.sim.sampling import sample_box
 from celebi.sim_bench import _differences, render
 
-SIZE = (0.24, 0.12, 0.10)
 
-
-def test_differences_are_zero_for_the_same_particles_and_see_one_moved_grain():
-    x = np.random.default_rng(0).uniform([0, 0, 0], [0.24, 0.12, 0.05], size=(2000, 3))
-    same = _differences(x, x.copy(), SIZE)
+def test_differences_are_zero_for_the_same_particles_and_see_a_raised_patch():
+    """Read on the soil's surface (`SoilSurface`): a 3 cm square of soil raised by 5 mm is a bump of
+    5 mm there and nothing elsewhere."""
+    scene = load_scene()
+    soil = scene.soil
+    x, _ = sample_box(soil.box_min, soil.box_max, scene.lattice_spacing, soil.jitter, 0)
+    same = _differences(x, x.copy(), scene)
     assert same == {"surface_diff": 0.0, "surface_diff_max": 0.0, "max_displacement_diff": 0.0}
     moved = x.copy()
-    top = np.argmax(x[:, 2])
-    moved[top, 2] += 0.01  # the highest grain of its cell, 1 cm higher
-    d = _differences(moved, x, SIZE)
-    assert d["max_displacement_diff"] == pytest.approx(0.01)
-    assert d["surface_diff_max"] == pytest.approx(0.01)
-    assert 0.0 < d["surface_diff"] < 0.01 / 100  # one cell of 48 × 24
+    patch = np.all(np.abs(x[:, :2] - [0.12, 0.06]) < 0.015, axis=1)
+    moved[patch, 2] += 0.005
+    d = _differences(moved, x, scene)
+    assert d["max_displacement_diff"] == pytest.approx(0.005)
+    assert d["surface_diff_max"] == pytest.approx(0.005, abs=0.3e-3)
+    assert 0.0 < d["surface_diff"] < 0.005 * 0.1  # a few of the 48 × 24 cells
 
 
 def _free_air_row(t: float, gradient: float) -> dict:

@@ -25,6 +25,8 @@ class _Grads:
 class ShiftSim:
     """x_T = x_0 + a ⊙ Σ_t U_t[:3], with a per-particle gain a ∈ (0, 1] (soil near the top moves most)."""
 
+    scene = None  # no scene: no resolution, so no measured floor
+
     def __init__(self, x0: np.ndarray) -> None:
         self.x0 = x0
         self.gain = np.clip(x0[:, 2:3] / x0[:, 2].max(), 0.05, 1.0) ** 4

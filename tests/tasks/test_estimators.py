@@ -42,7 +42,10 @@ def test_the_exact_estimator_is_reverse_mode(task_and_soil):
 
 def test_smoothed_with_every_direction_agrees_with_reverse_mode_on_a_smooth_loss(task_and_soil):
     task, x0 = task_and_soil
-    smoothed = GradientEstimator(method="smoothed", sigma=1e-4, directions=5)
+    # σ: µm of tool motion. The stand-in slides its top layer over the rest, and where that one-layer
+    # sheet's edge thins out, the surface's highest crossing drops to the soil below it (a camera
+    # would see the same): at 1e-4 one of the five directions already meets such an edge.
+    smoothed = GradientEstimator(method="smoothed", sigma=1e-5, directions=5)
     est = estimate_gradient(task, THETA, ShiftSim(x0), smoothed, np.random.default_rng(1))
     assert est.forward_rollouts == 10
     np.testing.assert_allclose(est.grad, est.exact, rtol=0.02, atol=0.02 * np.abs(est.exact).max())

@@ -21,9 +21,9 @@ from celebi.experiments.profiles import load_profile
 from celebi.features import excavation_features
 from celebi.perception import particles_from_height_map
 from celebi.tasks import Task, expected_rollout, make_simulator, rollout
-from celebi.tasks.task import TARGET_SAMPLINGS
 from celebi.tasks.cli import rollout_command
 from celebi.tasks.generate import generate_tasks
+from celebi.tasks.task import TARGET_SAMPLINGS
 
 pytestmark = pytest.mark.slow
 TINY = Path(__file__).parents[1] / "experiments" / "tiny" / "tiny.toml"

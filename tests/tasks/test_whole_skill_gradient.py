@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from celebi.experiments.profiles import load_profile
-from celebi.tasks import make_simulator, rollout, rollout_with_grad
+from celebi.tasks import expected_rollout, make_simulator, rollout, rollout_with_grad
+from celebi.tasks.environment import environment_draws
 
 TINY = Path(__file__).parents[1] / "experiments" / "tiny" / "tiny.toml"
 H = 1e-5  # Θ step of the central differences (1e-5 of the range: µm of tool motion)
@@ -51,3 +52,24 @@ def test_a_small_step_against_the_gradient_lowers_the_loss(case):
     step = 0.01 * res.grad_theta / np.abs(res.grad_theta).max()  # 1 % of the range on the steepest θ
     after = rollout(task, theta - step, sim=sim).loss
     assert after < res.loss, f"{task.name}: loss {res.loss:.6g} → {after:.6g} m along −dL/dΘ"
+
+
+def test_an_expected_rollout_differentiates_the_loss_of_the_mean_height_map():
+    """Over K = 2 environment draws: the mean map is the mean of the draws' maps, its loss is at
+    most the mean of their losses (L1 is convex), and dL/dΘ is that loss's slope."""
+    task = load_profile(TINY).task("excavate-1")
+    sim = make_simulator(task, arch="cpu", precision="f64", deterministic=True)
+    theta, envs = np.array(THETA["excavate-1"]), environment_draws(3, 2)
+    try:
+        res = expected_rollout(task, theta, envs, sim=sim, with_grad=True)
+        draws = [rollout(task, theta, sim=sim, env=env) for env in envs]
+        np.testing.assert_allclose(res.heights, np.mean([d.heights for d in draws], axis=0), atol=1e-12)
+        assert res.loss <= np.mean([d.loss for d in draws]) + 1e-12 and res.samplings == 2
+        assert res.floor_m > 0 and res.loss_spread_m > 0
+        for n in (0, 2):
+            e = np.eye(len(theta))[n] * H
+            fd = (expected_rollout(task, theta + e, envs, sim=sim).loss
+                  - expected_rollout(task, theta - e, envs, sim=sim).loss) / (2 * H)
+            assert abs(res.grad_theta[n] - fd) < 0.02 * max(abs(fd), np.abs(res.grad_theta).max()), (n, fd)
+    finally:
+        sim.close()

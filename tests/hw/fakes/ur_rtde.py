@@ -37,8 +37,8 @@ class FakeURController:
     move_started: float | None = None
     move_duration_s: float = 0.05
 
-    def record(self, name: str) -> None:
-        self.calls.append((name, time.monotonic()))
+    def record(self, name: str, at: float | None = None) -> None:
+        self.calls.append((name, time.monotonic() if at is None else at))
 
     def names(self) -> list[str]:
         return [c[0] for c in self.calls]
@@ -87,8 +87,11 @@ def make_modules(ctrl: FakeURController) -> dict[str, types.ModuleType]:
             return ctrl.program_running
 
         def initPeriod(self) -> datetime.timedelta:  # noqa: N802
-            ctrl.record("initPeriod")
-            return datetime.timedelta(seconds=time.monotonic())
+            # the cycle starts at the instant returned (a timedelta rounds it to the microsecond,
+            # so recording an earlier, unrounded reading could put it up to 0.5 µs off)
+            start = datetime.timedelta(seconds=time.monotonic())
+            ctrl.record("initPeriod", start.total_seconds())
+            return start
 
         def waitPeriod(self, t_cycle_start: datetime.timedelta) -> None:  # noqa: N802
             ctrl.record("waitPeriod")
