@@ -51,15 +51,21 @@ def lattice_below_surface(heights: np.ndarray, grid: HeightMapGrid, *, spacing: 
 
 def fit_columns_to_surface(x: np.ndarray, heights: np.ndarray, surface: SoilSurface,
                            passes: int = FIT_PASSES) -> np.ndarray:
-    """``x`` with each particle's height above the floor scaled until ``surface`` reads ``heights``."""
+    """``x`` with each particle's height above the floor scaled until ``surface`` reads ``heights``.
+
+    A pass scales a column by at most 2 (or ½), and no particle is lifted above the map's highest
+    surface: where the map holds a feature narrower than the kernel (a spike, a flying pixel) the
+    fit would otherwise stretch its column without end, and soil above the surface is no soil."""
     grid, floor = surface.grid, surface.floor_m
     x = np.array(x, dtype=np.float64)
     wanted = grid.sample(heights, x[:, :2]) - floor
+    top = float(np.max(heights))
     thin = 0.25 * surface.spacing_m   # columns this thin are left as they are: no soil to stretch
     for _ in range(passes):
         read = grid.sample(surface.heights(x), x[:, :2]) - floor
         scale = np.where((read > thin) & (wanted > thin), wanted / np.where(read > thin, read, 1.0), 1.0)
-        x[:, 2] = floor + (x[:, 2] - floor) * scale ** OVER_RELAXATION
+        scale = np.clip(scale ** OVER_RELAXATION, 0.5, 2.0)
+        x[:, 2] = np.minimum(floor + (x[:, 2] - floor) * scale, top)
     return x
 
 

@@ -93,6 +93,16 @@ def test_reconstruction_round_trips_through_the_soil_surface(ppc):
     assert error.mean() < 0.4e-3 and np.percentile(error, 99) < 1.5e-3
 
 
+def test_reconstruction_of_a_spike_keeps_its_soil_below_the_surface():
+    """A one-cell spike (a flying pixel the camera let through) cannot be fitted by a kernel a spacing
+    wide; the fit must still leave every particle below the map's highest surface."""
+    grid = default_grid()
+    spiky = np.full(grid.shape, 0.05)
+    spiky[20, 10] = 0.11
+    x = particles_from_height_map(spiky, grid, dx=0.01, particles_per_cell=1, seed=0)
+    assert x[:, 2].max() <= 0.11 and x[:, 2].min() > 0.0
+
+
 def test_reconstruction_is_deterministic_and_jittered():
     grid = default_grid()
     flat = np.full(grid.shape, 0.03)
