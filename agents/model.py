@@ -30,25 +30,21 @@ from sim_mocks.tool_motion import controls_from_poses, resample_indices
 
 
 def reconstruct_fixed_count(heights: np.ndarray, grid: HeightMapGrid, scene, n: int, seed: int) -> np.ndarray:
-    """``n`` particles below the surface ``heights``: the scene's lattice reconstruction, subsampled,
-    its columns fitted again so that the model's surface (the scene's particle volume) reads
-    ``heights``."""
+    """``n`` particles below the surface ``heights``: the scene's lattice reconstruction, made finer
+    in steps of 1 % of the spacing until it holds at least ``n`` sites and then thinned at random to
+    ``n`` (a lattice with a few per cent of its sites missing, not a random packing: a random subset
+    of a much finer lattice compacts by millimetres when the model settles it), its columns fitted
+    again so that the model's surface (the scene's particle volume) reads ``heights``."""
     rng = np.random.default_rng(seed)
-    ppc = scene.soil.particles_per_cell
-    for refine in (1, 8, 27):
-        x = particles_from_height_map(
-            heights,
-            grid,
-            dx=scene.grid.dx,
-            particles_per_cell=ppc * refine,
-            jitter=scene.soil.jitter,
-            seed=seed,
-        )
+    surface = SoilSurface(grid, scene.lattice_spacing, particle_volume_m3=scene.particle_volume)
+    for shrink in np.linspace(1.0, 0.5, 51):
+        x = particles_from_height_map(heights, grid, dx=scene.grid.dx * shrink,
+                                      particles_per_cell=scene.soil.particles_per_cell,
+                                      jitter=scene.soil.jitter, seed=seed)
         if len(x) >= n:
             kept = x[np.sort(rng.choice(len(x), n, replace=False))]
-            surface = SoilSurface(grid, scene.lattice_spacing, particle_volume_m3=scene.particle_volume)
             return fit_columns_to_surface(kept, heights, surface)
-    raise ValueError(f"the measured surface holds fewer than {n} particle sites even 3× finer")
+    raise ValueError(f"the measured surface holds fewer than {n} particle sites even at half the spacing")
 
 
 @dataclass
