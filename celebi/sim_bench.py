@@ -461,10 +461,11 @@ def render(r: dict) -> str:
     lines += [
         f"Free-air motion on a whole excavation (Θ = 0: approach from 6 cm above the start, the skill, "
         f"lift and return; {fa['steps']} steps, default scene, {n} particles, settled soil; the runs of "
-        "the three configurations alternate; surface: highest particle per 5 mm cell, against the last run "
-        "with every step simulated; the next row is the first such run against it, the run-to-run floor "
-        "of parallel float32 sums; the last row is the same dig from soil sampled up to 1 µm away, how "
-        "much a dig this long amplifies a tiny change: differences of that size are not the method's):",
+        "the three configurations alternate; surface: the soil surface (SoilSurface, 5 mm cells), against "
+        "the last run with every step simulated; the next row is the first such run against it, the "
+        "run-to-run floor of parallel float32 sums; the last row is the same dig from soil sampled up to "
+        "1 µm away, how much a dig this long amplifies a tiny change: differences of that size are not "
+        "the method's):",
         "",
         "| | forward (median of 3) | forward + backward (mean of 2) | steps skipped | particle-steps "
         "simulated | checkpoints | final surface: mean (largest) difference | largest particle "

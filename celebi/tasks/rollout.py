@@ -166,7 +166,7 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
             if single:
                 vjp = vjps[0]
             else:  # again, on the tape this time
-                vjp = read_draws(task, theta, sim, [env], with_vjp=True)[4][0]
+                _, _, _, _, (vjp,) = read_draws(task, theta, sim, [env], with_vjp=True)
             grads = sim.backward(vjp(dL_dh / len(envs)))
             grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
     floor = mean_floor(maps) if not single else _single_floor(sim.scene)
