@@ -80,6 +80,21 @@ def test_cli_writes_height_map_features_and_loss(tiny_tasks, tmp_path):
     assert np.load(out / "heights.npy").shape == (48, 24)
 
 
+def test_cli_reads_the_mean_of_k_draws_with_its_floor(tiny_tasks, tmp_path):
+    app = typer.Typer()
+    app.command()(rollout_command)
+    out = tmp_path / "mean"
+    result = CliRunner().invoke(app, ["--task", str(tiny_tasks / "excavate-1.toml"), "--theta=0,0,0,0,0",
+                                      "--samplings", "2", "--out", str(out), "--arch", "cpu"])
+    assert result.exit_code == 0, result.output
+    assert "floor" in result.output and "2 draw(s)" in result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["samplings"] == 2 and summary["floor_m"] > 0 and summary["loss_spread_m"] >= 0
+    bad = CliRunner().invoke(app, ["--task", str(tiny_tasks / "excavate-1.toml"), "--theta=0,0,0,0,0",
+                                   "--samplings", "0"])
+    assert bad.exit_code == 2 and "--samplings must lie in [1, 64]" in bad.output
+
+
 def test_simulation_starts_from_a_reconstructed_surface(tiny_tasks):
     from celebi.sim import Simulator, load_scene
 
