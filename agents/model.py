@@ -20,7 +20,7 @@ import numpy as np
 
 from celebi.geometry import Pose
 from celebi.perception import HeightMapGrid, SoilSurface, l1_loss, particles_from_height_map
-from celebi.perception.floor import mean_floor, single_reading_floor
+from celebi.perception.floor import reading_floor
 from celebi.perception.reconstruct import fit_columns_to_surface
 from celebi.skills import Skill
 from hw import plan_skill
@@ -36,7 +36,7 @@ def reconstruct_fixed_count(heights: np.ndarray, grid: HeightMapGrid, scene, n: 
     of a much finer lattice compacts by millimetres when the model settles it), its columns fitted
     again so that the model's surface (the scene's particle volume) reads ``heights``."""
     rng = np.random.default_rng(seed)
-    surface = SoilSurface(grid, scene.lattice_spacing, particle_volume_m3=scene.particle_volume)
+    surface = SoilSurface.of_scene(scene, grid)
     for shrink in np.linspace(1.0, 0.5, 51):
         x = particles_from_height_map(heights, grid, dx=scene.grid.dx * shrink,
                                       particles_per_cell=scene.soil.particles_per_cell,
@@ -76,8 +76,7 @@ class SoilModel:
         self.scene, self.grid, self.hardware = scene, grid, hardware
         self.sim = Simulator(scene, arch=arch, precision=precision)
         self.n = self.sim.n_particles
-        self.height_map = SoilSurface(grid, scene.lattice_spacing, kernel_spacings=kernel_spacings,
-                                      particle_volume_m3=scene.particle_volume)
+        self.height_map = SoilSurface.of_scene(scene, grid, kernel_spacings)
         self.start = self.sim.particles()
         self.starts = [self.start]
         self.kin = CellKinematics(
@@ -102,9 +101,7 @@ class SoilModel:
             maps.append(run(skill, theta, target).heights)
         self.start = self.starts[0]
         heights = np.mean(maps, axis=0)
-        floor = (mean_floor(np.stack(maps)) if len(maps) > 1 else
-                 single_reading_floor(self.scene.soil.particles_per_cell, self.scene.grid.dx))
-        return Prediction(heights, l1_loss(heights, target)[0], floor_m=floor)
+        return Prediction(heights, l1_loss(heights, target)[0], floor_m=reading_floor(maps, self.scene))
 
     def predict(self, skill: Skill, theta, target: np.ndarray, with_grad: bool = False) -> Prediction:
         """Ideal timing: the skill's controls; with ``with_grad`` also dL/dΘ (step counts held constant)."""

@@ -77,7 +77,7 @@ def _readers(scene):
 
     grid = default_grid(tuple(scene.container.size[:2]))
     s = scene.lattice_spacing
-    return {"surface": SoilSurface(grid, s, particle_volume_m3=scene.particle_volume),
+    return {"surface": SoilSurface.of_scene(scene, grid),
             "particle_tops": ParticleTopsHeightMap(grid, footprint_m=0.008, tau_m=0.001,
                                                    surface_offset_m=s / 2)}
 

@@ -203,10 +203,9 @@ CONFIGS = {  # free-air / sleeping configurations of the whole-excavation case
 def _differences(x: np.ndarray, reference: np.ndarray, scene) -> dict:
     """How far the final particles ``x`` are from ``reference``: the soil surface (`SoilSurface`,
     the yardstick every loss is read on) on average and at most, and the particles."""
-    from celebi.perception import SoilSurface, default_grid
+    from celebi.perception import SoilSurface
 
-    surface = SoilSurface(default_grid(tuple(scene.container.size[:2])), scene.lattice_spacing,
-                          particle_volume_m3=scene.particle_volume)
+    surface = SoilSurface.of_scene(scene)
     h, h_ref = surface.heights(x), surface.heights(reference)
     return {
         "surface_diff": float(np.mean(np.abs(h - h_ref))),

@@ -75,6 +75,18 @@ def single_reading_floor(particles_per_cell: int, dx_m: float, state: str = "dug
     return None
 
 
+def reading_floor(maps, scene) -> float | None:
+    """The floor of the mean of ``maps`` (K, nx, ny) read from ``scene``'s soil: from their own spread
+    when K ≥ 2, else the measured single-reading floor of the scene's resolution (None: not measured,
+    or no scene)."""
+    maps = np.asarray(maps, dtype=float)
+    if len(maps) >= 2:
+        return mean_floor(maps)
+    if scene is None:
+        return None
+    return single_reading_floor(scene.soil.particles_per_cell, scene.grid.dx)
+
+
 def format_floor(floor_m: float | None) -> str:
     """``floor 0.31 mm`` (with a warning mark above the decision floor), or ``floor not measured``."""
     if floor_m is None or not math.isfinite(floor_m):

@@ -99,6 +99,17 @@ class SoilSurface:
                               f"got {self.bounds_m}")
         object.__setattr__(self, "bounds_m", b)
 
+    @classmethod
+    def of_scene(cls, scene, grid: HeightMapGrid | None = None, kernel_spacings: float = 1.0) -> SoilSurface:
+        """The surface of a simulator scene's soil (its lattice spacing and particle volume, mirrored at
+        its container's walls) on ``grid`` (default: the 5 mm grid over its container)."""
+        from celebi.perception.grid import default_grid
+
+        size = scene.container.size
+        return cls(grid if grid is not None else default_grid(tuple(size[:2])), scene.lattice_spacing,
+                   kernel_spacings=kernel_spacings, particle_volume_m3=scene.particle_volume,
+                   bounds_m=(0.0, float(size[0]), 0.0, float(size[1])))
+
     @property
     def kernel_width_m(self) -> float:
         return self.kernel_spacings * self.spacing_m

@@ -22,7 +22,7 @@ import numpy as np
 
 from celebi.errors import ConfigError
 from celebi.features import ExcavationFeatures, LevellingFeatures
-from celebi.perception.floor import mean_floor, single_reading_floor
+from celebi.perception.floor import reading_floor
 from celebi.skills import ControlSequence, WaypointPath
 from celebi.tasks.environment import EnvironmentSample
 from celebi.tasks.task import Task
@@ -134,13 +134,6 @@ def rollout_with_grad(task: Task, theta, sim=None, env: EnvironmentSample | None
     return expected_rollout(task, theta, [env], sim=sim, with_grad=True)
 
 
-def _single_floor(scene) -> float | None:
-    """The measured floor of one reading at the scene's resolution (None: not measured, or no scene)."""
-    if scene is None:
-        return None
-    return single_reading_floor(scene.soil.particles_per_cell, scene.grid.dx)
-
-
 def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None], sim=None,
                      with_grad: bool = False) -> RolloutResult:
     """``theta`` rolled out from each of ``envs`` and measured on the mean height map (see the
@@ -169,11 +162,10 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
                 _, _, _, _, (vjp,) = read_draws(task, theta, sim, [env], with_vjp=True)
             grads = sim.backward(vjp(dL_dh / len(envs)))
             grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
-    floor = mean_floor(maps) if not single else _single_floor(sim.scene)
     return RolloutResult(
         task=task.name, theta=plan.theta, physical=task.skill.physical(plan.theta),
         waypoints=plan.waypoints(), controls=controls, particles=first, heights=heights,
         features=task.features(heights), loss=loss, wall_time_s=time.perf_counter() - t0,
         grad_theta=grad_theta, samplings=len(envs),
-        sample_losses=np.array([task.loss(h)[0] for h in maps]), floor_m=floor,
+        sample_losses=np.array([task.loss(h)[0] for h in maps]), floor_m=reading_floor(maps, sim.scene),
     )
