@@ -94,20 +94,18 @@ class SoilModel:
     def predict_mean(self, skill: Skill, theta, target: np.ndarray, planned: bool = False) -> Prediction:
         """The mean predicted height map over the samplings of the last restart (ideal or planned
         timing), its loss, and its floor (of the mean, or the measured single-reading floor)."""
-        maps = []
-        for start in self.starts:
-            self.start = start
-            run = self.predict_planned if planned else self.predict
-            maps.append(run(skill, theta, target).heights)
-        self.start = self.starts[0]
+        run = self.predict_planned if planned else self.predict
+        maps = [run(skill, theta, target, start=start).heights for start in self.starts]
         heights = np.mean(maps, axis=0)
         return Prediction(heights, l1_loss(heights, target)[0], floor_m=reading_floor(maps, self.scene))
 
-    def predict(self, skill: Skill, theta, target: np.ndarray, with_grad: bool = False) -> Prediction:
-        """Ideal timing: the skill's controls; with ``with_grad`` also dL/dΘ (step counts held constant)."""
+    def predict(self, skill: Skill, theta, target: np.ndarray, with_grad: bool = False,
+                start: np.ndarray | None = None) -> Prediction:
+        """Ideal timing: the skill's controls, from ``start`` (default: the first rebuilt soil); with
+        ``with_grad`` also dL/dΘ (step counts held constant)."""
         plan = skill.plan(theta)
         controls = plan.controls()
-        self.sim.reset(particles=self.start, tool_pose=plan.start)
+        self.sim.reset(particles=self.start if start is None else start, tool_pose=plan.start)
         x = np.asarray(self.sim.run(controls.controls, requires_grad=with_grad).x, dtype=float)
         if not with_grad:
             h = self.height_map.heights(x)
@@ -117,14 +115,16 @@ class SoilModel:
         grads = self.sim.backward(vjp(dL_dh))
         return Prediction(h, loss, controls.chain(np.asarray(grads.controls, dtype=float)))
 
-    def predict_planned(self, skill: Skill, theta, target: np.ndarray) -> Prediction:
-        """Planned timing: FK of the robot's planned joint samples, resampled at the control step."""
+    def predict_planned(self, skill: Skill, theta, target: np.ndarray,
+                        start: np.ndarray | None = None) -> Prediction:
+        """Planned timing: FK of the robot's planned joint samples, resampled at the control step,
+        from ``start`` (default: the first rebuilt soil)."""
         traj = plan_skill(skill.waypoints(theta), self.hardware).trajectory
         dt = self.scene.time.dt
         poses = np.stack(
             [self.kin.container_T_tool(q) for q in traj.q[resample_indices(len(traj), traj.dt_s, dt)]]
         )
-        self.sim.reset(particles=self.start, tool_pose=Pose.from_matrix(poses[0]))
+        self.sim.reset(particles=self.start if start is None else start, tool_pose=Pose.from_matrix(poses[0]))
         x = np.asarray(self.sim.run(controls_from_poses(poses)).x, dtype=float)
         h = self.height_map.heights(x)
         return Prediction(h, l1_loss(h, target)[0])

@@ -14,13 +14,13 @@ Methods (docs/optimisation.md):
 An epoch is one rollout (with the gradient for the gradient methods), or with ``settings.samplings
 = K`` an expected rollout over the seed's K environment draws (`celebi.tasks.rollout.expected_rollout`):
 the loss, features and gradient of the mean height map, its floor and the spread of the K losses
-recorded beside it. Its record holds the loss
-and features of the Θ rolled out, the best loss so far, Θ, the gradient, the step sizes and signs
-used, the levelling phase, the wall time, the CPU time of the process (all its threads: on a
-shared machine the figure that says what the run costs alone) and the rollouts used so far. The seed fixes Θ0
-(`initial_theta`) and the environment sample (`celebi.tasks.environment`), the same for every
-method; the environment is held fixed through a run, so the loss a method sees is a
-deterministic function of Θ and the comparison measures the optimisers, not the noise.
+recorded beside it. Its record holds the loss and features of the Θ rolled out, the best loss so
+far, Θ, the gradient, the step sizes and signs used, the levelling phase, the wall time, the CPU
+time of the process (all its threads: on a shared machine the figure that says what the run costs
+alone) and the rollouts used so far. The seed fixes Θ0 (`initial_theta`) and the environment
+sample (`celebi.tasks.environment`), the same for every method; the environment is held fixed
+through a run, so the loss a method sees is a deterministic function of Θ and the comparison
+measures the optimisers, not the noise.
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ from celebi.optim.guidance import (
 from celebi.tasks import Task, expected_rollout
 from celebi.tasks.environment import EnvironmentNoise, environment_draws
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
-from celebi.tasks.rollout import reset_to
+from celebi.tasks.rollout import read_starts
 
 GRADIENT_METHODS = ("causal", "rmsprop-0.1", "rmsprop-0.01")
 #: the paper's methods and CMA-ES: the default comparison
@@ -165,11 +165,7 @@ def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | No
     rollouts = 0
     initial_features = None
     if base == "causal" and task.kind == "level":  # Table I compares with the settled start state
-        starts = []
-        for env in envs:
-            reset_to(task, sim, env)
-            starts.append(task.height_map.heights(sim.particles()))
-        initial_features = task.features(np.mean(starts, axis=0))
+        initial_features = task.features(read_starts(task, sim, envs).mean(axis=0))
     names = type(task.target_features()).NAMES
     target = dict(zip(names, task.target_features().as_array().tolist(), strict=True))
     for epoch in range(1, settings.epochs + 1):

@@ -20,7 +20,7 @@ from celebi.errors import ConfigError
 from celebi.features import FeatureConfig, mean_level
 from celebi.perception import default_grid
 from celebi.skills import load_skill_config
-from celebi.tasks.rollout import read_draws, reset_to
+from celebi.tasks.rollout import read_draws, read_starts
 from celebi.tasks.task import DATA_DIR, TARGET_SAMPLINGS, GridSpec, HeightMapSpec, Task, TaskSpec
 
 logger = logging.getLogger(__name__)
@@ -104,11 +104,8 @@ def generate_tasks(out_dir: str | Path = DATA_DIR, *, scene: str = "default", na
     probe = Task(TaskSpec(name="probe", kind="excavate", description="", skill_config=ex_ref, target="",
                           reference_m=0.0, target_samplings=TARGET_SAMPLINGS, **common), out_dir)
     draws = probe.target_draws()
-    flat = []
-    for env in draws:
-        reset_to(probe, sim, env)
-        flat.append(probe.height_map.heights(sim.particles()))
-    reference = mean_level(np.mean(flat, axis=0))  # the settled soil the demonstrations start from
+    # the settled soil the demonstrations start from
+    reference = mean_level(read_starts(probe, sim, draws).mean(axis=0))
     written = []
     for name in names:
         theta, description = DEMONSTRATIONS[name]

@@ -96,6 +96,15 @@ def reset_to(task: Task, sim, env: EnvironmentSample | None, tool_pose=None) -> 
                   tool_pose=None if tool_pose is None else env.tool_pose(tool_pose))
 
 
+def read_starts(task: Task, sim, envs: Sequence[EnvironmentSample | None]) -> np.ndarray:
+    """The task's settled start soil from each draw, read with the task's surface (K, nx, ny)."""
+    maps = []
+    for env in envs:
+        reset_to(task, sim, env)
+        maps.append(task.height_map.heights(sim.particles()))
+    return np.stack(maps)
+
+
 def _run(task: Task, theta, sim, requires_grad: bool, env: EnvironmentSample | None = None):
     plan = task.skill.plan(theta)
     controls = plan.controls()
