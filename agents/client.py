@@ -89,6 +89,13 @@ class CelebiClient:
         replies = self.session.liveliness().get(self.keys.agents, timeout=timeout_s)
         return {str(r.ok.key_expr).rsplit("/", 1)[-1] for r in replies if r.ok is not None}
 
+    def _alive(self, agent: str, timeout_s: float) -> bool:
+        try:
+            self.wait_for((agent,), timeout_s=timeout_s)
+        except AgentMissingError:
+            return False
+        return True
+
     def wait_for(self, kinds=("robot", "camera"), timeout_s: float = 10.0) -> None:
         """Block until every agent kind in ``kinds`` is alive; `AgentMissingError` names the missing ones."""
         deadline = time.monotonic() + timeout_s
@@ -128,7 +135,10 @@ class CelebiClient:
                 logger.warning("%s ended after %.1f s without a reply (its link dropped); again", key, waited)
                 replies = self._answers(key, payload, max(1.0, timeout_s - (time.monotonic() - t0)))
         if not replies:
-            if agent in self.agents(timeout_s=1.0):  # alive, but no reply: not missing
+            # A query that outlasted its timeout by far means this process itself was stalled: its links
+            # lapsed meanwhile and take seconds to come back, so the agent is looked for that long.
+            stalled = time.monotonic() - t0 > 1.5 * timeout_s + 1.0
+            if self._alive(agent, timeout_s=10.0 if stalled else 1.0):  # alive, but no reply: not missing
                 if lost:
                     raise NoReplyError(
                         f"{key} ended after {waited:.1f} s without a reply: the link to the {agent} agent "
