@@ -29,12 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import messages as m
-from agents.client import CelebiClient
-from agents.errors import RequestRefusedError
-from agents.realtime import Deadlines, make_current_thread_realtime, make_process_threads_realtime
+from agents.devices.realtime import Deadlines, make_current_thread_realtime, make_process_threads_realtime
 from agents.sim_cell import start_sim_cell
-from agents.zenoh_config import ZenohSettings, open_session
+from agents.transport import messages as m
+from agents.transport.client import CelebiClient
+from agents.transport.errors import RequestRefusedError
+from agents.transport.zenoh_config import ZenohSettings, open_session
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from celebi.perception import default_grid
 from celebi.report import update_benchmarks_doc

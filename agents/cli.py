@@ -16,9 +16,9 @@ from typing import Annotated
 
 import typer
 
-from agents.errors import AgentError
-from agents.keys import DEFAULT_PREFIX
-from agents.zenoh_config import CAMERA_ENDPOINT, ROBOT_ENDPOINT, ZenohSettings
+from agents.transport.errors import AgentError
+from agents.transport.keys import DEFAULT_PREFIX
+from agents.transport.zenoh_config import CAMERA_ENDPOINT, ROBOT_ENDPOINT, ZenohSettings
 from celebi.errors import CelebiError
 
 app = typer.Typer(
@@ -107,7 +107,7 @@ def _agent_command(kind: str, endpoint: str, doc: str) -> None:
             bool, typer.Option("--exit-with-parent", help="Stop when the process that started this one ends.")
         ] = False,
     ) -> None:
-        from agents.serve import run_agent
+        from agents.devices.serve import run_agent
 
         _logging(verbose)
         run_agent(kind, config, sim, zenoh, exit_with_parent)
@@ -136,7 +136,7 @@ def execute(
         Path | None, typer.Option("--record", help="Write a rosbag2 (MCAP) of everything here.")
     ] = None,
     out: Annotated[
-        Path | None, typer.Option("--out", help="Report folder (default: a new execute-* folder).")
+        Path | None, typer.Option("--out", help="Report folder (default: a new runs/execute-<task>-<time>).")
     ] = None,
     prefix: Prefix = DEFAULT_PREFIX,
     wait_s: WaitS = 10.0,
@@ -175,7 +175,9 @@ def loop(
         str | None,
         typer.Option("--method", help="causal, rmsprop-0.1, rmsprop-0.01 or cma-es (default: the config's)."),
     ] = None,
-    out: Annotated[Path | None, typer.Option("--out", help="Report folder.")] = None,
+    out: Annotated[
+        Path | None, typer.Option("--out", help="Report folder (default: a new runs/loop-<task>-<time>).")
+    ] = None,
     prefix: Prefix = DEFAULT_PREFIX,
     wait_s: WaitS = 10.0,
 ) -> None:

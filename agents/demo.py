@@ -14,9 +14,9 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from agents.errors import AgentError
 from agents.loop import LoopConfig, PhaseConfig, load_loop_config, run_loop
 from agents.sim_cell import start_sim_cell
+from agents.transport.errors import AgentError
 from celebi.errors import ConfigError
 
 PREFIX = "celebi/demo"

@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from agents import messages as m
-from agents.client import CelebiClient, Measurement
-from agents.recorder import Recorder, publish_own
-from agents.zenoh_config import ZenohSettings
+from agents.transport import messages as m
+from agents.transport.client import CelebiClient, Measurement
+from agents.transport.recorder import Recorder, publish_own
+from agents.transport.zenoh_config import ZenohSettings
 from celebi.errors import ConfigError
 from celebi.perception import HeightMapGrid
 from celebi.skills import Skill
@@ -83,10 +83,11 @@ def execute_measured(
     grid: HeightMapGrid,
     echo: Callable[[str], None] = print,
 ) -> tuple[object, object, Measurement]:
-    """Execute Θ of ``skill``, clear the camera's view and capture: (ack, result, measurement)."""
+    """Execute the path of ``skill`` at Θ (this skill's: `CelebiClient.skill_request`), clear the
+    camera's view and capture: (ack, result, measurement)."""
     from tqdm.auto import tqdm
 
-    req = client.request(skill.name, theta, skill.param_names)
+    req = client.skill_request(skill, theta)
     bar = tqdm(total=100, desc=f"executing {req.request_id}", unit="%", leave=False)
 
     def progress(p) -> None:
@@ -118,10 +119,16 @@ def measure(client: CelebiClient, grid: HeightMapGrid, echo: Callable[[str], Non
     return measurement
 
 
-def _report_dir(out: Path | None, name: str) -> Path:
+#: where report folders go unless ``--out`` names one (relative to the working directory; ignored by git)
+RUNS_DIR = Path("runs")
+
+
+def report_dir(out: Path | None, name: str) -> Path:
+    """``out``, or a new folder ``runs/<name>-<date>-<time>`` (a suffix keeps two of the same second
+    apart)."""
     if out is not None:
         return Path(out)
-    base = Path.cwd() / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
+    base = RUNS_DIR.absolute() / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
     path, n = base, 1
     while path.exists():
         path, n = Path(f"{base}-{n}"), n + 1
@@ -183,7 +190,7 @@ def execute_and_measure(
 
     skill, scoring, name = _skill_and_scoring(task_name, skill_name, cell)
     skill.plan(theta)  # bad Θ fails here, naming the parameter, before anything is sent
-    report = _report_dir(out, name)
+    report = report_dir(out, name)
     before = None
     with CelebiClient(settings, prefix) as client:
         client.wait_for(("robot", "camera"), timeout_s=wait_s)

@@ -1,10 +1,12 @@
 """The closed loop: optimise Θ in the simulator, execute, measure, restart the model from the measurement.
 
 Round k: the model's soil is rebuilt from the latest measured height map (before round 1, a
-capture of the untouched soil); Θ is optimised on it (`agents.loop_optim`: `celebi optimise`'s
-methods — by default ``causal``, RMSprop on the simulator's dL/dΘ with the causal guidance of a
-causal map estimated on the loop's model); the model predicts the result with the ideal and with
-the planned timing; the robot executes Θ, moves out of the camera's view, the camera measures,
+capture of the untouched soil); Θ is optimised on it by the comparison's own optimiser
+(`celebi.optim`, driven as `celebi optimise` drives it — by default ``causal``, RMSprop on the
+simulator's dL/dΘ with the causal guidance of a causal map estimated on the loop's model); the
+model predicts the result with the ideal and with the planned timing; the robot executes the path
+of Θ the model predicted (the task's own skill, sent as waypoints), moves out of the camera's
+view, the camera measures,
 and the loss, the features and each prediction's error against the measurement are recorded.
 After the excavation rounds the loop levels: a levelling task whose start is the measured
 excavation result and whose target is the flat surface at its mean height. The model and its
@@ -22,16 +24,16 @@ from collections.abc import Callable
 from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, field_validator
 
-from agents import messages as m
-from agents.client import CelebiClient
-from agents.execute import Scoring, _report_dir, execute_measured, measure, result_dict
-from agents.recorder import Recorder, publish_own
-from agents.zenoh_config import ZenohSettings
+from agents.execute import Scoring, execute_measured, measure, report_dir, result_dict
+from agents.transport import messages as m
+from agents.transport.client import CelebiClient
+from agents.transport.recorder import Recorder, publish_own
+from agents.transport.zenoh_config import ZenohSettings
 from celebi.causal.ace import AceConfig
 from celebi.config_io import ConfigModel, load_config
 from celebi.errors import ConfigError
@@ -62,8 +64,7 @@ def _loop_ace() -> AceConfig:
 
 
 class LoopConfig(ConfigModel):
-    # `celebi optimise`'s methods: causal, rmsprop-0.1, rmsprop-0.01, cma-es (agents.loop_optim)
-    method: Literal["causal", "rmsprop-0.1", "rmsprop-0.01", "cma-es"] = "causal"
+    method: str = "causal"  # one of the comparison's methods (celebi.optim.COMPARISON)
     # the causal map of each phase, estimated on the loop's model: 3 values × 2 soils per parameter
     # (30 rollouts for excavation, 24 for levelling; cached on disk by task, scene and settings)
     causal: AceConfig = Field(default_factory=_loop_ace)
@@ -74,6 +75,16 @@ class LoopConfig(ConfigModel):
     model: ModelConfig = ModelConfig()
     record: bool = True
     hardware_config: str | None = None  # the robot agent's hw settings and cell (default: packaged)
+
+
+    @field_validator("method")
+    @classmethod
+    def _known_method(cls, name: str) -> str:
+        from celebi.optim import COMPARISON
+
+        if name not in COMPARISON:
+            raise ValueError(f"must be one of {', '.join(COMPARISON)}, got {name!r}")
+        return name
 
 
 def load_loop_config(path: str | Path | None = None) -> LoopConfig:
@@ -147,13 +158,13 @@ def run_loop(
     task = Task.load(task_name)
     if task.kind != "excavate":
         raise ConfigError(f"the loop starts from an excavation task; {task.name} is a {task.kind} task")
-    report = _report_dir(out, f"loop-{task.name}")
+    report = report_dir(out, f"loop-{task.name}")
     report.mkdir(parents=True, exist_ok=True)
     hardware = load_hardware_config(config.hardware_config)
     scene = with_overrides(load_scene(task.scene_path()), **config.model.scene_overrides)
     records: list[RoundRecord] = []
     # the model builds in its own process while the client finds the agents and measures
-    model = ModelProcess(config, scene, task.grid, hardware, task.spec.height_map).start(wait=False)
+    model = ModelProcess(config, scene, hardware).start(wait=False)
     with closing(model), CelebiClient(settings, prefix) as client:
         client.wait_for(("robot", "camera"), timeout_s=wait_s)
         ppc = scene.soil.particles_per_cell
@@ -167,7 +178,7 @@ def run_loop(
         index = 0
         for phase, phase_task, pc, n_rounds in phases:
             if phase_task is None:
-                start = model.restart_from(measured, seed=index + 1)
+                start = model.restart_from(measured, task.grid, seed=index + 1)
                 phase_task = level_task_from(measured, start, task, report / "level-task")
             skill = phase_task.skill
             theta = np.zeros(skill.n_params) if pc.theta0 is None else np.asarray(pc.theta0, dtype=float)
@@ -179,7 +190,7 @@ def run_loop(
                 index += 1
                 rdir = report / f"round-{index}-{phase}"
                 rdir.mkdir(parents=True, exist_ok=True)
-                model.restart_from(measured, seed=index)
+                model.restart_from(measured, phase_task.grid, seed=index)
                 desc = f"round {index} ({phase}): optimising Θ ({config.method})"
                 theta, losses, reasons = model.optimise(theta, pc.iterations, seed=index, desc=desc)
                 echo(f"round {index} ({phase}): Θ = {np.round(theta, 3).tolist()}; predicting both timings")

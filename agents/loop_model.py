@@ -1,13 +1,21 @@
-"""The loop's model in its own process, so that the client's Zenoh session stays responsive.
+"""The loop's model of the soil, in its own process so that the client's Zenoh session stays responsive.
+
+The model is a thin user of the core: a simulator of the task's scene (with the loop's overrides,
+e.g. a coarser sampling) whose soil is rebuilt from each measured height map
+(`celebi.perception.reconstruct.reconstruct_fixed_count`: the particle count is held at the
+scene's own, since a new count recompiles every Taichi kernel), rolled out by
+`celebi.tasks.rollout.expected_rollout` from those start soils and optimised by the comparison's own
+optimiser (`celebi.optim.make_optimiser` driven by `celebi.experiments.optimise.run_epochs`). It
+predicts a skill two ways: with the paper's ideal timing (the skill's controls, the one with a
+gradient) and with the robot's planned trajectory (`hw.plan_skill`'s jerk-limited joint samples,
+through FK, resampled at the simulator's control step) — the timing the robot really executes.
 
 A Taichi compile or kernel holds the GIL for seconds, and a process that holds it longer than
-Zenoh's link lease loses its links: its peers see its liveliness token go, and a robot it
-drives stops (docs/protocol.md, "Known limits"). So the loop's client computes nothing heavy
-itself: `ModelProcess` runs a `LoopModel` — the model of the soil (`agents.model.SoilModel`),
-the causal map of the running phase and its optimiser (`agents.loop_optim`) — in a worker process
-(`agents.worker`), and the client's thread waits on the pipe without the GIL. The calls are the
-loop's steps, in the loop's order, so the loop's results are those of the same model in the
-client's process.
+Zenoh's link lease loses its links: its peers see its liveliness token go, and a robot it drives
+stops (docs/protocol.md, "Known limits"). So `ModelProcess` runs the `LoopModel` in a worker
+process (`agents.devices.worker`), and the client's thread waits on the pipe without the GIL. The
+calls are the loop's steps, in the loop's order, so the loop's results are those of the same
+model in the client's process.
 """
 
 from __future__ import annotations
@@ -16,9 +24,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from agents.model import Prediction, SoilModel
-from agents.worker import WorkerProcess
+from agents.devices.worker import WorkerProcess
 from celebi.perception import HeightMapGrid
+from celebi.tasks.rollout import RolloutResult
 from celebi.tasks.task import Task
 from hw.config import HardwareConfig
 
@@ -26,55 +34,99 @@ if TYPE_CHECKING:
     from agents.loop import LoopConfig
 
 
-class LoopModel:
-    """What the model process holds: the model of the soil, and the running phase's task and optimiser."""
+class SoilModel:
+    """One simulator of ``scene`` with the scene's particle count, restarted from measurements."""
 
-    def __init__(self, config: LoopConfig, scene, grid: HeightMapGrid, hardware: HardwareConfig, height_map):
-        """``height_map``: the task's `HeightMapSpec` (its ``kernel_spacings``)."""
-        self.config = config
-        self.model = SoilModel(
-            scene,
-            grid,
-            hardware,
-            arch=config.model.arch,
-            precision=config.model.precision,
-            kernel_spacings=height_map.kernel_spacings,
+    def __init__(self, scene, hardware: HardwareConfig, *, arch: str = "cpu", precision: str = "f32"):
+        from celebi.sim import Simulator
+        from hw.kinematics import CellKinematics, load_model
+
+        self.scene, self.hardware = scene, hardware
+        self.sim = Simulator(scene, arch=arch, precision=precision)
+        self.n = self.sim.n_particles
+        self.starts = [self.sim.particles()]
+        self.kin = CellKinematics(
+            load_model(hardware.cell.shovel.flange_T_tool), hardware.cell.container.base_T_container
         )
+
+    def restart_from(self, heights: np.ndarray, grid: HeightMapGrid, seed: int = 0, samplings: int = 1):
+        """Rebuild the model's soil from a measured height map, ``samplings`` ways (the first, from
+        ``seed``, is the one the optimiser rolls out; predictions read all); returns the first."""
+        from celebi.perception.reconstruct import reconstruct_fixed_count
+
+        self.starts = [reconstruct_fixed_count(heights, grid, self.scene, self.n, seed + 1000 * k)
+                       for k in range(samplings)]
+        return self.starts[0]
+
+    def planned_poses(self, task: Task, theta) -> np.ndarray:
+        """The tool's container-frame poses along the robot's planned trajectory of Θ, one per
+        simulator control step (the timing a prediction "with the planned timing" rolls out)."""
+        from celebi.sim.kinematics import resample_indices
+        from hw import plan_skill
+
+        traj = plan_skill(task.skill.waypoints(theta), self.hardware).trajectory
+        samples = traj.q[resample_indices(len(traj), traj.dt_s, self.scene.time.dt)]
+        return np.stack([self.kin.container_T_tool(q) for q in samples])
+
+    def predict(self, task: Task, theta, planned: bool = False) -> RolloutResult:
+        """The mean predicted height map over the samplings of the last restart (ideal or planned
+        timing), its loss and its floor."""
+        from celebi.tasks.rollout import expected_rollout
+
+        poses = self.planned_poses(task, theta) if planned else None
+        return expected_rollout(task, theta, sim=self.sim, starts=self.starts, tool_poses=poses)
+
+
+class LoopModel:
+    """What the model process holds: the model of the soil, and the running phase's task and guide."""
+
+    def __init__(self, config: LoopConfig, scene, hardware: HardwareConfig):
+        self.config = config
+        self.model = SoilModel(scene, hardware, arch=config.model.arch, precision=config.model.precision)
         self.task: Task | None = None
-        self.optimiser = None
+        self.guide = None
 
     def n_particles(self) -> int:
         return self.model.n
 
-    def restart_from(self, heights: np.ndarray, seed: int) -> np.ndarray:
+    def restart_from(self, heights: np.ndarray, grid: HeightMapGrid, seed: int) -> np.ndarray:
         """Rebuild the model's soil from a measured height map; returns the particles."""
-        return self.model.restart_from(heights, seed=seed, samplings=self.config.model.samplings)
+        return self.model.restart_from(heights, grid, seed=seed, samplings=self.config.model.samplings)
 
     def begin_phase(self, task: Task, measured: np.ndarray) -> None:
-        """The phase's optimiser; for the causal method with the phase's causal map on this model."""
-        from agents.loop_optim import PhaseOptimiser
+        """The phase's task, read at the model's sampling; for the causal method its guide, from the
+        phase's causal map on this model (levelling: against the features of ``measured``)."""
         from celebi.causal.interventions import causal_map
+        from celebi.optim import CausalGuide
 
         c = self.config
-        cmap = initial = None
+        self.task = task.read_on(self.model.scene)
+        self.guide = None
         if c.method == "causal":
             cmap = causal_map(task, sim=self.model.sim, config=c.causal)
-            if task.kind == "level":
-                initial = task.features(measured)
-        self.task = task
-        self.optimiser = PhaseOptimiser(c.method, task, cmap, initial, c.cma_sigma0)
+            initial = task.features(measured) if task.kind == "level" else None
+            self.guide = CausalGuide(task.kind, cmap, task.target_features(), initial)
 
     def optimise(self, theta: np.ndarray, iterations: int, seed: int, desc: str):
-        """(Θ, the loss of each model rollout, the guidance's last reasons) from ``theta``."""
-        theta, losses = self.optimiser.optimise(self.model, theta, iterations, seed=seed, desc=desc)
-        return theta, losses, list(self.optimiser.reasons)
+        """(Θ to execute after ``iterations`` model rollouts from ``theta`` on the first rebuilt soil,
+        the loss of each rollout, the guidance's last reasons)."""
+        from tqdm.auto import tqdm
 
-    def predict(self, theta: np.ndarray) -> tuple[Prediction, Prediction]:
-        """The phase's skill at Θ with the ideal and with the planned timing: the mean maps over the
-        model's samplings of the measured soil, with their floors."""
-        skill, target = self.task.skill, self.task.target
-        return (self.model.predict_mean(skill, theta, target),
-                self.model.predict_mean(skill, theta, target, planned=True))
+        from celebi.experiments.optimise import run_epochs
+        from celebi.optim import COMPARISON, make_optimiser
+
+        c = self.config
+        opt = make_optimiser(c.method, theta, seed=seed, guide=self.guide, cma_sigma0=c.cma_sigma0,
+                             allowed=COMPARISON)
+        with tqdm(total=iterations, desc=desc, unit="rollout") as bar:
+            records = run_epochs(self.task, opt, self.model.sim, iterations, starts=self.model.starts[:1],
+                                 on_epoch=lambda _: bar.update())
+        reasons = records[-1].reasons if records else []
+        return opt.recommendation(), [r.loss_m for r in records], list(reasons)
+
+    def predict(self, theta: np.ndarray) -> tuple[RolloutResult, RolloutResult]:
+        """The phase's skill at Θ with the ideal and with the planned timing."""
+        return self.model.predict(self.task, theta), self.model.predict(self.task, theta, planned=True)
 
 
 class ModelProcess(WorkerProcess):
@@ -85,14 +137,14 @@ class ModelProcess(WorkerProcess):
 
     nice = 10
 
-    def __init__(self, config: LoopConfig, scene, grid: HeightMapGrid, hardware: HardwareConfig, height_map):
-        super().__init__("celebi-loop-model", LoopModel, config, scene, grid, hardware, height_map)
+    def __init__(self, config: LoopConfig, scene, hardware: HardwareConfig):
+        super().__init__("celebi-loop-model", LoopModel, config, scene, hardware)
 
     def n_particles(self) -> int:
         return self.call("n_particles")
 
-    def restart_from(self, heights: np.ndarray, seed: int) -> np.ndarray:
-        return self.call("restart_from", heights, seed)
+    def restart_from(self, heights: np.ndarray, grid: HeightMapGrid, seed: int) -> np.ndarray:
+        return self.call("restart_from", heights, grid, seed)
 
     def begin_phase(self, task: Task, measured: np.ndarray) -> None:
         self.call("begin_phase", Task(task.spec, task.root), measured)  # its spec, not what it cached
@@ -100,5 +152,5 @@ class ModelProcess(WorkerProcess):
     def optimise(self, theta: np.ndarray, iterations: int, seed: int, desc: str):
         return self.call("optimise", theta, iterations, seed, desc)
 
-    def predict(self, theta: np.ndarray) -> tuple[Prediction, Prediction]:
+    def predict(self, theta: np.ndarray) -> tuple[RolloutResult, RolloutResult]:
         return self.call("predict", theta)

@@ -20,9 +20,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from agents.client import CelebiClient
-from agents.errors import AgentMissingError
-from agents.zenoh_config import ZenohSettings
+from agents.transport.client import CelebiClient
+from agents.transport.errors import AgentMissingError
+from agents.transport.zenoh_config import ZenohSettings
 
 KINDS = ("robot", "camera")
 START_TIMEOUT_S = 600.0  # a fresh machine compiles the world's kernels first (minutes when loaded)

@@ -29,9 +29,9 @@ from multiprocessing.connection import Client, Connection, Listener
 
 import numpy as np
 
+from celebi.sim.kinematics import controls_from_poses
 from hw.errors import ConnectionLostError
 from sim_mocks.config import WorldConfig
-from sim_mocks.tool_motion import controls_from_poses
 
 logger = logging.getLogger(__name__)
 AUTHKEY = b"celebi-sim-world"

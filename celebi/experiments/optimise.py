@@ -1,26 +1,23 @@
 """One optimisation run: a task, a method, a seed → one record per epoch.
 
-Methods (docs/optimisation.md):
+The methods and their rules are `celebi.optim.methods` (one table, one ask-and-tell object per
+method; docs/optimisation.md): ``rmsprop-0.1``, ``rmsprop-0.01`` (Eq. 2, fixed α, G = identity),
+``causal`` (α and G from the causal guidance and the task's causal map), ``cma-es`` (at the same
+number of rollouts), and ``<gradient method>+smoothed`` (the same rule on the smoothed gradient of
+`celebi.tasks.estimators`; an epoch then costs one gradient and 2K forward rollouts, all counted in
+``rollouts``). This module is the driver every user shares — `celebi optimise`, `celebi
+experiment` and the closed loop (`run_epochs`): each epoch it asks the optimiser for Θ, rolls it
+out (`celebi.tasks.rollout`, with the gradient for the gradient methods) and tells it the result.
 
-- ``rmsprop-0.1``, ``rmsprop-0.01``: Eq. 2 with a fixed α and G = identity (the paper's baselines);
-- ``causal``: Eq. 2 with α and G from the causal guidance (`celebi.optim.guidance`) and the
-  task's causal map (`celebi.causal.interventions.causal_map`, cached);
-- ``cma-es``: `celebi.optim.cmaes` at the same number of rollouts;
-- ``<gradient method>+smoothed``: the same rule on the smoothed gradient of
-  `celebi.tasks.estimators` (reverse mode corrected by differences along ``settings.estimator``'s
-  random directions), the remedy for the avalanche steps reverse mode does not see; an epoch then
-  costs one gradient and 2K forward rollouts, all counted in ``rollouts``.
-
-An epoch is one rollout (with the gradient for the gradient methods), or with ``settings.samplings
-= K`` an expected rollout over the seed's K environment draws (`celebi.tasks.rollout.expected_rollout`):
-the loss, features and gradient of the mean height map, its floor and the spread of the K losses
-recorded beside it. Its record holds the loss and features of the Θ rolled out, the best loss so
-far, Θ, the gradient, the step sizes and signs used, the levelling phase, the wall time, the CPU
-time of the process (all its threads: on a shared machine the figure that says what the run costs
-alone) and the rollouts used so far. The seed fixes Θ0 (`initial_theta`) and the environment
-sample (`celebi.tasks.environment`), the same for every method; the environment is held fixed
-through a run, so the loss a method sees is a deterministic function of Θ and the comparison
-measures the optimisers, not the noise.
+An epoch is one rollout, or with ``settings.samplings = K`` an expected rollout over the seed's K
+environment draws (`celebi.tasks.rollout.expected_rollout`): the loss, features and gradient of the
+mean height map, its floor and the spread of the K losses recorded beside it. Its record holds the
+loss and features of the Θ rolled out, the best loss so far, Θ, the gradient, the step sizes and
+signs used, the levelling phase, the wall time, the CPU time of the process (all its threads: on a
+shared machine the figure that says what the run costs alone) and the rollouts used so far. The
+seed fixes Θ0 (`initial_theta`) and the environment sample (`celebi.tasks.environment`), the same
+for every method; the environment is held fixed through a run, so the loss a method sees is a
+deterministic function of Θ and the comparison measures the optimisers, not the noise.
 """
 
 from __future__ import annotations
@@ -34,24 +31,24 @@ import numpy as np
 
 from celebi.config_io import validate_config
 from celebi.errors import ConfigError
-from celebi.optim import RMSprop
-from celebi.optim.cmaes import cma_es
-from celebi.optim.guidance import (
-    ExcavationGuidanceConfig,
-    LevellingGuidanceConfig,
-    excavation_guidance,
-    levelling_guidance,
+from celebi.optim.guidance import ExcavationGuidanceConfig, LevellingGuidanceConfig
+from celebi.optim.methods import (
+    COMPARISON,
+    GRADIENT_METHODS,
+    METHODS,
+    CausalGuide,
+    Evaluation,
+    Optimiser,
+    make_optimiser,
 )
+from celebi.optim.methods import method as method_row
 from celebi.tasks import Task, expected_rollout
 from celebi.tasks.environment import EnvironmentNoise, environment_draws
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
 from celebi.tasks.rollout import read_starts
 
-GRADIENT_METHODS = ("causal", "rmsprop-0.1", "rmsprop-0.01")
-#: the paper's methods and CMA-ES: the default comparison
-COMPARISON = (*GRADIENT_METHODS, "cma-es")
-#: every method: the comparison's, then the smoothed-gradient variants
-METHODS = (*COMPARISON, *(f"{m}+smoothed" for m in GRADIENT_METHODS))
+__all__ = ["COMPARISON", "GRADIENT_METHODS", "METHODS", "EpochRecord", "RunSettings", "causal_guide",
+           "initial_theta", "optimise", "run_epochs"]
 
 
 def initial_theta(n_params: int, seed: int) -> np.ndarray:
@@ -131,60 +128,66 @@ def _record(epoch, result, best, t0, rollouts, **extra) -> EpochRecord:
                        rollouts=rollouts, floor_m=result.floor_m, loss_spread_m=result.loss_spread_m, **extra)
 
 
-def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | None = None, causal_map=None,
-             on_epoch=None) -> list[EpochRecord]:
-    """Run ``method`` on ``task`` from the seed's Θ0 and environment for ``settings.epochs`` rollouts."""
-    if method not in METHODS:
-        raise ConfigError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
-    settings = settings or RunSettings()
-    if settings.epochs < 1:
-        raise ConfigError(f"epochs must be >= 1, got {settings.epochs}")
-    base, _, variant = method.partition("+")
-    estimator = settings.estimator if variant == "smoothed" else GradientEstimator()
-    if base == "causal" and causal_map is None:
-        raise ConfigError("the causal method needs the task's causal map")
-    envs = environment_draws(int(seed), settings.samplings, settings.noise)
-    theta = initial_theta(task.skill.n_params, seed)
-    t0, records, best = (time.perf_counter(), time.process_time()), [], math.inf
+def causal_guide(task: Task, causal_map, settings: RunSettings, initial_features=None) -> CausalGuide:
+    """The causal guidance of ``task``: its map and target features, and for levelling the features
+    of the start state (``initial_features``) the phases of Table I compare with."""
+    return CausalGuide(task.kind, causal_map, task.target_features(), initial_features, settings.excavation,
+                       settings.levelling)
 
-    def emit(rec: EpochRecord) -> None:
+
+def run_epochs(task: Task, optimiser: Optimiser, sim, epochs: int, *, envs=(None,), starts=None,
+               estimator: GradientEstimator | None = None, rng: np.random.Generator | None = None,
+               on_epoch=None) -> list[EpochRecord]:
+    """``epochs`` ask-roll-out-tell steps of ``optimiser`` on ``task`` from the draws ``envs`` (and
+    their start soils ``starts``, default the task's); one record per epoch.
+
+    A gradient method's epoch is one gradient estimate (``estimator``; default reverse mode) at
+    the Θ it asks; CMA-ES's one forward expected rollout."""
+    estimator = estimator or GradientEstimator()
+    rng = rng if rng is not None else np.random.default_rng(0)
+    envs = list(envs)
+    t0, records = (time.perf_counter(), time.process_time()), []
+    for epoch in range(1, epochs + 1):
+        (theta,) = optimiser.ask(1)
+        if optimiser.method.needs_gradient:
+            estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs, starts=starts)
+            result, grad = estimate.result, estimate.grad
+            cost = result.samplings + estimate.forward_rollouts
+        else:
+            result = expected_rollout(task, theta, envs, sim=sim, starts=starts)
+            grad, cost = None, result.samplings
+        step = optimiser.tell([Evaluation(theta, float(result.loss), grad, result.features)], cost=cost)
+        extra = {}
+        if grad is not None:
+            extra = dict(grad=grad.tolist(), lr=None if step.lr is None else [float(a) for a in step.lr],
+                         signs=None if step.signs is None else [int(v) for v in step.signs], phase=step.phase,
+                         reasons=list(step.reasons))
+        rec = _record(epoch, result, optimiser.best.loss, t0, optimiser.cost, **extra)
         records.append(rec)
         if on_epoch is not None:
             on_epoch(rec)
-
-    if method == "cma-es":
-        for i, (x, report) in enumerate(cma_es(theta, settings.epochs, seed, settings.cma_sigma0), start=1):
-            result = expected_rollout(task, x, envs, sim=sim)
-            report(float(result.loss))
-            best = min(best, result.loss)
-            emit(_record(i, result, best, t0, i * len(envs)))
-        return records
-
-    opt = RMSprop(lr=0.1 if base in ("causal", "rmsprop-0.1") else 0.01)
-    rng = np.random.default_rng([int(seed), 11])  # the smoothed estimator's directions
-    rollouts = 0
-    initial_features = None
-    if base == "causal" and task.kind == "level":  # Table I compares with the settled start state
-        initial_features = task.features(read_starts(task, sim, envs).mean(axis=0))
-    names = type(task.target_features()).NAMES
-    target = dict(zip(names, task.target_features().as_array().tolist(), strict=True))
-    for epoch in range(1, settings.epochs + 1):
-        estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs)
-        result, grad = estimate.result, estimate.grad
-        rollouts += len(envs) + estimate.forward_rollouts
-        best = min(best, result.loss)
-        lr = signs = phase = None
-        reasons: list[str] = []
-        if base == "causal":
-            if task.kind == "excavate":
-                now = dict(zip(names, result.features.as_array().tolist(), strict=True))
-                g = excavation_guidance(causal_map, now, target, settings.excavation, theta=theta)
-            else:
-                g = levelling_guidance(causal_map, result.features, initial_features, settings.levelling,
-                                       theta=theta)
-            lr, signs, phase, reasons = g.lr, g.signs, g.phase, g.reasons
-        emit(_record(epoch, result, best, t0, rollouts, grad=grad.tolist(),
-                     lr=None if lr is None else [float(a) for a in lr],
-                     signs=None if signs is None else [int(s) for s in signs], phase=phase, reasons=reasons))
-        theta = opt.step(theta, grad, lr=lr, signs=signs)
     return records
+
+
+def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | None = None, causal_map=None,
+             on_epoch=None) -> list[EpochRecord]:
+    """Run ``method`` on ``task`` from the seed's Θ0 and environment for ``settings.epochs`` rollouts."""
+    m = method_row(method)
+    settings = settings or RunSettings()
+    if settings.epochs < 1:
+        raise ConfigError(f"epochs must be >= 1, got {settings.epochs}")
+    if m.needs_causal_map and causal_map is None:
+        raise ConfigError("the causal method needs the task's causal map")
+    envs = environment_draws(int(seed), settings.samplings, settings.noise)
+    guide = None
+    if m.needs_causal_map:
+        initial = None
+        if task.kind == "level":  # Table I compares with the settled start state
+            initial = task.features(read_starts(task, sim, envs).mean(axis=0))
+        guide = causal_guide(task, causal_map, settings, initial)
+    optimiser = make_optimiser(method, initial_theta(task.skill.n_params, seed), seed=seed, guide=guide,
+                      cma_sigma0=settings.cma_sigma0)
+    estimator = settings.estimator if m.smoothed else GradientEstimator()
+    rng = np.random.default_rng([int(seed), 11])  # the smoothed estimator's directions
+    return run_epochs(task, optimiser, sim, settings.epochs, envs=envs, estimator=estimator, rng=rng,
+                      on_epoch=on_epoch)

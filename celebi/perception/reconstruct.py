@@ -97,3 +97,24 @@ def particles_from_height_map(
     x = sites + rng.uniform(-0.5, 0.5, sites.shape) * jitter * steps[None, :]
     surface = SoilSurface(grid, spacing, particle_volume_m3=float(np.prod(steps)), floor_m=floor_m)
     return fit_columns_to_surface(x, heights, surface)
+
+
+def reconstruct_fixed_count(heights: np.ndarray, grid: HeightMapGrid, scene, n: int, seed: int) -> np.ndarray:
+    """``n`` particles of ``scene``'s sampling below the surface ``heights`` (a simulator's particle
+    count is fixed: a new count recompiles its kernels).
+
+    The scene's lattice reconstruction, made finer in steps of 1 % of the spacing until it holds at
+    least ``n`` sites and then thinned at random to ``n`` (a lattice with a few per cent of its sites
+    missing, not a random packing: a random subset of a much finer lattice compacts by millimetres
+    when the simulator settles it), its columns fitted again so that the scene's surface (its
+    particle volume) reads ``heights``."""
+    rng = np.random.default_rng(seed)
+    surface = SoilSurface.of_scene(scene, grid)
+    for shrink in np.linspace(1.0, 0.5, 51):
+        x = particles_from_height_map(heights, grid, dx=scene.grid.dx * shrink,
+                                      particles_per_cell=scene.soil.particles_per_cell,
+                                      jitter=scene.soil.jitter, seed=seed)
+        if len(x) >= n:
+            kept = x[np.sort(rng.choice(len(x), n, replace=False))]
+            return fit_columns_to_surface(kept, heights, surface)
+    raise ConfigError(f"the measured surface holds fewer than {n} particle sites even at half the spacing")

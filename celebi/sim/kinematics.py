@@ -6,6 +6,11 @@ Each substep applies 1/N of both: ``p ← p + t/N`` and ``R ← R · Exp(r/N)``;
 same rotation compose exactly to ``R · Exp(r)``. The simulator's contact kernels receive these
 poses and return gradients with respect to them; `pose_vjp` carries those back to the controls
 and to the initial pose. Kept in float64 numpy whatever the simulator precision: it is tiny.
+
+The inverse, `controls_from_poses`: the control rows that move the tool through given poses — how a
+joint trajectory the robot really executes (its FK, resampled at the control step by
+`resample_indices`) becomes simulator controls, for the simulated world and for a rollout with the
+planned timing (`celebi.tasks.rollout`).
 """
 
 from __future__ import annotations
@@ -106,3 +111,21 @@ def pose_vjp(
     aR = aR + grad_R[0]
     g_rotvec = np.einsum("ijk,jk->i", exp_so3_derivatives(np.asarray(rotvec, dtype=float)), aR)
     return g_controls, np.concatenate([aP, g_rotvec])
+
+def resample_indices(n_samples: int, dt_s: float, step_s: float) -> np.ndarray:
+    """Indices of the samples at every ``step_s`` (a multiple of ``dt_s``), the last one included."""
+    stride = int(round(step_s / dt_s))
+    if stride < 1 or abs(stride * dt_s - step_s) > 1e-9:
+        raise ValueError(f"the simulator step {step_s} s must be a multiple of the trajectory's {dt_s} s")
+    idx = np.arange(0, n_samples, stride)
+    return idx if idx[-1] == n_samples - 1 else np.append(idx, n_samples - 1)
+
+
+def controls_from_poses(poses: np.ndarray) -> np.ndarray:
+    """Control rows (K−1, 6) that move the tool through the K poses (K, 4, 4) of the container frame."""
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim != 3 or poses.shape[1:] != (4, 4) or len(poses) < 2:
+        raise ValueError(f"poses must have shape (K >= 2, 4, 4), got {poses.shape}")
+    dp = poses[1:, :3, 3] - poses[:-1, :3, 3]
+    rel = np.einsum("kji,kjl->kil", poses[:-1, :3, :3], poses[1:, :3, :3])  # R_kᵀ R_{k+1}
+    return np.hstack([dp, Rotation.from_matrix(rel).as_rotvec()])

@@ -30,6 +30,14 @@ class Skill(ABC):
         #: the start pose in the container frame, placed by the config relative to the cell's container
         self.start: Pose = config.start.pose_in(self.cell.container)
 
+    def digest(self) -> str:
+        """A short hash of what decides the skill's path from Θ: its configuration and its cell. Two
+        processes whose skills have the same digest turn the same Θ into the same path."""
+        import hashlib
+
+        text = self.name + self.config.model_dump_json() + self.cell.model_dump_json()
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
     @property
     def n_params(self) -> int:
         return len(self.param_names)

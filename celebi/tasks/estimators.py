@@ -78,12 +78,15 @@ def estimate_gradient(
     estimator: GradientEstimator,
     rng: np.random.Generator,
     envs: Sequence[EnvironmentSample | None] = (None,),
+    starts: Sequence[np.ndarray] | None = None,
 ) -> GradientEstimate:
     """dL/dΘ at ``theta`` by ``estimator`` for the loss of the mean height map over the draws
-    ``envs`` (one draw: a single rollout); ``rng`` draws the smoothed estimator's directions."""
-    result = expected_rollout(task, theta, envs, sim=sim, with_grad=True)
+    ``envs`` (one draw: a single rollout; ``starts``: their start soils instead of the task's);
+    ``rng`` draws the smoothed estimator's directions."""
+    result = expected_rollout(task, theta, envs, sim=sim, with_grad=True, starts=starts)
+    draws = result.samplings
     exact = np.asarray(result.grad_theta, dtype=float)
-    extra = len(envs) if len(envs) > 1 else 0  # the mean map's gradient runs each draw forward first
+    extra = draws if draws > 1 else 0  # the mean map's gradient runs each draw forward first
     if estimator.method == "exact":
         return GradientEstimate(result, exact, exact, extra)
     theta = np.asarray(result.theta, dtype=float)
@@ -92,7 +95,7 @@ def estimate_gradient(
     s = estimator.sigma
     correction = np.zeros(n)
     for q in random_subspace(n, k, rng):
-        up = expected_rollout(task, np.clip(theta + s * q, -1.0, 1.0), envs, sim=sim).loss
-        down = expected_rollout(task, np.clip(theta - s * q, -1.0, 1.0), envs, sim=sim).loss
+        up = expected_rollout(task, np.clip(theta + s * q, -1.0, 1.0), envs, sim=sim, starts=starts).loss
+        down = expected_rollout(task, np.clip(theta - s * q, -1.0, 1.0), envs, sim=sim, starts=starts).loss
         correction += ((up - down) / (2 * s) - exact @ q) * q
-    return GradientEstimate(result, exact + (n / k) * correction, exact, extra + 2 * k * len(envs))
+    return GradientEstimate(result, exact + (n / k) * correction, exact, extra + 2 * k * draws)

@@ -168,6 +168,13 @@ class Task:
                                 else scene.particle_volume),
             bounds_m=(0.0, float(size[0]), 0.0, float(size[1])))
 
+    def read_on(self, scene) -> Task:
+        """This task with its soil read at ``scene``'s sampling (lattice spacing, particle volume): the
+        closed loop's model simulates the task's cell at a resolution of its own."""
+        hm = self.spec.height_map.model_copy(update={"spacing_m": scene.lattice_spacing})
+        spec = self.spec.model_copy(update={"particle_volume_m3": scene.particle_volume, "height_map": hm})
+        return Task(spec, self.root)
+
     def target_draws(self) -> list:
         """The draws the target is the mean height map of (`celebi.tasks.rollout.expected_rollout`):
         the task's own start (None), then ``target_samplings − 1`` re-samplings of the same soil."""

@@ -9,7 +9,7 @@ from __future__ import annotations
 import psutil
 import pytest
 
-from agents.errors import AgentMissingError, AgentReplyError
+from agents.transport.errors import AgentMissingError, AgentReplyError
 from celebi.perception import default_grid
 from tests.agents.conftest import module_cell
 

@@ -13,8 +13,8 @@ import time
 
 import pytest
 
-from agents import messages as m
-from agents.errors import AgentReplyError
+from agents.transport import messages as m
+from agents.transport.errors import AgentReplyError
 from celebi.perception import default_grid
 from tests.agents.conftest import module_cell
 from tests.agents.test_agents import OVER_THE_SOIL, WAIT_S, Listener, _result_of, _results
@@ -73,8 +73,8 @@ def test_a_slow_robot_is_reported_after_the_timeout_and_executes_a_request_once(
 
 MEASURE_SCRIPT = """
 import sys
-from agents.client import CelebiClient
-from agents.zenoh_config import ZenohSettings
+from agents.transport.client import CelebiClient
+from agents.transport.zenoh_config import ZenohSettings
 from celebi.perception import default_grid
 with CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1]) as c:
     print("measured", c.measure(default_grid()).heights.shape, flush=True)

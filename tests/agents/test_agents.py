@@ -21,12 +21,12 @@ import zenoh
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
-from agents import messages as m
 from agents.bench import UNSAFE_PATH, realtime_threads
-from agents.config import CameraClearConfig
-from agents.errors import ExecutionError, RequestRefusedError
+from agents.devices.config import CameraClearConfig
 from agents.sim_cell import free_port
-from agents.zenoh_config import LEASE_MS, ZenohSettings
+from agents.transport import messages as m
+from agents.transport.errors import ExecutionError, RequestRefusedError
+from agents.transport.zenoh_config import LEASE_MS, ZenohSettings
 from celebi.cell import load_cell
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from celebi.perception import default_grid
@@ -304,6 +304,34 @@ def test_bad_theta_is_refused_and_the_robot_does_not_move(agent_cell):
         np.testing.assert_array_equal(_q(client), q0)
 
 
+def test_a_skill_unlike_the_robots_is_executed_along_its_own_path_never_the_robots_rebuild(agent_cell):
+    """A task's skill configured unlike the robot's packaged one (faster, as the CPU profile's, within
+    the robot's Cartesian limits): by name and Θ with its digest the robot refuses it (its own skill would dig another
+    path) and does not move; sent as the skill's own path (`skill_request`, what execute and the
+    loop send) the robot plans exactly that path — the timing the model predicted."""
+    from celebi.skills import default_skill_config, make_skill
+    from hw import plan_skill
+
+    packaged = default_skill_config("excavate")
+    fast_motion = packaged.motion.replace(translational_speed_mps=0.2, rotational_speed_radps=1.5)
+    fast, default = (make_skill(c, load_cell()) for c in (packaged.replace(motion=fast_motion), packaged))
+    theta = np.zeros(fast.n_params)
+    assert fast.digest() != default.digest()
+    with agent_cell.client() as client:
+        q0 = _q(client)
+        with pytest.raises(RequestRefusedError) as e:
+            client.submit(client.request(fast.name, theta, fast.param_names, digest=fast.digest()))
+        assert e.value.ack.refusal == ACK.REFUSAL_INVALID and "config_digest" in e.value.ack.reason
+        np.testing.assert_array_equal(_q(client), q0)
+        ack, result = client.execute(client.skill_request(fast, theta))
+    assert result.status == RESULT.STATUS_COMPLETED
+    hardware = HardwareConfig()
+    own, rebuilt = (plan_skill(s.waypoints(theta), hardware).report.simulated_duration_s
+                    for s in (fast, default))
+    assert ack.simulated_duration_s == pytest.approx(own, abs=1e-6)
+    assert own < 0.7 * rebuilt
+
+
 def test_unsafe_path_is_refused_with_the_violation_and_the_robot_does_not_move(agent_cell):
     """Explicit waypoints that drive the blade through the container's back wall."""
     with agent_cell.client() as client:
@@ -341,8 +369,8 @@ def test_a_second_request_while_busy_is_refused_and_stop_ends_the_first(agent_ce
 
 CLIENT_SCRIPT = """
 import sys
-from agents.client import CelebiClient
-from agents.zenoh_config import ZenohSettings
+from agents.transport.client import CelebiClient
+from agents.transport.zenoh_config import ZenohSettings
 with CelebiClient(ZenohSettings(connect=tuple(sys.argv[2:4])), sys.argv[1]) as c:  # closed on an error:
     ack = c.submit(c.request("level", [0.0, -1.0, 0.0, 1.0]))  # an open session hangs the exit
     print(ack.request_id, flush=True)
@@ -374,7 +402,7 @@ def _client_process(cell, tmp_path):
 
 def test_the_robot_stops_when_its_client_freezes(agent_cell, tmp_path):
     """A frozen client (SIGSTOP: its process and socket stay, it just says nothing) is dropped by its
-    link lease (`agents.zenoh_config.LEASE_MS`, 5 s); its liveliness token goes and the robot stops.
+    link lease (`agents.transport.zenoh_config.LEASE_MS`, 5 s); its liveliness token goes and the robot stops.
     A killed client is noticed at once, when the OS closes its socket."""
     with _results(agent_cell) as results, _client_process(agent_cell, tmp_path) as (proc, request_id):
         proc.send_signal(signal.SIGSTOP)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from agents import messages as m
-from agents.keys import KEYS, CellKeys
+from agents.transport import messages as m
+from agents.transport.keys import KEYS, CellKeys
 from celebi.errors import ConfigError
 
 PROTOCOL = Path(__file__).parents[2] / "docs" / "protocol.md"
@@ -95,15 +95,6 @@ def test_the_protocol_page_lists_every_key_and_message():
         assert p.stem in text, f"docs/protocol.md lacks the message {p.stem}"
 
 
-def test_the_real_agents_do_not_depend_on_the_mocks():
-    """Only the config's `driver = "sim"` branch may load sim_mocks (lazily); FK comes from hw."""
-    from tests.core.test_import_direction import imports
-
-    root = Path(__file__).parents[2] / "agents"
-    for name in ("robot_agent.py", "robot_requests.py", "camera_agent.py", "client.py", "serve.py"):
-        assert not [m for m in imports(root / name) if m.startswith("sim_mocks")], name
-
-
 def test_patched_cdr_templates_give_the_bytes_rosbags_writes():
     """The 500 Hz streams patch a template instead of serialising: byte for byte the same result."""
     from hw.ur5e_description import JOINT_NAMES
@@ -135,13 +126,13 @@ def test_patched_cdr_templates_give_the_bytes_rosbags_writes():
 
 def test_the_loop_offers_celebi_optimises_methods_and_defaults_to_the_causal_one():
     from agents.loop import load_loop_config
-    from agents.loop_optim import check_method
-    from celebi.experiments.optimise import COMPARISON
+    from celebi.optim import COMPARISON, METHODS, method
 
     assert load_loop_config().method == "causal"
-    for method in COMPARISON:
-        assert load_loop_config().replace(method=method).method == check_method(method)
-    with pytest.raises(ConfigError, match="method"):
+    for name in COMPARISON:
+        assert load_loop_config().replace(method=name).method == method(name, COMPARISON).name
+    with pytest.raises(ConfigError, match="method.*causal, rmsprop-0.1, rmsprop-0.01, cma-es"):
         load_loop_config().replace(method="adam")
     with pytest.raises(ConfigError, match="causal, rmsprop-0.1, rmsprop-0.01, cma-es"):
-        check_method("adam")
+        method("causal+smoothed", COMPARISON)
+    assert method("causal+smoothed").smoothed and "causal+smoothed" in METHODS

@@ -1,4 +1,4 @@
-"""The joint-state publisher's schedule (`agents.realtime.Deadlines`) on a simulated clock, served by
+"""The joint-state publisher's schedule (`agents.devices.realtime.Deadlines`) on a simulated clock, served by
 one thread or by a primary and a standby."""
 
 from __future__ import annotations
@@ -7,11 +7,11 @@ import threading
 
 import pytest
 
-from agents import realtime
+from agents.devices import realtime
 
 
 class FakeClock:
-    """`time.perf_counter` / `time.sleep` of `agents.realtime`, advanced by the test."""
+    """`time.perf_counter` / `time.sleep` of `agents.devices.realtime`, advanced by the test."""
 
     def __init__(self):
         self.now = 100.0

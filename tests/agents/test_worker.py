@@ -1,4 +1,4 @@
-"""The worker process of `agents.worker` (the robot agent's planner and the loop's model run in one).
+"""The worker process of `agents.devices.worker` (the robot agent's planner and the loop's model run in one).
 
 Run: ``.venv/bin/python -m pytest tests/agents/test_worker.py -q -p no:xdist``.
 """
@@ -13,13 +13,13 @@ import sys
 import psutil
 import pytest
 
-from agents.errors import WorkerDiedError
-from agents.worker import WorkerProcess
+from agents.devices.worker import WorkerProcess
+from agents.transport.errors import WorkerDiedError
 
 # A parent that starts a worker, has it sleep for a minute in a call, and waits to be killed.
 PARENT = """
 import importlib, sys, threading
-from agents.worker import WorkerProcess
+from agents.devices.worker import WorkerProcess
 w = WorkerProcess("test-worker", importlib.import_module, "time").start()
 threading.Thread(target=w.call, args=("sleep", 60.0), daemon=True).start()
 print(w.pid, flush=True)

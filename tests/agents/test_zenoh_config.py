@@ -6,7 +6,7 @@ import pytest
 from typer.testing import CliRunner
 
 from agents.cli import app
-from agents.zenoh_config import LEASE_MS, ZenohSettings
+from agents.transport.zenoh_config import LEASE_MS, ZenohSettings
 from celebi.errors import ConfigError
 
 

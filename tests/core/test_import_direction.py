@@ -1,9 +1,12 @@
-"""The import direction of DESIGN.md §3, read from the source (every import, also inside functions).
+"""The import direction of DESIGN.md §3 (docs/architecture.md), read from the source (every import,
+also inside functions).
 
 celebi.geometry is a leaf; celebi.cell stands on geometry and the config base only; celebi.sim
 knows no skills (nor anything built on them); the library modules of hw import only celebi's
-geometry, errors, config and cell (its benchmark may plan the real skills); nothing lower
-imports a higher folder.
+geometry, errors, config and cell (its benchmark may plan the real skills); sim_mocks stands on
+celebi and hw; inside agents, transport stands on nothing of agents, devices on transport, and the
+orchestration on both — and no loop or model module imports sim_mocks or a CLI module; nothing
+lower imports a higher folder.
 """
 
 from __future__ import annotations
@@ -73,5 +76,30 @@ def test_hw_library_modules_use_only_celebis_leaf_modules():
 
 @pytest.mark.parametrize("package", ["celebi"])
 def test_nothing_lower_imports_a_higher_folder(package):
-    # celebi/cli.py names `hw.cli` as a string in its lazy command registry: not an import.
     assert offending(sources(package), lambda m: not _is(m, *HIGHER)) == {}
+
+
+def test_sim_mocks_stand_on_celebi_and_hw_only():
+    assert offending(sources("sim_mocks"), lambda m: not _is(m, "agents", "calibration")) == {}
+
+
+def test_agents_transport_knows_no_devices_nor_orchestration():
+    above = lambda m: (_is(m, "agents") and not _is(m, "agents.transport")) or _is(m, "sim_mocks")  # noqa: E731
+    assert offending(sources("agents/transport"), lambda m: not above(m)) == {}
+
+
+def test_agents_devices_know_transport_only_and_load_the_mocks_only_for_driver_sim():
+    orchestration = lambda m: _is(m, "agents") and not _is(m, "agents.transport", "agents.devices")  # noqa: E731
+    assert offending(sources("agents/devices"), lambda m: not orchestration(m)) == {}
+    # the real agents do not depend on the mocks: only the config's `driver = "sim"` branch loads them
+    mocks = {p.name for p in sources("agents/devices") if any(_is(m, "sim_mocks") for m in imports(p))}
+    assert mocks == {"config.py"}
+
+
+@pytest.mark.parametrize("name", ["execute.py", "loop.py", "loop_model.py", "loop_plots.py"])
+def test_the_loop_and_its_model_import_neither_the_mocks_nor_a_cli(name):
+    """Starting simulated agents (the demo, `agents.sim_cell`) is not the loop; a CLI's helpers are
+    not the loop's either."""
+    bad = offending([ROOT / "agents" / name],
+                    lambda m: not _is(m, "sim_mocks") and not m.endswith(".cli") and m != "agents.cli")
+    assert bad == {}

@@ -11,13 +11,12 @@ import pytest
 from agents.sim_cell import free_port
 from celebi.geometry import Pose
 from celebi.perception import default_grid, height_map_from_points
-from celebi.sim.kinematics import substep_poses
+from celebi.sim.kinematics import controls_from_poses, resample_indices, substep_poses
 from hw.config import HardwareConfig
 from hw.errors import ProtectiveStopError
 from hw.trajectory import JointTrajectory, limit_violations, plan_joint_move
 from sim_mocks import SimDepthCamera, SimDepthCameraConfig, SimUR5e, SimUR5eConfig, load_sim_config
 from sim_mocks.stopping import controlled_stop
-from sim_mocks.tool_motion import controls_from_poses, resample_indices
 
 
 def _sim(**camera):
@@ -99,7 +98,7 @@ def test_camera_sees_the_shovel_over_the_soil_and_not_once_it_is_out_of_view():
     assert np.all(np.abs(xs[ix] - 0.13) < 0.02) and np.all(np.abs(ys[iy] - 0.06) < 0.035)
     np.testing.assert_array_equal(seen.heights[~raised], bare.heights[~raised])
     # parked at the robot agent's default camera-clear pose, the shovel is out of the picture
-    from agents.config import CameraClearConfig
+    from agents.devices.config import CameraClearConfig
 
     _, clear = _heights(camera, x, container_T_tool=CameraClearConfig().pose.matrix())
     np.testing.assert_array_equal(clear.heights, bare.heights)

@@ -4,7 +4,7 @@ Safety is this agent's job, not the caller's. An execute request is decoded and 
 (message version, request id, a live client token, a ready robot), then validated further (Θ
 length and range, finite numbers, or well-formed waypoints), planned through `hw.plan_skill`
 from the robot's current configuration and checked by `hw.SafetyGuard` in the planning process
-(`agents.planning`) before it is accepted; a request that fails any of that is refused with the
+(`agents.devices.planning`) before it is accepted; a request that fails any of that is refused with the
 reason and never reaches the driver, and `hw.SafetyGuard.execute` checks the trajectory once
 more right before it runs. One execution at a time: a request while busy is refused, not queued.
 The robot stops on ``stop``, when the client that started the execution loses its liveliness
@@ -13,7 +13,7 @@ token, and before the agent shuts down.
 Threads: Zenoh's threads only enqueue (channel handlers, also for the clients' liveliness); one
 thread answers execute requests (it waits for the planning process), one each answers status,
 stop and tf_static queries, one watches the clients, one runs the motion, and two publish joint
-states on absolute deadlines (default 500 Hz, `agents.realtime.Deadlines`) for as long as the
+states on absolute deadlines (default 500 Hz, `agents.devices.realtime.Deadlines`) for as long as the
 agent runs: a primary and, pinned to another CPU, a standby that serves the deadlines its
 primary's CPU slept through (a virtual machine's host stalls one CPU at a time). Every one of them
 runs SCHED_FIFO where allowed — the motion and joint-state threads at ``realtime_priority``, the
@@ -37,12 +37,12 @@ import numpy as np
 import pinocchio as pin
 import zenoh
 
-from agents import messages as m
-from agents.config import RobotAgentConfig
-from agents.planning import PlannerProcess, WorkerCheckedGuard, camera_clear
-from agents.realtime import Deadlines, make_process_threads_realtime, pin_current_thread, standby_cpus
-from agents.robot_requests import ACK, REQUEST, RESULT, Refusal, refusal_ack, refused_result, result_msg
-from agents.serving import CDR, Agent, answer_queries, payload_of
+from agents.devices.config import RobotAgentConfig
+from agents.devices.planning import PlannerProcess, WorkerCheckedGuard, camera_clear
+from agents.devices.realtime import Deadlines, make_process_threads_realtime, pin_current_thread, standby_cpus
+from agents.devices.requests import ACK, REQUEST, RESULT, Refusal, refusal_ack, refused_result, result_msg
+from agents.devices.serving import CDR, Agent, answer_queries, payload_of
+from agents.transport import messages as m
 from hw.config import HardwareConfig
 from hw.errors import ConnectionLostError, HardwareError, ProtectiveStopError, SafetyViolation
 from hw.kinematics import CellKinematics, load_model

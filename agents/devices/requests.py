@@ -2,7 +2,8 @@
 
 Kept apart from the agent's threads so the rules a request must pass read in one place: a
 request names a known skill and its parameters in order (then the skill's own Θ check applies:
-length, finite numbers, [-1, 1]), or well-formed waypoints; anything else is a `Refusal` with an
+length, finite numbers, [-1, 1]) and, if it gives one, the digest of the agent's own skill, or it
+gives well-formed waypoints; anything else is a `Refusal` with an
 `ExecuteAck.REFUSAL_*` code and a reason naming the field.
 """
 
@@ -12,7 +13,7 @@ import logging
 
 import numpy as np
 
-from agents import messages as m
+from agents.transport import messages as m
 from celebi.errors import CelebiError
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from celebi.skills import Skill
@@ -49,6 +50,14 @@ def request_path(req, skills: dict[str, Skill]) -> WaypointPath:
                     A.REFUSAL_INVALID,
                     f"parameter names {list(req.skill.names)} do not match the "
                     f"agent's {req.skill.skill} skill {list(skill.param_names)}",
+                )
+            if req.skill.config_digest and req.skill.config_digest != skill.digest():
+                raise Refusal(
+                    A.REFUSAL_INVALID,
+                    f"skill.config_digest {req.skill.config_digest} is not the digest of the agent's "
+                    f"{req.skill.skill} skill ({skill.digest()}): the sender's skill configuration or "
+                    f"cell differs, so Θ would give another path; send the path as waypoints (mode "
+                    f"{Q.MODE_WAYPOINTS}, `CelebiClient.skill_request`) or give the agent the same skill",
                 )
             return skill.waypoints(np.asarray(req.skill.theta, dtype=float))
         if req.mode == Q.MODE_WAYPOINTS:

@@ -25,7 +25,7 @@ import threading
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 
-from agents.errors import WorkerDiedError
+from agents.transport.errors import WorkerDiedError
 
 logger = logging.getLogger(__name__)
 

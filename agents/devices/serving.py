@@ -3,7 +3,7 @@ a clean close, and one way to answer queries.
 
 Zenoh's own threads only enqueue (channel handlers); every query is answered by a thread of the
 agent, so Python runs only in threads the agent starts, at the priority it gives them
-(`agents.realtime`). `answer_queries` turns an error into a ``reply_err`` with a readable reason,
+(`agents.devices.realtime`). `answer_queries` turns an error into a ``reply_err`` with a readable reason,
 so neither bad input nor a bug leaves a query unanswered or kills the serving thread.
 """
 
@@ -15,9 +15,9 @@ from collections.abc import Callable
 
 import zenoh
 
-from agents import messages as m
-from agents.keys import KEYS, CellKeys
-from agents.realtime import make_current_thread_realtime
+from agents.devices.realtime import make_current_thread_realtime
+from agents.transport import messages as m
+from agents.transport.keys import KEYS, CellKeys
 from celebi.errors import CelebiError
 from hw.config import HardwareConfig
 
@@ -56,8 +56,8 @@ class Agent:
     """Entities on a session and the threads serving them (``start`` … ``close``, or ``with``).
 
     A subclass declares in `declare` (through `_declare` and `_spawn`); `start` first generates the
-    codecs of every message type of the cell (`agents.messages.generate_codecs`: not on first use in a
-    serving thread, where their compile would hold the GIL against the real-time ones), then
+    codecs of every message type of the cell (`agents.transport.messages.generate_codecs`: not on
+    first use in a serving thread, where their compile would hold the GIL against the real-time ones), then
     announces the agent by its liveliness token ``agents/<kind>``. `close` first runs `_before_close`
     (the robot stops there), joins the periodic loops (they end on ``_closing``), then withdraws the token,
     undeclares everything and joins the serving threads (they end when their entity goes). The
@@ -67,7 +67,7 @@ class Agent:
     kind: str
 
     def __init__(self, config, device, hardware: HardwareConfig, session: zenoh.Session):
-        """``config``: the agent's (`agents.config`); ``device``: its connected `hw` robot or camera."""
+        """``config``: the agent's (`agents.devices.config`); ``device``: its connected `hw` device."""
         self.config, self.device, self.hardware, self.session = config, device, hardware, session
         self.keys = CellKeys(config.prefix)
         self._closing = threading.Event()

@@ -1,8 +1,9 @@
-# Ask the robot agent to execute a skill at Θ (MODE_SKILL), explicit waypoints (MODE_WAYPOINTS), or
+# Ask the robot agent to execute a skill at Θ (MODE_SKILL), explicit waypoints (MODE_WAYPOINTS: the
+# path of a client's own skill at Θ, as `CelebiClient.skill_request` sends it), or
 # to move the tool to its configured camera-clear pose (MODE_CLEAR: out of the camera's view, before
 # a capture). The agent validates (version, Θ length and range, finite numbers), plans through hw
 # and checks hw safety before anything moves; the reply is an ExecuteAck, the outcome one ExecuteResult.
-uint16 VERSION=1
+uint16 VERSION=2
 uint8 MODE_SKILL=0
 uint8 MODE_WAYPOINTS=1
 uint8 MODE_CLEAR=2

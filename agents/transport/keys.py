@@ -1,7 +1,7 @@
 """Key expressions of one cell, and the message type each carries.
 
 Everything of a cell lives under a configurable prefix (default ``celebi/lab``); a lab with two
-cells runs two prefixes on one Zenoh network. `KEYS` (read from ``agents/keys.toml``) is the
+cells runs two prefixes on one Zenoh network. `KEYS` (read from ``agents/transport/keys.toml``) is the
 single table docs/protocol.md and the recorder are built from: a key's suffix, what it is
 (liveliness token, queryable, or published topic), its message type(s) and its description.
 """

@@ -4,7 +4,7 @@ Every payload on the wire is the CDR serialisation of a ROS 2 message, so the by
 subscriber receives are the bytes the recorder writes into the bag and any ROS 2 tool can read
 them. Standard types are used wherever one fits (``sensor_msgs/msg/JointState``,
 ``PointCloud2``, ``Image``, ``trajectory_msgs/msg/JointTrajectory``, ``tf2_msgs/msg/TFMessage``,
-``geometry_msgs`` poses); the rest are the ``celebi_msgs`` definitions in ``agents/msg/*.msg``,
+``geometry_msgs`` poses); the rest are the ``celebi_msgs`` definitions in ``agents/transport/msg/*.msg``,
 registered into the same typestore. Each Celebi message carries ``version`` (its ``VERSION``
 constant); a receiver refuses a message whose version it does not speak.
 """

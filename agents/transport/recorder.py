@@ -1,6 +1,6 @@
 """Record a cell's traffic as a rosbag2 in MCAP storage (rosbags' Writer), the wire bytes unchanged.
 
-Every topic key of the cell becomes a ROS 2 topic of its message type (`agents.keys.KEYS`),
+Every topic key of the cell becomes a ROS 2 topic of its message type (`agents.transport.keys.KEYS`),
 ``robot/tf`` is written as ``/tf`` and the agents' fixed frames (queried from their
 ``tf_static`` queryables) as ``/tf_static``, so Foxglove or ``ros2 bag`` shows the robot's
 flange and tool, the container and the camera's point cloud in one 3D view. Zenoh callbacks
@@ -18,8 +18,8 @@ from pathlib import Path
 import zenoh
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from agents import messages as m
-from agents.keys import KEYS, CellKeys, ros_topic
+from agents.transport import messages as m
+from agents.transport.keys import KEYS, CellKeys, ros_topic
 
 logger = logging.getLogger(__name__)
 TF_TOPIC, TF_STATIC_TOPIC = "/tf", "/tf_static"

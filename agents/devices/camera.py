@@ -15,9 +15,9 @@ import time
 import numpy as np
 import zenoh
 
-from agents import messages as m
-from agents.config import CameraAgentConfig
-from agents.serving import CDR, Agent, answer_queries, payload_of
+from agents.devices.config import CameraAgentConfig
+from agents.devices.serving import CDR, Agent, answer_queries, payload_of
+from agents.transport import messages as m
 from celebi.errors import CelebiError
 from celebi.perception import HeightMapGrid, height_map_from_points
 from hw.config import HardwareConfig

@@ -18,17 +18,18 @@ from dataclasses import dataclass
 import numpy as np
 import zenoh
 
-from agents import messages as m
-from agents.errors import (
+from agents.transport import messages as m
+from agents.transport.errors import (
     AgentMissingError,
     AgentReplyError,
     ExecutionError,
     NoReplyError,
     RequestRefusedError,
 )
-from agents.keys import CellKeys
-from agents.zenoh_config import ZenohSettings, open_session
+from agents.transport.keys import CellKeys
+from agents.transport.zenoh_config import ZenohSettings, open_session
 from celebi.perception import HeightMapGrid
+from celebi.skills import Skill
 
 logger = logging.getLogger(__name__)
 CDR = zenoh.Encoding.APPLICATION_CDR
@@ -225,11 +226,21 @@ class CelebiClient:
 
     # ------------------------------------------------------------------ execution
 
+    def skill_request(self, skill: Skill, theta, request_id: str | None = None):
+        """An ExecuteRequest for the path of *this* ``skill`` at Θ — the one a model of it predicted —
+        as waypoints (the robot plans and checks them like any path), with the skill's name, Θ and
+        digest for the record: a skill whose configuration or cell differs from the robot's own is
+        executed as the client knows it, not as the robot would rebuild it."""
+        return self.request(skill.name, theta, skill.param_names, path=skill.waypoints(theta),
+                            request_id=request_id, digest=skill.digest())
+
     def request(
-        self, skill: str = "", theta=None, names=(), path=None, request_id: str | None = None, clear=False
+        self, skill: str = "", theta=None, names=(), path=None, request_id: str | None = None, clear=False,
+        digest: str = "",
     ):
-        """An ExecuteRequest for a skill at Θ, for an explicit `WaypointPath` (``path``), or with
-        ``clear`` for the move to the robot agent's camera-clear pose."""
+        """An ExecuteRequest for a skill at Θ (planned by the robot's own skill, which refuses a
+        ``digest`` that is not its own), for an explicit `WaypointPath` (``path``), or with ``clear``
+        for the move to the robot agent's camera-clear pose."""
         Q = m.msg_class(C + "ExecuteRequest")
         poses = [m.pose_msg(p.matrix()) for p in path.poses] if path is not None else []
         mode = Q.MODE_CLEAR if clear else Q.MODE_WAYPOINTS if path is not None else Q.MODE_SKILL
@@ -244,6 +255,7 @@ class CelebiClient:
                 skill=skill,
                 names=list(names),
                 theta=np.asarray([] if theta is None else theta, dtype=float),
+                config_digest=digest,
             ),
             waypoints=m.make("geometry_msgs/msg/PoseArray", header=m.header("container"), poses=poses),
             waypoint_stages=[w.stage for w in path.waypoints] if path is not None else [],

@@ -4,7 +4,7 @@ Planning a skill (Ruckig timing, IK of every 2 ms sample, the whole-solid safety
 trajectory message) is a few hundred milliseconds of Python. In the agent's own process it would
 hold the GIL against the 500 Hz joint-state and motion loops, and a planning thread preempted by
 the OS while it holds the GIL stalls them however high their priority. So requests are planned
-in one worker process (`agents.worker`), which reads the request's bytes, validates and plans
+in one worker process (`agents.devices.worker`), which reads the request's bytes, validates and plans
 it from the robot's current joints, runs the safety guard, and sends back the joint samples and
 the CDR of the planned trajectory. What it refuses comes back as a `Refusal` with its code,
 reason and violations. The guard's last check right before the motion
@@ -19,10 +19,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents import messages as m
-from agents.errors import WorkerDiedError
-from agents.robot_requests import ACK, REQUEST, Refusal, request_path, trajectory_msg
-from agents.worker import WorkerProcess
+from agents.devices.requests import ACK, REQUEST, Refusal, request_path, trajectory_msg
+from agents.devices.worker import WorkerProcess
+from agents.transport import messages as m
+from agents.transport.errors import WorkerDiedError
 from celebi.errors import ConfigError
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from hw.config import HardwareConfig
@@ -114,7 +114,7 @@ class RequestPlanner:
 
 
 class PlannerProcess(WorkerProcess):
-    """The cell's `RequestPlanner` in a worker process (`agents.worker`); a worker that died is
+    """The cell's `RequestPlanner` in a worker process (`agents.devices.worker`); a worker that died is
     started again and the request it was answering refused."""
 
     def __init__(self, hardware: HardwareConfig, clear: CameraClear):

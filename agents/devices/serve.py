@@ -8,11 +8,11 @@ import signal
 import threading
 from pathlib import Path
 
-from agents.camera_agent import CameraAgent
-from agents.config import load_agent_config
-from agents.robot_agent import RobotAgent
-from agents.worker import watch_parent
-from agents.zenoh_config import ZenohSettings, open_session
+from agents.devices.camera import CameraAgent
+from agents.devices.config import load_agent_config
+from agents.devices.robot import RobotAgent
+from agents.devices.worker import watch_parent
+from agents.transport.zenoh_config import ZenohSettings, open_session
 
 logger = logging.getLogger(__name__)
 AGENTS = {"robot": RobotAgent, "camera": CameraAgent}

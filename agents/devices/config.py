@@ -1,4 +1,4 @@
-"""Agent configuration files (``agents/defaults/robot.toml``, ``camera.toml``): strict `ConfigModel`s.
+"""Agent configuration files (``agents/devices/defaults/robot.toml``, ``camera.toml``): strict `ConfigModel`s.
 
 Paths inside a file are relative to that file. The hardware behind an agent is chosen by
 ``driver`` (``--sim`` forces "sim") and built through ``hw.devices`` from its config type, so the
@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from agents.keys import DEFAULT_PREFIX, check_prefix
+from agents.transport.keys import DEFAULT_PREFIX, check_prefix
 from celebi.config_io import ConfigModel, read_toml, validate_config
 from celebi.errors import ConfigError
 from celebi.geometry import Pose

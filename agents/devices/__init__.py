@@ -1,0 +1,1 @@
+"""The device agents: robot and camera behind Zenoh, the planning worker, real-time threads, serving."""
