@@ -72,7 +72,7 @@ def round_trips(fn, n: int) -> list[float]:
 
 def _stream_stats(recv: list[float], raw: list[bytes]) -> dict[str, float]:
     recv_s = np.array(recv)
-    sent = np.array([m.stamp_s(m.deserialize(r, "sensor_msgs/msg/JointState").header.stamp) for r in raw])
+    sent = np.array([m.stamp_s(m.deserialize(r, m.T.JOINT_STATE).header.stamp) for r in raw])
     gaps, own = np.diff(recv_s) * 1e3, np.diff(sent) * 1e3
     return {
         "rate_hz": (len(recv_s) - 1) / (recv_s[-1] - recv_s[0]),
@@ -188,7 +188,7 @@ def bag_throughput(folder: Path) -> dict[str, float]:
         with Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as w:
             conn = w.add_connection(
                 "/x",
-                "sensor_msgs/msg/JointState" if name == "joint_states" else "sensor_msgs/msg/PointCloud2",
+                m.T.JOINT_STATE if name == "joint_states" else m.T.POINT_CLOUD2,
                 typestore=m.typestore(),
             )
             t0 = time.perf_counter()

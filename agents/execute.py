@@ -63,7 +63,7 @@ class Scoring:
         else:
             loss, target = self.task.loss(heights)[0], m.features_msg(self.task.target_features(), self.kind)
         return m.make(
-            "celebi_msgs/msg/Metrics",
+            m.T.METRICS,
             header=m.header("container"),
             request_id=request_id,
             task=self.task.name if self.task is not None else "",

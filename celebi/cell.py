@@ -95,9 +95,18 @@ class Cell(ConfigModel):
     shovel: ShovelConfig
     camera: CameraMount
 
-    @property
-    def container_T_camera(self) -> Pose:
-        return self.container.base_T_container.inverse() @ self.camera.base_T_camera
+    def container_T_camera(self, parent_T_camera: Pose | None = None, parent_frame: str = "base") -> Pose:
+        """The camera's pose in the container frame: the one transform every reader of camera data
+        uses (the camera agent, the point-cloud height map, calibration). ``parent_T_camera``: a
+        measured pose in the robot base (``parent_frame="base"``, hand-eye calibration) or in the
+        container frame; None: the nominal mount of this cell."""
+        if parent_T_camera is None:
+            parent_T_camera, parent_frame = self.camera.base_T_camera, "base"
+        if parent_frame == "container":
+            return parent_T_camera
+        if parent_frame == "base":
+            return self.container.base_T_container.inverse() @ parent_T_camera
+        raise ConfigError(f"a camera pose's parent frame must be 'base' or 'container', got {parent_frame!r}")
 
 
 def shovel_boxes(

@@ -62,7 +62,7 @@ def _scene_and_skill(row: dict, workdir: Path):
                                soil={"particles_per_cell": row["particles_per_cell"]})
         config = default_skill_config("excavate")
     else:
-        from celebi.experiments.profiles import load_profile
+        from celebi.tasks.profiles import load_profile
 
         scene_path, skills = load_profile(row["profile"]).write_configs(workdir)
         scene = load_scene(scene_path)

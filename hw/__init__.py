@@ -21,7 +21,7 @@ _EXPORTS = {
     "CellKinematics": "hw.kinematics", "forward_kinematics": "hw.kinematics", "frame_id": "hw.kinematics",
     "frame_jacobian": "hw.kinematics", "load_model": "hw.kinematics", "se3": "hw.kinematics",
     "solve_ik": "hw.kinematics",
-    "PlanReport": "hw.planner", "SkillPlan": "hw.planner", "plan_skill": "hw.planner",
+    "PlanReport": "hw.planner", "RobotPlan": "hw.planner", "plan_skill": "hw.planner",
     "SafetyGuard": "hw.safety",
     "JointTrajectory": "hw.trajectory", "plan_joint_move": "hw.trajectory",
     "Violation": "hw.violations",

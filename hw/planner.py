@@ -65,7 +65,10 @@ class PlanReport:
 
 
 @dataclass(frozen=True)
-class SkillPlan:
+class RobotPlan:
+    """The robot's plan of a container-frame path: its Cartesian timing, the joint trajectory and the
+    approach to its start (not `celebi.skills.SkillPlan`, which is Θ turned into stages)."""
+
     path: WaypointPath
     cartesian: CartesianTrajectory
     trajectory: JointTrajectory  # the skill itself, starting at the first waypoint
@@ -197,7 +200,7 @@ def plan_skill(
     q_current: np.ndarray | None = None,
     model: pin.Model | None = None,
     data: pin.Data | None = None,
-) -> SkillPlan:
+) -> RobotPlan:
     """Plan ``path`` for the robot and cell of ``config``.
 
     With ``q_current`` (the robot's configuration) the plan starts there: ``plan.approach`` lifts
@@ -273,4 +276,4 @@ def plan_skill(
         smoothing_time_s=t_smooth,
         ik_time_s=t_ik,
     )
-    return SkillPlan(path, cart, traj, approach, report)
+    return RobotPlan(path, cart, traj, approach, report)

@@ -20,6 +20,7 @@ from typing import Any, Literal, TypeVar
 
 import numpy as np
 
+from celebi.cell import Cell
 from celebi.config_io import ConfigModel
 from celebi.errors import ConfigError
 from celebi.geometry import Pose
@@ -219,11 +220,16 @@ class PointCloud:
     def __len__(self) -> int:
         return len(self.points_m)
 
-    def in_parent_frame(self) -> np.ndarray:
-        """Points in ``pose.parent_frame`` (raises if the camera is uncalibrated)."""
+    def container_T_camera(self, cell: Cell) -> Pose:
+        """The pose of the camera that took this cloud in ``cell``'s container frame
+        (`celebi.cell.Cell.container_T_camera` of its pose); an uncalibrated camera is an error."""
         if self.pose.parent_T_camera is None:
-            raise ConfigError(f"camera {self.frame_id!r} has no pose ({self.pose.source}); cannot transform")
-        return self.pose.parent_T_camera.apply(self.points_m)
+            raise ConfigError(f"camera {self.frame_id!r} has no pose ({self.pose.source}); calibrate it")
+        return cell.container_T_camera(self.pose.parent_T_camera, self.pose.parent_frame)
+
+    def in_container_frame(self, cell: Cell) -> np.ndarray:
+        """The points in ``cell``'s container frame."""
+        return self.container_T_camera(cell).apply(self.points_m)
 
 
 class Camera(_Device):

@@ -21,23 +21,9 @@ from agents.transport import messages as m
 from celebi.errors import CelebiError
 from celebi.perception import HeightMapGrid, height_map_from_points
 from hw.config import HardwareConfig
-from hw.protocols import Camera, PointCloud
+from hw.protocols import Camera
 
 logger = logging.getLogger(__name__)
-
-
-def container_T_camera(cloud: PointCloud, hardware: HardwareConfig) -> np.ndarray:
-    """The camera pose in the container frame, from the cloud's pose (base or container parent)."""
-    pose = cloud.pose
-    if pose.parent_T_camera is None:
-        raise CelebiError(f"camera {cloud.frame_id!r} has no pose ({pose.source}); calibrate it first")
-    if pose.parent_frame == "container":
-        return pose.parent_T_camera.matrix()
-    if pose.parent_frame == "base":
-        return (
-            np.linalg.inv(hardware.cell.container.base_T_container.matrix()) @ pose.parent_T_camera.matrix()
-        )
-    raise CelebiError(f"camera pose parent frame must be 'base' or 'container', got {pose.parent_frame!r}")
 
 
 class CameraAgent(Agent):
@@ -70,15 +56,14 @@ class CameraAgent(Agent):
         grid = HeightMapGrid((req.origin_x_m, req.origin_y_m), req.cell_size_m, (req.nx, req.ny))
         with self._device:
             cloud = self.camera.capture()
-        cMcam = container_T_camera(cloud, self.hardware)
-        self._last_pose = cMcam
-        pts = cloud.points_m.astype(float) @ cMcam[:3, :3].T + cMcam[:3, 3]
-        hm = height_map_from_points(pts, grid)
+        c_T_cam = cloud.container_T_camera(self.hardware.cell)  # the cell's one camera transform
+        cMcam = self._last_pose = c_T_cam.matrix()
+        hm = height_map_from_points(c_T_cam.apply(cloud.points_m.astype(float)), grid)
         t = cloud.timestamp_s
         bMcam = self.hardware.cell.container.base_T_container.matrix() @ cMcam
-        pose = m.make("geometry_msgs/msg/PoseStamped", header=m.header("base", t), pose=m.pose_msg(bMcam))
+        pose = m.make(m.T.POSE_STAMPED, header=m.header("base", t), pose=m.pose_msg(bMcam))
         return m.make(
-            m.celebi_type("Capture"),
+            m.T.CAPTURE,
             header=m.header(cloud.frame_id, t),
             request_id=req.request_id,
             cloud=m.point_cloud(cloud.points_m, cloud.frame_id, t),
@@ -92,7 +77,7 @@ class CameraAgent(Agent):
         )
 
     def _capture(self, query: zenoh.Query) -> bytes:
-        cap = self.capture_msg(m.deserialize(payload_of(query), m.celebi_type("CaptureRequest")))
+        cap = self.capture_msg(m.deserialize(payload_of(query), m.T.CAPTURE_REQUEST))
         self.pub["points"].put(m.serialize(cap.cloud))
         self.pub["height_map"].put(m.serialize(cap.height_map))
         return m.serialize(cap)

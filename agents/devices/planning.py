@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agents.devices.requests import ACK, REQUEST, Refusal, request_path, trajectory_msg
+from agents.devices.requests import Refusal, request_path, trajectory_msg
 from agents.devices.worker import WorkerProcess
 from agents.transport import messages as m
 from agents.transport.errors import WorkerDiedError
@@ -87,8 +87,8 @@ class RequestPlanner:
         from hw import plan_skill
         from hw.planner import plan_park
 
-        A, Q = m.msg_class(ACK), m.msg_class(REQUEST)
-        req = m.deserialize(payload, REQUEST)
+        A, Q = m.msg_class(m.T.EXECUTE_ACK), m.msg_class(m.T.EXECUTE_REQUEST)
+        req = m.deserialize(payload, m.T.EXECUTE_REQUEST)
         try:
             if req.mode == Q.MODE_CLEAR:
                 c = self.clear
@@ -127,7 +127,7 @@ class PlannerProcess(WorkerProcess):
             logger.error("the planning process died; starting a new one")
             self.restart()
             reason = "the planning process died (restarted); send the request again"
-            raise Refusal(m.msg_class(ACK).REFUSAL_INTERNAL, reason) from None
+            raise Refusal(m.msg_class(m.T.EXECUTE_ACK).REFUSAL_INTERNAL, reason) from None
 
     def plan(self, payload: bytes, q_current: np.ndarray) -> PlannedMotion:
         return self._call("plan", payload, np.asarray(q_current, dtype=float))

@@ -20,8 +20,6 @@ from celebi.skills import Skill
 from hw.trajectory import JointTrajectory
 
 logger = logging.getLogger(__name__)
-REQUEST = "celebi_msgs/msg/ExecuteRequest"
-ACK, RESULT = "celebi_msgs/msg/ExecuteAck", "celebi_msgs/msg/ExecuteResult"
 
 
 class Refusal(CelebiError, ValueError):
@@ -37,7 +35,7 @@ class Refusal(CelebiError, ValueError):
 
 def request_path(req, skills: dict[str, Skill]) -> WaypointPath:
     """The container-frame path of a request; invalid content is a REFUSAL_INVALID naming the field."""
-    A, Q = m.msg_class(ACK), m.msg_class(REQUEST)
+    A, Q = m.msg_class(m.T.EXECUTE_ACK), m.msg_class(m.T.EXECUTE_REQUEST)
     try:
         if req.mode == Q.MODE_SKILL:
             skill = skills.get(req.skill.skill)
@@ -89,27 +87,28 @@ def request_path(req, skills: dict[str, Skill]) -> WaypointPath:
 def refusal_ack(request_id: str, r: Refusal):
     logger.warning("refused request %s: %s", request_id or "(unreadable)", r.reason)
     fields = {"refusal": r.code, "reason": r.reason, "violations": r.violations}
-    return m.make(ACK, header=m.header(), request_id=request_id, **fields)
+    return m.make(m.T.EXECUTE_ACK, header=m.header(), request_id=request_id, **fields)
 
 
 def result_msg(request_id: str, status: int, reason: str = "", violations=(), **fields):
     """The one ``ExecuteResult`` of a request; ``fields``: the execution's figures (none if refused)."""
     fields.setdefault("first_motion_delay_s", float("nan"))
     return m.make(
-        RESULT, header=m.header(), request_id=request_id, status=status, reason=reason,
+        m.T.EXECUTE_RESULT, header=m.header(), request_id=request_id, status=status, reason=reason,
         violations=list(violations), **fields,
     )
 
 
 def refused_result(ack):
     return result_msg(
-        ack.request_id, m.msg_class(RESULT).STATUS_REFUSED, ack.reason, ack.violations, refusal=ack.refusal
+        ack.request_id, m.msg_class(m.T.EXECUTE_RESULT).STATUS_REFUSED, ack.reason, ack.violations,
+        refusal=ack.refusal,
     )
 
 
 def trajectory_msg(traj: JointTrajectory):
-    Pt = m.msg_class("trajectory_msgs/msg/JointTrajectoryPoint")
-    Duration = m.msg_class("builtin_interfaces/msg/Duration")
+    Pt = m.msg_class(m.T.JOINT_TRAJECTORY_POINT)
+    Duration = m.msg_class(m.T.DURATION)
     points = []
     for k in range(len(traj)):
         ns = int(round(k * traj.dt_s * 1e9))
@@ -123,7 +122,7 @@ def trajectory_msg(traj: JointTrajectory):
             )
         )
     return m.make(
-        "trajectory_msgs/msg/JointTrajectory",
+        m.T.JOINT_TRAJECTORY,
         header=m.header("base"),
         joint_names=list(traj.joint_names),
         points=points,

@@ -40,7 +40,7 @@ import zenoh
 from agents.devices.config import RobotAgentConfig
 from agents.devices.planning import PlannerProcess, WorkerCheckedGuard, camera_clear
 from agents.devices.realtime import Deadlines, make_process_threads_realtime, pin_current_thread, standby_cpus
-from agents.devices.requests import ACK, REQUEST, RESULT, Refusal, refusal_ack, refused_result, result_msg
+from agents.devices.requests import Refusal, refusal_ack, refused_result, result_msg
 from agents.devices.serving import CDR, Agent, answer_queries, payload_of
 from agents.transport import messages as m
 from hw.config import HardwareConfig
@@ -209,7 +209,7 @@ class RobotAgent(Agent):
             job = self._job
         js = self.joint_states
         return m.make(
-            m.celebi_type("RobotStatus"),
+            m.T.ROBOT_STATUS,
             header=m.header("base"),
             agent=str(self.robot),
             connected=st.connected,
@@ -226,7 +226,7 @@ class RobotAgent(Agent):
         )
 
     def _answer_stop(self, query: zenoh.Query) -> bytes:
-        req = m.deserialize(payload_of(query), m.celebi_type("StopRequest"))
+        req = m.deserialize(payload_of(query), m.T.STOP_REQUEST)
         self.stop(req.request_id, req.reason or "stop requested")
         return m.serialize(self.status_msg())
 
@@ -270,18 +270,18 @@ class RobotAgent(Agent):
         try:
             if payload:
                 self.pub["request"].put(payload)
-            req = m.deserialize(payload, REQUEST, check_version=False)
+            req = m.deserialize(payload, m.T.EXECUTE_REQUEST, check_version=False)
             request_id = req.request_id
             m.check_version_of(req)
             job, ack = self._accept(req, payload, received)
         except Refusal as r:
             ack = refusal_ack(request_id, r)
         except m.MessageError as e:
-            ack = refusal_ack(request_id, Refusal(m.msg_class(ACK).REFUSAL_INVALID, str(e)))
+            ack = refusal_ack(request_id, Refusal(m.msg_class(m.T.EXECUTE_ACK).REFUSAL_INVALID, str(e)))
         except Exception as e:  # a bug must refuse the request, not kill the serving thread
             logger.exception("internal error on request %s", request_id)
             reason = f"internal error: {type(e).__name__}: {e}"
-            ack = refusal_ack(request_id, Refusal(m.msg_class(ACK).REFUSAL_INTERNAL, reason))
+            ack = refusal_ack(request_id, Refusal(m.msg_class(m.T.EXECUTE_ACK).REFUSAL_INTERNAL, reason))
         if job is None:
             self._publish_result(refused_result(ack))
         else:
@@ -289,7 +289,7 @@ class RobotAgent(Agent):
         return m.serialize(ack)
 
     def _accept(self, req, payload: bytes, received: float):
-        A = m.msg_class(ACK)
+        A = m.msg_class(m.T.EXECUTE_ACK)
         if not req.request_id:
             raise Refusal(A.REFUSAL_INVALID, "request_id must not be empty")
         with self._lock:
@@ -326,7 +326,7 @@ class RobotAgent(Agent):
             self._job = job
         self.pub["trajectory"].put(motion.trajectory_cdr)
         ack = m.make(
-            ACK,
+            m.T.EXECUTE_ACK,
             header=m.header(),
             request_id=req.request_id,
             accepted=True,
@@ -341,7 +341,7 @@ class RobotAgent(Agent):
 
     def _check_client(self, client_key: str) -> None:
         """The robot must be able to see its client go: the request must name a live liveliness token."""
-        A = m.msg_class(ACK)
+        A = m.msg_class(m.T.EXECUTE_ACK)
         if not client_key.startswith(self.keys.prefix + "/clients/"):
             raise Refusal(
                 A.REFUSAL_INVALID,
@@ -356,7 +356,7 @@ class RobotAgent(Agent):
             )
 
     def _run(self, job: _Job) -> None:
-        R = m.msg_class(RESULT)
+        R = m.msg_class(m.T.EXECUTE_RESULT)
         every = max(1, round(1.0 / (self.config.progress_rate_hz * job.trajectory.dt_s)))
 
         def progress(p: ExecutionProgress) -> None:
@@ -364,7 +364,7 @@ class RobotAgent(Agent):
                 job.first_motion_at = time.perf_counter()
             if p.sample_index % every == 0 or p.sample_index == p.n_samples - 1:
                 msg = m.make(
-                    m.celebi_type("ExecuteProgress"),
+                    m.T.EXECUTE_PROGRESS,
                     header=m.header(),
                     request_id=job.request_id,
                     sample_index=p.sample_index,

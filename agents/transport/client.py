@@ -34,7 +34,6 @@ from celebi.skills import Skill
 logger = logging.getLogger(__name__)
 CDR = zenoh.Encoding.APPLICATION_CDR
 ZENOH_TIMEOUT = "Timeout"  # Zenoh's own error reply to a query that got no reply in time (an agent's say why)
-C = "celebi_msgs/msg/"
 
 
 @dataclass(frozen=True)
@@ -163,14 +162,14 @@ class CelebiClient:
         return [r for r in replies if r.err is None or r.err.payload.to_string() != ZENOH_TIMEOUT]
 
     def robot_status(self, timeout_s: float = 2.0):
-        return self._query("robot/status", None, C + "RobotStatus", timeout_s)
+        return self._query("robot/status", None, m.T.ROBOT_STATUS, timeout_s)
 
     def tf_static(self, agent: str, timeout_s: float = 2.0):
-        return self._query(f"{agent}/tf_static", None, "tf2_msgs/msg/TFMessage", timeout_s)
+        return self._query(f"{agent}/tf_static", None, m.T.TF_MESSAGE, timeout_s)
 
     def stop(self, request_id: str = "", reason: str = "stop requested by a client", timeout_s: float = 2.0):
-        req = m.make(C + "StopRequest", header=m.header(), request_id=request_id, reason=reason)
-        return self._query("robot/stop", m.serialize(req), C + "RobotStatus", timeout_s)
+        req = m.make(m.T.STOP_REQUEST, header=m.header(), request_id=request_id, reason=reason)
+        return self._query("robot/stop", m.serialize(req), m.T.ROBOT_STATUS, timeout_s)
 
     def measure(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:
         """Move the tool to the robot's camera-clear pose (planned and checked like any motion), then
@@ -202,7 +201,7 @@ class CelebiClient:
 
     def capture(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:
         req = m.make(
-            C + "CaptureRequest",
+            m.T.CAPTURE_REQUEST,
             header=m.header(),
             request_id=uuid.uuid4().hex[:12],
             origin_x_m=grid.origin[0],
@@ -211,7 +210,7 @@ class CelebiClient:
             nx=grid.shape[0],
             ny=grid.shape[1],
         )
-        cap = self._query("camera/capture", m.serialize(req), C + "Capture", timeout_s, again=True)
+        cap = self._query("camera/capture", m.serialize(req), m.T.CAPTURE, timeout_s, again=True)
         heights = m.image_heights(cap.height_map)
         return Measurement(
             heights=grid.check(heights),
@@ -241,23 +240,23 @@ class CelebiClient:
         """An ExecuteRequest for a skill at Θ (planned by the robot's own skill, which refuses a
         ``digest`` that is not its own), for an explicit `WaypointPath` (``path``), or with ``clear``
         for the move to the robot agent's camera-clear pose."""
-        Q = m.msg_class(C + "ExecuteRequest")
+        Q = m.msg_class(m.T.EXECUTE_REQUEST)
         poses = [m.pose_msg(p.matrix()) for p in path.poses] if path is not None else []
         mode = Q.MODE_CLEAR if clear else Q.MODE_WAYPOINTS if path is not None else Q.MODE_SKILL
         return m.make(
-            C + "ExecuteRequest",
+            m.T.EXECUTE_REQUEST,
             header=m.header(),
             request_id=request_id or uuid.uuid4().hex[:12],
             client_key=self.token_key,
             mode=mode,
             skill=m.make(
-                C + "SkillParams",
+                m.T.SKILL_PARAMS,
                 skill=skill,
                 names=list(names),
                 theta=np.asarray([] if theta is None else theta, dtype=float),
                 config_digest=digest,
             ),
-            waypoints=m.make("geometry_msgs/msg/PoseArray", header=m.header("container"), poses=poses),
+            waypoints=m.make(m.T.POSE_ARRAY, header=m.header("container"), poses=poses),
             waypoint_stages=[w.stage for w in path.waypoints] if path is not None else [],
             translational_speed_mps=path.translational_speed_mps if path is not None else 0.0,
             rotational_speed_radps=path.rotational_speed_radps if path is not None else 0.0,
@@ -276,7 +275,7 @@ class CelebiClient:
             "it: its result comes on robot/result (stop it with `stop` and its id)"
         )
         try:
-            ack = self._query("robot/execute", m.serialize(req), C + "ExecuteAck", timeout_s, late)
+            ack = self._query("robot/execute", m.serialize(req), m.T.EXECUTE_ACK, timeout_s, late)
         except BaseException:
             self._forget(req.request_id)
             raise
@@ -304,7 +303,7 @@ class CelebiClient:
                 f"the robot agent vanished while executing request {request_id}; "
                 "the robot's state is unknown: check it before the next request"
             )
-        if result.status != m.msg_class(C + "ExecuteResult").STATUS_COMPLETED:
+        if result.status != m.msg_class(m.T.EXECUTE_RESULT).STATUS_COMPLETED:
             raise ExecutionError(result, f"request {request_id} did not complete: {result.reason}")
         return result
 
@@ -321,7 +320,7 @@ class CelebiClient:
 
     def _on_result(self, sample: zenoh.Sample) -> None:
         try:
-            msg = m.deserialize(sample.payload.to_bytes(), C + "ExecuteResult")
+            msg = m.deserialize(sample.payload.to_bytes(), m.T.EXECUTE_RESULT)
         except m.MessageError as e:
             logger.warning("ignoring a malformed result: %s", e)
             return
@@ -340,7 +339,7 @@ class CelebiClient:
 
     def _on_progress(self, sample: zenoh.Sample) -> None:
         try:
-            msg = m.deserialize(sample.payload.to_bytes(), C + "ExecuteProgress")
+            msg = m.deserialize(sample.payload.to_bytes(), m.T.EXECUTE_PROGRESS)
         except m.MessageError:
             return
         with self._lock:

@@ -26,6 +26,42 @@ MSG_DIR = Path(__file__).with_name("msg")
 PACKAGE = "celebi_msgs"
 
 
+class T:
+    """Every message type on Celebi's wire, by one name each: Celebi's own (``agents/transport/msg``)
+    and the ROS 2 types it uses. Code names a type only through this table (keys.toml's types are
+    checked against it, tests/agents/test_messages.py)."""
+
+    CAPTURE = "celebi_msgs/msg/Capture"
+    CAPTURE_REQUEST = "celebi_msgs/msg/CaptureRequest"
+    EXECUTE_ACK = "celebi_msgs/msg/ExecuteAck"
+    EXECUTE_PROGRESS = "celebi_msgs/msg/ExecuteProgress"
+    EXECUTE_REQUEST = "celebi_msgs/msg/ExecuteRequest"
+    EXECUTE_RESULT = "celebi_msgs/msg/ExecuteResult"
+    FEATURES = "celebi_msgs/msg/Features"
+    METRICS = "celebi_msgs/msg/Metrics"
+    ROBOT_STATUS = "celebi_msgs/msg/RobotStatus"
+    SKILL_PARAMS = "celebi_msgs/msg/SkillParams"
+    STOP_REQUEST = "celebi_msgs/msg/StopRequest"
+    DURATION = "builtin_interfaces/msg/Duration"
+    TIME = "builtin_interfaces/msg/Time"
+    POINT = "geometry_msgs/msg/Point"
+    POSE = "geometry_msgs/msg/Pose"
+    POSE_ARRAY = "geometry_msgs/msg/PoseArray"
+    POSE_STAMPED = "geometry_msgs/msg/PoseStamped"
+    QUATERNION = "geometry_msgs/msg/Quaternion"
+    TRANSFORM = "geometry_msgs/msg/Transform"
+    TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
+    VECTOR3 = "geometry_msgs/msg/Vector3"
+    IMAGE = "sensor_msgs/msg/Image"
+    JOINT_STATE = "sensor_msgs/msg/JointState"
+    POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
+    POINT_FIELD = "sensor_msgs/msg/PointField"
+    HEADER = "std_msgs/msg/Header"
+    TF_MESSAGE = "tf2_msgs/msg/TFMessage"
+    JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+    JOINT_TRAJECTORY_POINT = "trajectory_msgs/msg/JointTrajectoryPoint"
+
+
 class MessageError(CelebiError, ValueError):
     """A payload that is not the expected message (wrong type, bytes or version)."""
 
@@ -68,10 +104,6 @@ def msg_class(msgtype: str):
         return typestore().types[msgtype]
     except KeyError:
         raise MessageError(f"unknown message type {msgtype!r}") from None
-
-
-def celebi_type(name: str) -> str:
-    return f"{PACKAGE}/msg/{name}"
 
 
 def make(msgtype: str, **fields):
@@ -136,7 +168,7 @@ def check_version_of(msg) -> None:
 def stamp(t_s: float | None = None):
     """``builtin_interfaces/msg/Time`` for ``t_s`` (default: now, host clock)."""
     t_ns = int((time.time() if t_s is None else t_s) * 1e9)
-    return msg_class("builtin_interfaces/msg/Time")(sec=t_ns // 10**9, nanosec=t_ns % 10**9)
+    return msg_class(T.TIME)(sec=t_ns // 10**9, nanosec=t_ns % 10**9)
 
 
 def stamp_s(t) -> float:
@@ -144,19 +176,18 @@ def stamp_s(t) -> float:
 
 
 def header(frame_id: str = "", t_s: float | None = None):
-    return msg_class("std_msgs/msg/Header")(stamp=stamp(t_s), frame_id=frame_id)
+    return msg_class(T.HEADER)(stamp=stamp(t_s), frame_id=frame_id)
 
 
-def pose_msg(T: np.ndarray):
+def pose_msg(matrix: np.ndarray):
     """``geometry_msgs/msg/Pose`` of a 4×4 homogeneous transform."""
     from scipy.spatial.transform import Rotation
 
-    T = np.asarray(T, dtype=float)
-    qx, qy, qz, qw = Rotation.from_matrix(T[:3, :3]).as_quat()
-    g = "geometry_msgs/msg/"
-    return msg_class(g + "Pose")(
-        position=msg_class(g + "Point")(x=T[0, 3], y=T[1, 3], z=T[2, 3]),
-        orientation=msg_class(g + "Quaternion")(x=qx, y=qy, z=qz, w=qw),
+    M = np.asarray(matrix, dtype=float)
+    qx, qy, qz, qw = Rotation.from_matrix(M[:3, :3]).as_quat()
+    return msg_class(T.POSE)(
+        position=msg_class(T.POINT)(x=M[0, 3], y=M[1, 3], z=M[2, 3]),
+        orientation=msg_class(T.QUATERNION)(x=qx, y=qy, z=qz, w=qw),
     )
 
 
@@ -165,39 +196,38 @@ def pose_matrix(pose) -> np.ndarray:
     from scipy.spatial.transform import Rotation
 
     q = pose.orientation
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = (pose.position.x, pose.position.y, pose.position.z)
-    return T
+    M = np.eye(4)
+    M[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
+    M[:3, 3] = (pose.position.x, pose.position.y, pose.position.z)
+    return M
 
 
-def transform_stamped(parent: str, child: str, T: np.ndarray, t_s: float | None = None):
+def transform_stamped(parent: str, child: str, matrix: np.ndarray, t_s: float | None = None):
     """``geometry_msgs/msg/TransformStamped`` parent ← child."""
-    p = pose_msg(T)
-    g = "geometry_msgs/msg/"
-    return msg_class(g + "TransformStamped")(
+    p = pose_msg(matrix)
+    return msg_class(T.TRANSFORM_STAMPED)(
         header=header(parent, t_s),
         child_frame_id=child,
-        transform=msg_class(g + "Transform")(
-            translation=msg_class(g + "Vector3")(x=p.position.x, y=p.position.y, z=p.position.z),
+        transform=msg_class(T.TRANSFORM)(
+            translation=msg_class(T.VECTOR3)(x=p.position.x, y=p.position.y, z=p.position.z),
             rotation=p.orientation,
         ),
     )
 
 
 def tf_message(transforms: list):
-    return make("tf2_msgs/msg/TFMessage", transforms=transforms)
+    return make(T.TF_MESSAGE, transforms=transforms)
 
 
 def point_cloud(points: np.ndarray, frame_id: str, t_s: float | None = None):
     """``sensor_msgs/msg/PointCloud2`` of (N, 3) float32 xyz points."""
     xyz = np.ascontiguousarray(points, dtype=np.float32).reshape(-1, 3)
-    PointField = msg_class("sensor_msgs/msg/PointField")
+    PointField = msg_class(T.POINT_FIELD)
     fields = [
         PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32, count=1) for i, n in enumerate("xyz")
     ]
     return make(
-        "sensor_msgs/msg/PointCloud2",
+        T.POINT_CLOUD2,
         header=header(frame_id, t_s),
         height=1,
         width=len(xyz),
@@ -224,7 +254,7 @@ def height_image(heights: np.ndarray, t_s: float | None = None):
     h = np.ascontiguousarray(np.asarray(heights, dtype=np.float32).T)
     ny, nx = h.shape
     return make(
-        "sensor_msgs/msg/Image",
+        T.IMAGE,
         header=header("container", t_s),
         height=ny,
         width=nx,
@@ -249,7 +279,7 @@ def features_msg(features, kind: str):
     names = [k for k in d if k not in flags]
     values = np.array([np.nan if d[k] is None else float(d[k]) for k in names], dtype=float)
     return make(
-        celebi_type("Features"),
+        T.FEATURES,
         kind=kind,
         names=names,
         values=values,
@@ -261,7 +291,7 @@ def features_msg(features, kind: str):
 def no_features(kind: str):
     """An empty ``celebi_msgs/msg/Features`` (e.g. the target features where there is no target)."""
     return make(
-        celebi_type("Features"),
+        T.FEATURES,
         kind=kind,
         names=[],
         values=np.zeros(0),
@@ -318,8 +348,8 @@ class CdrTemplate:
 
 def probe_header(frame_id: str):
     """A header whose stamp `CdrTemplate` finds and patches."""
-    t = msg_class("builtin_interfaces/msg/Time")(sec=_PROBE_STAMP[0], nanosec=_PROBE_STAMP[1])
-    return msg_class("std_msgs/msg/Header")(stamp=t, frame_id=frame_id)
+    t = msg_class(T.TIME)(sec=_PROBE_STAMP[0], nanosec=_PROBE_STAMP[1])
+    return msg_class(T.HEADER)(stamp=t, frame_id=frame_id)
 
 
 def _offsets(raw: bytes, probe: bytes, what: str, once: bool = False) -> list[int]:
@@ -338,7 +368,7 @@ def joint_state_template(names: list[str], frame_id: str = "base") -> CdrTemplat
     n = len(names)
     pos, vel = np.linspace(1.1, 1.9, n) + 0.123456789, np.linspace(2.1, 2.9, n) + 0.987654321
     msg = make(
-        "sensor_msgs/msg/JointState",
+        T.JOINT_STATE,
         header=probe_header(frame_id),
         name=list(names),
         position=pos,
@@ -351,14 +381,13 @@ def joint_state_template(names: list[str], frame_id: str = "base") -> CdrTemplat
 def transform_template(parent: str, child: str) -> CdrTemplate:
     """``tf2_msgs/msg/TFMessage`` of one transform parent ← child with slots ``translation`` (x, y, z)
     and ``rotation`` (quaternion x, y, z, w)."""
-    g = "geometry_msgs/msg/"
     t, r = np.array([0.3141592, 0.2718281, 0.1414213]), np.array([0.5772156, 0.6180339, 0.7071067, 0.8660254])
-    tf = msg_class(g + "TransformStamped")(
+    tf = msg_class(T.TRANSFORM_STAMPED)(
         header=probe_header(parent),
         child_frame_id=child,
-        transform=msg_class(g + "Transform")(
-            translation=msg_class(g + "Vector3")(x=t[0], y=t[1], z=t[2]),
-            rotation=msg_class(g + "Quaternion")(x=r[0], y=r[1], z=r[2], w=r[3]),
+        transform=msg_class(T.TRANSFORM)(
+            translation=msg_class(T.VECTOR3)(x=t[0], y=t[1], z=t[2]),
+            rotation=msg_class(T.QUATERNION)(x=r[0], y=r[1], z=r[2], w=r[3]),
         ),
     )
     return CdrTemplate(tf_message([tf]), {"translation": t, "rotation": r})

@@ -61,7 +61,7 @@ class Recorder:
                     bag_topic(self.keys.prefix, suffix), spec.msgtype, typestore=ts
                 )
         self._conns["tf_static"] = self._writer.add_connection(
-            TF_STATIC_TOPIC, "tf2_msgs/msg/TFMessage", typestore=ts
+            TF_STATIC_TOPIC, m.T.TF_MESSAGE, typestore=ts
         )
         self._thread = threading.Thread(target=self._write_loop, daemon=True)
         self._thread.start()

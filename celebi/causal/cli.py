@@ -24,7 +24,7 @@ def causal_command(
     from celebi.causal.ace import AceConfig
     from celebi.causal.interventions import causal_map
     from celebi.causal.plots import save_heatmap_png, save_response_png
-    from celebi.experiments.profiles import load_profile
+    from celebi.tasks.profiles import load_profile
 
     try:
         try:

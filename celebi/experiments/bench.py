@@ -26,10 +26,10 @@ from celebi.report import update_benchmarks_doc
 
 
 def measure(profile_name: str, repeats: int = 3) -> dict:
-    from celebi.experiments.profiles import load_profile
     from celebi.experiments.runner import simulator_for
     from celebi.tasks import rollout, rollout_with_grad
     from celebi.tasks.environment import EnvironmentSample
+    from celebi.tasks.profiles import load_profile
 
     profile = load_profile(profile_name)
     profile.ensure_tasks()

@@ -33,7 +33,7 @@ from tqdm import tqdm
 from celebi.causal.ace import AceConfig
 from celebi.errors import ConfigError
 from celebi.experiments.optimise import COMPARISON, METHODS, RunSettings, optimise
-from celebi.experiments.profiles import Profile, load_profile
+from celebi.tasks.profiles import Profile, load_profile
 from celebi.tasks.sources import CELEBI, update_with_files
 
 ALL_TASKS = tuple(f"excavate-{k}" for k in range(1, 5)) + tuple(f"level-{k}" for k in range(1, 5))

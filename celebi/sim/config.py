@@ -36,7 +36,7 @@ DEFAULT_SCENE = SCENES_DIR / "default.toml"
 DEFAULT_SOIL_DEPTH = 0.05  # m, when a scene gives neither soil.depth nor a soil box
 
 
-class ContainerConfig(ConfigModel):
+class SimContainerConfig(ConfigModel):
     """Static box: floor at z = 0, walls at x = 0, x = size[0], y = 0, y = size[1].
 
     ``size`` (m) is also the simulation domain; particles are kept below ``size[2]``.
@@ -169,7 +169,7 @@ class SceneConfig(ConfigModel):
     """
 
     cell: str = DEFAULT_CELL
-    container: ContainerConfig
+    container: SimContainerConfig
     soil: SoilConfig
     grid: GridConfig = GridConfig()
     material: SerializeAsAny[Material] = Sand()

@@ -225,9 +225,9 @@ def gradient_report_command(
     = None,
 ) -> None:
     """Whole-skill gradient quality: reverse mode vs central differences on every task at a few Θ."""
-    from celebi.experiments.profiles import load_profile
     from celebi.report import update_benchmarks_doc
     from celebi.tasks.gradient_report import load_checks, markdown_table, write_report
+    from celebi.tasks.profiles import load_profile
 
     try:
         prof = load_profile(profile)
@@ -266,6 +266,6 @@ def _run_gradient_report(prof, tasks: str, random: int, eps: str, samples: int, 
 
 def _profile_task(profile: str, name: str):
     """Task ``name`` of an experiment profile (generated into the cache the first time)."""
-    from celebi.experiments.profiles import load_profile
+    from celebi.tasks.profiles import load_profile
 
     return load_profile(profile).task(name)

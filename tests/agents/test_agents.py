@@ -306,9 +306,9 @@ def test_bad_theta_is_refused_and_the_robot_does_not_move(agent_cell):
 
 def test_a_skill_unlike_the_robots_is_executed_along_its_own_path_never_the_robots_rebuild(agent_cell):
     """A task's skill configured unlike the robot's packaged one (faster, as the CPU profile's, within
-    the robot's Cartesian limits): by name and Θ with its digest the robot refuses it (its own skill would dig another
-    path) and does not move; sent as the skill's own path (`skill_request`, what execute and the
-    loop send) the robot plans exactly that path — the timing the model predicted."""
+    the robot's Cartesian limits): by name and Θ with its digest the robot refuses it (its own skill
+    would dig another path) and does not move; sent as the skill's own path (`skill_request`, what
+    execute and the loop send) the robot plans exactly that path — the timing the model predicted."""
     from celebi.skills import default_skill_config, make_skill
     from hw import plan_skill
 

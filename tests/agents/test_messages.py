@@ -20,19 +20,19 @@ def test_every_celebi_message_round_trips_through_cdr_and_checks_its_version():
     names = sorted(p.stem for p in m.MSG_DIR.glob("*.msg"))
     assert {"ExecuteRequest", "ExecuteAck", "ExecuteResult", "Capture", "Features", "Metrics"} <= set(names)
     for name in names:
-        assert m.celebi_type(name) in ts.types
+        assert f"celebi_msgs/msg/{name}" in ts.types
     f = m.make(
-        m.celebi_type("Features"),
+        m.T.FEATURES,
         kind="excavate",
         names=["depth_m", "start_m"],
         values=np.array([0.02, np.nan]),
         flag_names=["found"],
         flags=np.array([True]),
     )
-    back = m.deserialize(m.serialize(f), m.celebi_type("Features"))
+    back = m.deserialize(m.serialize(f), m.T.FEATURES)
     assert m.features_dict(back) == {"depth_m": 0.02, "start_m": None, "found": True}
     status = m.make(
-        m.celebi_type("RobotStatus"),
+        m.T.ROBOT_STATUS,
         header=m.header("base"),
         agent="a",
         connected=True,
@@ -46,9 +46,9 @@ def test_every_celebi_message_round_trips_through_cdr_and_checks_its_version():
     )
     status.version = 7
     with pytest.raises(m.MessageError, match="version 7 is not supported"):
-        m.deserialize(m.serialize(status), m.celebi_type("RobotStatus"))
+        m.deserialize(m.serialize(status), m.T.ROBOT_STATUS)
     with pytest.raises(m.MessageError, match="not a valid"):
-        m.deserialize(b"\x00\x01\x00", m.celebi_type("ExecuteRequest"))
+        m.deserialize(b"\x00\x01\x00", m.T.EXECUTE_REQUEST)
 
 
 def test_generating_the_codecs_of_a_type_generates_those_of_every_type_inside_it():
@@ -93,6 +93,17 @@ def test_the_protocol_page_lists_every_key_and_message():
             assert not t or f"`{t}`" in text, f"docs/protocol.md lacks {t} of {suffix}"
     for p in m.MSG_DIR.glob("*.msg"):
         assert p.stem in text, f"docs/protocol.md lacks the message {p.stem}"
+
+
+def test_every_message_type_is_named_in_one_table_that_the_typestore_knows():
+    """`messages.T` names each type once: the types of keys.toml and every .msg file are in it, and
+    each of its names is a type the typestore can build."""
+    names = {v for k, v in vars(m.T).items() if k.isupper()}
+    assert len(names) == len([k for k in vars(m.T) if k.isupper()])  # one name per type
+    assert {t for spec in KEYS.values() for t in (spec.msgtype, spec.reply_type) if t} <= names
+    assert {f"celebi_msgs/msg/{p.stem}" for p in m.MSG_DIR.glob("*.msg")} <= names
+    for t in names:
+        assert m.msg_class(t) is not None
 
 
 def test_patched_cdr_templates_give_the_bytes_rosbags_writes():

@@ -62,7 +62,7 @@ def test_landmarks_and_camera_pose_follow_the_cell():
     L, W, _ = cell.container.size
     np.testing.assert_allclose(cell.container.landmark("front_wall"), [L, W / 2, 0.0])
     # the nominal camera looks down onto the container centre
-    c_T_cam = cell.container_T_camera
+    c_T_cam = cell.container_T_camera()
     np.testing.assert_allclose(c_T_cam.position[:2], [L / 2, W / 2], atol=1e-12)
     np.testing.assert_allclose(c_T_cam.rotation[:, 2], [0, 0, -1], atol=1e-12)
     assert (CELLS_DIR / "default.toml").is_file()

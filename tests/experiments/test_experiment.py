@@ -9,8 +9,8 @@ import pytest
 from celebi.causal.ace import AceConfig
 from celebi.causal.interventions import causal_map
 from celebi.experiments.optimise import METHODS, RunSettings, initial_theta, optimise
-from celebi.experiments.profiles import load_profile
 from celebi.experiments.runner import RunSpec, run_experiment, simulator_for
+from celebi.tasks.profiles import load_profile
 
 TINY = Path(__file__).parent / "tiny" / "tiny.toml"
 ACE = AceConfig(betas=[-1.0, 0.0, 1.0], samples=2)

@@ -40,7 +40,9 @@ def test_realsense_capture_gives_metric_points_without_invalid_pixels(realsense_
     assert pc.frame_id == "realsense_depth" and pc.pose.source == "configured"
     assert pc.device_timestamp_s == pytest.approx((1000 + 4 * 1000 / 30) / 1000)
     assert pc.timestamp_s > 1.7e9
-    np.testing.assert_allclose(pc.in_parent_frame(), pc.points_m, atol=1e-7)
+    cell = load_cell()
+    np.testing.assert_allclose(pc.in_container_frame(cell),
+                               cell.container.base_T_container.inverse().apply(pc.points_m), atol=1e-7)
 
 
 def test_realsense_timeout_is_a_timeout_error(realsense_device):
@@ -65,11 +67,21 @@ def test_realsense_config_validation():
         RealSenseCameraConfig(fps=30.5)
 
 
-def test_camera_pose_from_the_cells_mount_maps_points_into_the_base_frame():
-    mount = load_cell().camera.base_T_camera
+def test_camera_pose_from_the_cells_mount_maps_points_into_the_container_frame():
+    """A point 0.5 m along the nominal camera's optical axis lands where the container's frame,
+    computed independently from the two poses, puts it; a pose given in the container frame is
+    used as it is."""
+    cell = load_cell()
+    mount, base_T_container = cell.camera.base_T_camera, cell.container.base_T_container
     pose = CameraPose(source="configured", parent_T_camera=mount)
     pc = PointCloud(points_m=np.array([[0.0, 0.0, 0.5]]), timestamp_s=0.0, frame_id="cam", pose=pose)
-    np.testing.assert_allclose(pc.in_parent_frame(), mount.apply([[0.0, 0.0, 0.5]]), atol=1e-6)
+    expected = np.linalg.solve(base_T_container.matrix(), mount.matrix() @ [0.0, 0.0, 0.5, 1.0])[:3]
+    np.testing.assert_allclose(pc.in_container_frame(cell), [expected], atol=1e-6)
+    np.testing.assert_allclose(pc.container_T_camera(cell).matrix(), cell.container_T_camera().matrix(),
+                               atol=1e-12)  # the nominal mount, the default of the cell's transform
+    in_container = CameraPose(source="calibrated", parent_frame="container", parent_T_camera=Pose())
+    pc2 = PointCloud(points_m=pc.points_m, timestamp_s=0.0, frame_id="cam", pose=in_container)
+    np.testing.assert_allclose(pc2.in_container_frame(cell), pc.points_m, atol=1e-7)
     with pytest.raises(ConfigError, match=r"parent_frame: Input should be 'base' or 'container'"):
         CameraPose(parent_frame="world")
 
@@ -78,7 +90,7 @@ def test_zivid_capture_converts_mm_to_m_and_drops_nan(zivid_device):
     with ZividCamera(ZividCameraConfig(serial_number="2020C0DE")) as cam:
         pc = cam.capture()
         with pytest.raises(ValueError, match="uncalibrated"):
-            pc.in_parent_frame()
+            pc.in_container_frame(load_cell())
     assert len(pc) == 5 * 8  # first row NaN
     np.testing.assert_allclose(pc.points_m[:, 2], 0.6)
     np.testing.assert_allclose(pc.points_m[:, 0].max(), 0.014, rtol=1e-6)

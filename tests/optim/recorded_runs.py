@@ -33,7 +33,7 @@ def run_all(maps_dir: Path, methods=None) -> dict:
     """{task: {method: [{loss, theta} per epoch as float.hex]}} of the short runs."""
     from celebi.causal.interventions import causal_map
     from celebi.experiments.optimise import METHODS, RunSettings, optimise
-    from celebi.experiments.profiles import load_profile
+    from celebi.tasks.profiles import load_profile
 
     profile = load_profile(TINY)
     out: dict = {}

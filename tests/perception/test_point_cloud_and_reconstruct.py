@@ -29,7 +29,7 @@ def test_points_in_the_camera_frame_are_mapped_by_the_cells_camera_pose():
     cell = load_cell()
     grid = default_grid()
     pts = _surface_points(grid, lambda x, y: 0.04 + 0.1 * x)
-    c_T_cam = cell.container_T_camera
+    c_T_cam = cell.container_T_camera()
     in_camera = c_T_cam.inverse().apply(pts)
     assert np.all(in_camera[:, 2] > 0.4), "the nominal camera looks down at the soil from above"
     hm = height_map_from_points(in_camera, grid, container_T_points=c_T_cam, percentile=100.0)

@@ -17,12 +17,12 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from celebi.experiments.profiles import load_profile
 from celebi.features import excavation_features
 from celebi.perception import particles_from_height_map
 from celebi.tasks import Task, expected_rollout, make_simulator, rollout
 from celebi.tasks.cli import rollout_command
 from celebi.tasks.generate import generate_tasks
+from celebi.tasks.profiles import load_profile
 from celebi.tasks.task import TARGET_SAMPLINGS
 
 pytestmark = pytest.mark.slow

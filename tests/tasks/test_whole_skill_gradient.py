@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from celebi.experiments.profiles import load_profile
 from celebi.tasks import expected_rollout, make_simulator, rollout, rollout_with_grad
 from celebi.tasks.environment import environment_draws
+from celebi.tasks.profiles import load_profile
 
 TINY = Path(__file__).parents[1] / "experiments" / "tiny" / "tiny.toml"
 H = 1e-5  # Θ step of the central differences (1e-5 of the range: µm of tool motion)

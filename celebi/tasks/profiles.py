@@ -1,7 +1,7 @@
 """Experiment profiles: which scene (resolution, material, time step) and skills a comparison runs on.
 
 ``default`` is the packaged tasks on the default scene. Any other profile (a TOML file in
-``celebi/experiments/profiles`` or a path) gives only what differs from a packaged scene and the
+``celebi/tasks/profiles`` or a path) gives only what differs from a packaged scene and the
 packaged skills: ``[scene_overrides]`` laid over the base scene's TOML, ``[skill_overrides.excavate]``
 and ``[skill_overrides.level]`` over the packaged skill defaults (table by table, as cell files
 are laid over the default cell). Its eight tasks are generated at that profile the first time
