@@ -94,15 +94,16 @@ def execute_measured(
         bar.n = int(round(100 * p.fraction))
         bar.refresh()
 
-    try:
-        ack, result = client.execute(req, on_progress=progress)
-    finally:
-        bar.close()
-    echo(
-        f"executed {req.request_id}: {result.samples_sent} samples in {result.duration_s:.2f} s "
-        f"(planned {ack.planned_duration_s:.2f} s, simulator {ack.simulated_duration_s:.2f} s)"
-    )
-    measurement = measure(client, grid, echo)
+    with client.reserved():  # the skill, the clear move and the capture: no other client's motion between
+        try:
+            ack, result = client.execute(req, on_progress=progress)
+        finally:
+            bar.close()
+        echo(
+            f"executed {req.request_id}: {result.samples_sent} samples in {result.duration_s:.2f} s "
+            f"(planned {ack.planned_duration_s:.2f} s, simulator {ack.simulated_duration_s:.2f} s)"
+        )
+        measurement = measure(client, grid, echo)
     return ack, result, measurement
 
 

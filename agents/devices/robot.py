@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import gc
 import logging
+import re
 import sys
 import threading
 import time
@@ -75,17 +76,47 @@ def _qos(topic: str) -> dict:
     return {"congestion_control": cc.BLOCK}
 
 
+#: a client's id: one chunk of a key expression, no wildcard (``*``, ``$*``), no separator
+CLIENT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
+
+
 @dataclass
 class _Job:
+    """A request from the moment it is taken (planning) until its result: registered before its
+    client is checked, so a client whose token goes at any moment after that aborts it."""
+
     request_id: str
     client_key: str
-    trajectory: JointTrajectory
-    planned_duration_s: float
-    simulated_duration_s: float
     received_at: float
     abort: threading.Event
+    trajectory: JointTrajectory | None = None  # None while it is planned
+    planned_duration_s: float = float("nan")
+    simulated_duration_s: float = float("nan")
     stop_reason: str = ""
     first_motion_at: float | None = None
+
+
+#: how long a reservation may last without renewal (s)
+RESERVE_LEASE_RANGE_S = (0.5, 600.0)
+
+
+@dataclass
+class _Reservation:
+    """The client that holds the robot for a sequence of requests, until ``expires_at`` (monotonic)."""
+
+    client_key: str
+    lease_s: float
+    expires_at: float
+
+    def left_s(self) -> float:
+        return max(0.0, self.expires_at - time.monotonic())
+
+    def renew(self) -> None:
+        self.expires_at = time.monotonic() + self.lease_s
+
+
+class _StoppedBeforeMotion(Exception):
+    """An accepted job aborted before its first sample (its client went, or a stop came)."""
 
 
 class RobotAgent(Agent):
@@ -105,8 +136,9 @@ class RobotAgent(Agent):
         self.rt_priority = config.realtime_priority
         self.service_priority = max(1, self.rt_priority - 1) if self.rt_priority else 0
         self.joint_states = Deadlines(1.0 / config.joint_state_rate_hz)
-        self._lock = threading.Lock()  # guards _job
+        self._lock = threading.Lock()  # guards _job and _owner
         self._job: _Job | None = None
+        self._owner: _Reservation | None = None
         self._job_thread: threading.Thread | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -130,6 +162,7 @@ class RobotAgent(Agent):
         for suffix, answer in (
             ("robot/status", lambda _: m.serialize(self.status_msg())),
             ("robot/stop", self._answer_stop),
+            ("robot/reserve", self._answer_reserve),
             ("robot/tf_static", lambda _: m.serialize(self.tf_static())),
         ):
             self._spawn(answer_queries, self._queryable(suffix, 64), answer, priority=self.service_priority)
@@ -206,7 +239,7 @@ class RobotAgent(Agent):
     def status_msg(self):
         st = self.robot.status()
         with self._lock:
-            job = self._job
+            job, owner = self._job, self._current_owner()
         js = self.joint_states
         return m.make(
             m.T.ROBOT_STATUS,
@@ -220,6 +253,8 @@ class RobotAgent(Agent):
             request_id=job.request_id if job else "",
             q=np.asarray(st.q_rad if st.q_rad is not None else [], dtype=float),
             detail=st.detail,
+            owner=owner.client_key if owner else "",
+            owner_lease_left_s=owner.left_s() if owner else 0.0,
             joint_states_published=js.cycles,
             joint_states_missed=js.missed,
             joint_states_max_late_s=js.max_late_s,
@@ -227,7 +262,9 @@ class RobotAgent(Agent):
 
     def _answer_stop(self, query: zenoh.Query) -> bytes:
         req = m.deserialize(payload_of(query), m.T.STOP_REQUEST)
-        self.stop(req.request_id, req.reason or "stop requested")
+        who = req.client_key or "a client that did not say who it is"
+        logger.warning("stop requested by %s (request %r): %s", who, req.request_id or "any", req.reason)
+        self.stop(req.request_id, f"{req.reason or 'stop requested'} (by {who})")
         return m.serialize(self.status_msg())
 
     def stop(self, request_id: str = "", reason: str = "stop requested") -> bool:
@@ -245,6 +282,43 @@ class RobotAgent(Agent):
         self.robot.stop()
         logger.warning("stopping request %s: %s", job.request_id, reason)
 
+    def _current_owner(self) -> _Reservation | None:
+        """The reservation in force (call with ``_lock`` held); an expired one ends here."""
+        if self._owner is not None and self._owner.left_s() <= 0.0:
+            logger.info("the reservation of %s ran out", self._owner.client_key)
+            self._owner = None
+        return self._owner
+
+    def _answer_reserve(self, query: zenoh.Query) -> bytes:
+        """Reserve (or release) the robot for the request's client; a robot another client holds is
+        an error naming it."""
+        req = m.deserialize(payload_of(query), m.T.RESERVE_REQUEST)
+        self._check_client_key(req.client_key, what="ReserveRequest.client_key")
+        lo, hi = RESERVE_LEASE_RANGE_S
+        if not req.release and not (np.isfinite(req.lease_s) and lo <= req.lease_s <= hi):
+            raise ValueError(f"ReserveRequest.lease_s must lie in [{lo:g}, {hi:g}] s, got {req.lease_s}")
+        if not req.release and not self._token_alive(req.client_key):
+            raise ValueError(f"client token {req.client_key} is not alive; declare it first")
+        with self._lock:
+            owner = self._current_owner()
+            if owner is not None and owner.client_key != req.client_key:
+                raise ValueError(f"the robot is reserved by {owner.client_key} for {owner.left_s():.1f} s "
+                                 "more; wait for it to release the robot")
+            if req.release:
+                if owner is not None:
+                    logger.info("%s released the robot", req.client_key)
+                self._owner = None
+            else:
+                if owner is None:
+                    logger.info("%s reserved the robot (lease %.1f s, renewed by its requests)",
+                                req.client_key, req.lease_s)
+                self._owner = _Reservation(req.client_key, float(req.lease_s), 0.0)
+                self._owner.renew()
+        return m.serialize(self.status_msg())
+
+    def _token_alive(self, key: str) -> bool:
+        return any(r.ok is not None for r in self.session.liveliness().get(key, timeout=1.0))
+
     def _watch_clients(self, clients) -> None:
         """Stop the robot when the client of the running execution loses its liveliness token."""
         while True:
@@ -254,9 +328,13 @@ class RobotAgent(Agent):
                 return
             if sample.kind != zenoh.SampleKind.DELETE:
                 continue
+            key = str(sample.key_expr)
             with self._lock:
                 job = self._job
-            if job is not None and str(sample.key_expr) == job.client_key:
+                if self._owner is not None and self._owner.client_key == key:
+                    logger.warning("the reservation of %s ended: its liveliness token went away", key)
+                    self._owner = None
+            if job is not None and key == job.client_key:
                 self._abort(job, f"client {job.client_key} vanished (its liveliness token went away)")
 
     # ------------------------------------------------------------------ execute
@@ -289,41 +367,57 @@ class RobotAgent(Agent):
         return m.serialize(ack)
 
     def _accept(self, req, payload: bytes, received: float):
+        """Take the request (it holds the robot from now on), check its client, plan, check the client
+        again; the ack of the accepted job, or a `Refusal` (the robot is free again then)."""
         A = m.msg_class(m.T.EXECUTE_ACK)
         if not req.request_id:
             raise Refusal(A.REFUSAL_INVALID, "request_id must not be empty")
+        self._check_client_key(req.client_key)
+        job = _Job(req.request_id, req.client_key, received, threading.Event())
         with self._lock:
             if self._closing.is_set():
                 raise Refusal(A.REFUSAL_NOT_READY, "the robot agent is shutting down")
             if self._job is not None:
+                doing = "planning" if self._job.trajectory is None else "executing"
                 raise Refusal(
                     A.REFUSAL_BUSY,
-                    f"busy: executing request {self._job.request_id}; one execution "
+                    f"busy: {doing} request {self._job.request_id}; one execution "
                     "at a time (stop it, or wait for its result)",
                 )
-        self._check_client(req.client_key)
-        st = self.robot.status()
-        if not st.ready or st.protective_stop or st.emergency_stop:
-            raise Refusal(
-                A.REFUSAL_NOT_READY,
-                f"robot not ready (protective stop: {st.protective_stop}, "
-                f"emergency stop: {st.emergency_stop}, {st.detail})",
-            )
-        motion = self.planner.plan(payload, self.robot.joint_positions())
-        traj = JointTrajectory(motion.q, motion.dt_s)
-        job = _Job(
-            req.request_id,
-            req.client_key,
-            traj,
-            traj.duration_s,
-            motion.simulated_duration_s,
-            received,
-            threading.Event(),
-        )
-        with self._lock:
-            if self._closing.is_set():  # it began before the shutdown: it must not start moving now
-                raise Refusal(A.REFUSAL_NOT_READY, "the robot agent is shutting down")
-            self._job = job
+            owner = self._current_owner()
+            if owner is not None and owner.client_key != req.client_key:
+                raise Refusal(
+                    A.REFUSAL_BUSY,
+                    f"reserved: the robot is held by {owner.client_key} for {owner.left_s():.1f} s more "
+                    "(a sequence of its requests); wait for it to release the robot",
+                )
+            if owner is not None:
+                owner.renew()
+            self._job = job  # before the client check: its token going from now on aborts the job
+        try:
+            self._check_client_alive(job)
+            st = self.robot.status()
+            if not st.ready or st.protective_stop or st.emergency_stop:
+                raise Refusal(
+                    A.REFUSAL_NOT_READY,
+                    f"robot not ready (protective stop: {st.protective_stop}, "
+                    f"emergency stop: {st.emergency_stop}, {st.detail})",
+                )
+            motion = self.planner.plan(payload, self.robot.joint_positions())
+            self._check_client_alive(job)  # again, right before the motion may start
+            traj = JointTrajectory(motion.q, motion.dt_s)
+            with self._lock:
+                if self._closing.is_set():  # it began before the shutdown: it must not start moving now
+                    raise Refusal(A.REFUSAL_NOT_READY, "the robot agent is shutting down")
+                if job.abort.is_set():
+                    raise Refusal(A.REFUSAL_INVALID, f"stopped before it moved: {job.stop_reason}")
+                job.trajectory, job.planned_duration_s = traj, traj.duration_s
+                job.simulated_duration_s = motion.simulated_duration_s
+        except BaseException:
+            with self._lock:
+                if self._job is job:
+                    self._job = None
+            raise
         self.pub["trajectory"].put(motion.trajectory_cdr)
         ack = m.make(
             m.T.EXECUTE_ACK,
@@ -339,19 +433,28 @@ class RobotAgent(Agent):
         logger.info("accepted request %s: %d samples (%.2f s)", req.request_id, len(traj), traj.duration_s)
         return job, ack
 
-    def _check_client(self, client_key: str) -> None:
-        """The robot must be able to see its client go: the request must name a live liveliness token."""
+    def _check_client_key(self, client_key: str, what: str = "client_key") -> None:
+        """The request must name exactly one client token of this cell: ``<prefix>/clients/<id>``, the
+        id without wildcards — a wildcard would match any live client and watch none."""
         A = m.msg_class(m.T.EXECUTE_ACK)
-        if not client_key.startswith(self.keys.prefix + "/clients/"):
+        head = self.keys.prefix + "/clients/"
+        if not client_key.startswith(head) or not CLIENT_ID.fullmatch(client_key[len(head):]):
             raise Refusal(
                 A.REFUSAL_INVALID,
-                f"client_key must be a liveliness token under {self.keys.clients}, got {client_key!r}",
+                f"{what} must be one client's liveliness token {head}<id> (id: 1-64 of A-Z a-z 0-9 _ -, "
+                f"no wildcard), got {client_key!r}",
             )
-        alive = [r for r in self.session.liveliness().get(client_key, timeout=1.0) if r.ok is not None]
-        if not alive:
+
+    def _check_client_alive(self, job: _Job) -> None:
+        """The robot must be able to see its client go: its token must be alive, and must not have
+        gone since the job was taken (the client watcher then aborted it)."""
+        A = m.msg_class(m.T.EXECUTE_ACK)
+        if job.abort.is_set():
+            raise Refusal(A.REFUSAL_INVALID, f"stopped before it moved: {job.stop_reason}")
+        if not self._token_alive(job.client_key) or job.abort.is_set():
             raise Refusal(
                 A.REFUSAL_INVALID,
-                f"client token {client_key} is not alive; declare it first so the "
+                f"client token {job.client_key} is not alive; declare it first (and keep it) so the "
                 "robot stops if the client vanishes",
             )
 
@@ -377,11 +480,15 @@ class RobotAgent(Agent):
         status, reason, violations = R.STATUS_FAILED, "", []
         result = None
         try:
+            if job.abort.is_set():  # stopped between its acceptance and this thread's start
+                raise _StoppedBeforeMotion(job.stop_reason or "stopped")
             result = self.guard.execute(self.robot, job.trajectory, progress=progress, abort=job.abort)
             if result.status == ExecutionStatus.COMPLETED:
                 status = R.STATUS_COMPLETED
             else:
                 status, reason = R.STATUS_ABORTED, job.stop_reason or "stopped"
+        except _StoppedBeforeMotion as e:
+            status, reason = R.STATUS_ABORTED, str(e)
         except SafetyViolation as e:
             reason, violations = f"unsafe at execution: {e}", [str(v) for v in e.violations]
         except (ProtectiveStopError, ConnectionLostError, HardwareError, ValueError) as e:
@@ -389,6 +496,9 @@ class RobotAgent(Agent):
         finally:
             with self._lock:
                 self._job = None
+                owner = self._current_owner()
+                if owner is not None and owner.client_key == job.client_key:
+                    owner.renew()  # its sequence goes on from here (the clear move, the capture)
         q = self.robot.joint_positions() if self.robot.is_connected else np.zeros(0)
         delay = (job.first_motion_at - job.received_at) if job.first_motion_at is not None else float("nan")
         done = result_msg(

@@ -7,6 +7,7 @@ topics it subscribes to before sending anything, matched to requests by id.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import queue
 import threading
@@ -20,6 +21,7 @@ import zenoh
 
 from agents.transport import messages as m
 from agents.transport.errors import (
+    AgentError,
     AgentMissingError,
     AgentReplyError,
     ExecutionError,
@@ -61,6 +63,7 @@ class CelebiClient:
         self._results: dict[str, queue.Queue] = {}
         self._progress: dict[str, Callable] = {}
         self._lock = threading.Lock()
+        self._reservations = 0  # nesting depth of `reserved` blocks: only the outermost reserves and releases
         self._subs = [
             self.session.declare_subscriber(self.keys("robot/result"), self._on_result),
             self.session.declare_subscriber(self.keys("robot/progress"), self._on_progress),
@@ -168,8 +171,35 @@ class CelebiClient:
         return self._query(f"{agent}/tf_static", None, m.T.TF_MESSAGE, timeout_s)
 
     def stop(self, request_id: str = "", reason: str = "stop requested by a client", timeout_s: float = 2.0):
-        req = m.make(m.T.STOP_REQUEST, header=m.header(), request_id=request_id, reason=reason)
+        """Stop the robot (any client may, owner or not; the agent logs this client as who asked)."""
+        req = m.make(m.T.STOP_REQUEST, header=m.header(), request_id=request_id, reason=reason,
+                     client_key=self.token_key)
         return self._query("robot/stop", m.serialize(req), m.T.ROBOT_STATUS, timeout_s)
+
+    def reserve(self, lease_s: float = 60.0, release: bool = False, timeout_s: float = 5.0):
+        """Hold the robot for this client (``lease_s``, renewed by each of its requests), or with
+        ``release`` let it go; the RobotStatus after. Held by another client: `AgentReplyError` naming it."""
+        req = m.make(m.T.RESERVE_REQUEST, header=m.header(), client_key=self.token_key,
+                     lease_s=float(lease_s), release=release)
+        return self._query("robot/reserve", m.serialize(req), m.T.ROBOT_STATUS, timeout_s)
+
+    @contextlib.contextmanager
+    def reserved(self, lease_s: float = 60.0):
+        """The robot held by this client for the block (a skill, the clear move and the capture: no
+        other client's motion can slip in between); released at its end, also on an error. Blocks
+        nest: only the outermost reserves and releases."""
+        if self._reservations == 0:
+            self.reserve(lease_s)
+        self._reservations += 1
+        try:
+            yield self
+        finally:
+            self._reservations -= 1
+            if self._reservations == 0:
+                try:
+                    self.reserve(release=True)
+                except AgentError as e:  # the lease, or the token's going, ends it anyway
+                    logger.warning("could not release the robot: %s", e)
 
     def measure(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:
         """Move the tool to the robot's camera-clear pose (planned and checked like any motion), then
@@ -179,17 +209,21 @@ class CelebiClient:
         agent dropped during it (the robot stopped: its client vanished; or the client lost the
         robot's token) and the agent is back, it is asked once more, planned from where the arm
         stopped. The same when its acknowledgement never came (the link dropped while this client was
-        stalled): once the robot is idle, the move is asked again. A skill is never sent again."""
-        try:
-            self.execute(self.request(clear=True))
-        except (AgentMissingError, NoReplyError, ExecutionError) as e:
-            if not isinstance(e, NoReplyError) and "vanished" not in str(e):
-                raise
-            self.wait_for(("robot",), timeout_s=10.0)  # an agent that is gone stays an AgentMissingError
-            self._wait_until_idle(timeout_s=60.0)  # an unacknowledged move may still be running
-            logger.warning("the move to the camera-clear pose was cut off (%s); moving again", e)
-            self.execute(self.request(clear=True))
-        return self.capture(grid, timeout_s)
+        stalled): once the robot is idle, the move is asked again. A skill is never sent again.
+
+        The robot is held by this client from the move to the end of the capture (`reserved`), so no
+        other client's motion lands between them."""
+        with self.reserved():
+            try:
+                self.execute(self.request(clear=True))
+            except (AgentMissingError, NoReplyError, ExecutionError) as e:
+                if not isinstance(e, NoReplyError) and "vanished" not in str(e):
+                    raise
+                self.wait_for(("robot",), timeout_s=10.0)  # an agent that is gone stays an AgentMissingError
+                self._wait_until_idle(timeout_s=60.0)  # an unacknowledged move may still be running
+                logger.warning("the move to the camera-clear pose was cut off (%s); moving again", e)
+                self.execute(self.request(clear=True))
+            return self.capture(grid, timeout_s)
 
     def _wait_until_idle(self, timeout_s: float) -> None:
         """Until the robot executes nothing (polls `robot/status`); AgentReplyError after ``timeout_s``."""

@@ -9,12 +9,15 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
+import threading
 import time
 
+import numpy as np
 import pytest
+import zenoh
 
 from agents.transport import messages as m
-from agents.transport.errors import AgentReplyError
+from agents.transport.errors import AgentReplyError, RequestRefusedError
 from celebi.perception import default_grid
 from tests.agents.conftest import module_cell
 from tests.agents.test_agents import OVER_THE_SOIL, WAIT_S, Listener, _result_of, _results
@@ -69,6 +72,32 @@ def test_a_slow_robot_is_reported_after_the_timeout_and_executes_a_request_once(
         mine = [r for r in got if r.request_id == req.request_id]
         assert len(mine) == 1 and mine[0].status == 0 and mine[0].samples_sent == mine[0].n_samples > 0
         assert [r.request_id for r in sent] == [req.request_id]
+
+
+def test_a_client_that_goes_while_its_request_is_planned_is_refused_and_nothing_moves(slow_cell):
+    """The robot takes the request (registers it) before it checks the client, so a token that goes
+    after that check — here while the slow robot answers its status, before planning — aborts it: the
+    request is refused and the arm does not move (it used to run to the end with nothing watching)."""
+    with slow_cell.client() as client, _results(slow_cell) as results:
+        q0 = np.asarray(client.robot_status(timeout_s=WAIT_S).q)
+        req = client.request(path=OVER_THE_SOIL)
+        other = zenoh.open(slow_cell.settings.build())  # the client whose token goes
+        try:
+            token = other.liveliness().declare_token(f"{slow_cell.prefix}/clients/doomed")
+            req.client_key = f"{slow_cell.prefix}/clients/doomed"
+            timer = threading.Timer(1.0, token.undeclare)  # within the robot's 3 s status latency
+            timer.start()
+            try:
+                with pytest.raises(RequestRefusedError) as e:
+                    client.submit(req, timeout_s=WAIT_S)
+            finally:
+                timer.cancel()
+        finally:
+            other.close()
+        assert "vanished" in e.value.ack.reason or "not alive" in e.value.ack.reason, e.value.ack.reason
+        got = results.until(_result_of(req.request_id), "the refused result")
+        assert [r.status for r in got if r.request_id == req.request_id] == [RESULT.STATUS_REFUSED]
+        np.testing.assert_array_equal(np.asarray(client.robot_status(timeout_s=WAIT_S).q), q0)
 
 
 MEASURE_SCRIPT = """

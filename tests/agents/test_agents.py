@@ -25,7 +25,7 @@ from agents.bench import UNSAFE_PATH, realtime_threads
 from agents.devices.config import CameraClearConfig
 from agents.sim_cell import free_port
 from agents.transport import messages as m
-from agents.transport.errors import ExecutionError, RequestRefusedError
+from agents.transport.errors import AgentReplyError, ExecutionError, RequestRefusedError
 from agents.transport.zenoh_config import LEASE_MS, ZenohSettings
 from celebi.cell import load_cell
 from celebi.geometry import Pose, Waypoint, WaypointPath
@@ -332,6 +332,21 @@ def test_a_skill_unlike_the_robots_is_executed_along_its_own_path_never_the_robo
     assert own < 0.7 * rebuilt
 
 
+def test_a_wildcard_or_foreign_client_key_is_refused_and_the_robot_does_not_move(agent_cell):
+    """The dead-man switch watches one client's token: a key that is a wildcard (it would match any
+    live client, so the motion would run with nothing watching it) or another cell's is refused."""
+    with agent_cell.client() as client:
+        q0 = _q(client)
+        for key in (f"{agent_cell.prefix}/clients/*", f"{agent_cell.prefix}/clients/**",
+                    f"{agent_cell.prefix}/clients/$*", f"{agent_cell.prefix}/clients/a/b", "other/clients/x"):
+            req = client.request(path=OVER_THE_SOIL)
+            req.client_key = key
+            with pytest.raises(RequestRefusedError) as e:
+                client.submit(req)
+            assert e.value.ack.refusal == ACK.REFUSAL_INVALID and "no wildcard" in e.value.ack.reason, key
+        np.testing.assert_array_equal(_q(client), q0)
+
+
 def test_unsafe_path_is_refused_with_the_violation_and_the_robot_does_not_move(agent_cell):
     """Explicit waypoints that drive the blade through the container's back wall."""
     with agent_cell.client() as client:
@@ -365,6 +380,43 @@ def test_a_second_request_while_busy_is_refused_and_stop_ends_the_first(agent_ce
             states = joints.until(lambda items: len(items) >= 100, "100 joint states")
         np.testing.assert_allclose([s.position for s in states], [result.final_q] * len(states), atol=1e-12)
         np.testing.assert_array_equal([s.velocity for s in states], np.zeros((len(states), 6)))
+
+
+def test_a_reserved_robot_moves_only_for_its_owner_and_anyone_may_stop_it(agent_cell):
+    """While one client holds the robot (its skill → clear → capture), another client's execute is
+    refused naming the owner and nothing moves; a stop from that other client still stops the
+    owner's motion (a stop is safety) and says who asked; released, the robot takes the other's
+    requests again; an owner whose token goes releases it."""
+    with agent_cell.client() as owner, agent_cell.client() as other, _progress(agent_cell) as progress:
+        q0 = _q(other)
+        with owner.reserved(lease_s=30.0):
+            assert other.robot_status().owner == owner.token_key
+            with pytest.raises(AgentReplyError, match=f"reserved by {owner.token_key}"):
+                other.reserve()
+            with pytest.raises(RequestRefusedError) as e:
+                other.submit(other.request(path=OVER_THE_SOIL))
+            assert e.value.ack.refusal == ACK.REFUSAL_BUSY and owner.token_key in e.value.ack.reason
+            np.testing.assert_array_equal(_q(other), q0)
+            mine = owner.request("level", LONG_LEVEL_THETA)
+            assert owner.submit(mine).accepted
+            progress.until(_progress_of(mine.request_id), "the owner's motion")
+            other.stop(reason="the other client saw a person near the cell")
+            with pytest.raises(ExecutionError) as stopped:
+                owner.wait_result(mine.request_id, timeout_s=WAIT_S)
+            assert stopped.value.result.status == RESULT.STATUS_ABORTED
+            assert f"(by {other.token_key})" in stopped.value.result.reason
+        assert other.robot_status().owner == ""
+        ack, result = other.execute(other.request(path=OVER_THE_SOIL))  # released: the other may move it
+        assert result.status == RESULT.STATUS_COMPLETED
+    with agent_cell.client() as short_lived:
+        assert short_lived.reserve(lease_s=60.0).owner == short_lived.token_key
+    with agent_cell.client() as next_client:
+        deadline = time.monotonic() + WAIT_S
+        while next_client.robot_status().owner and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert next_client.robot_status().owner == ""  # its token went: the reservation with it
+        with pytest.raises(AgentReplyError, match=r"lease_s must lie in \[0.5, 600\] s"):
+            next_client.reserve(lease_s=0.0)
 
 
 CLIENT_SCRIPT = """

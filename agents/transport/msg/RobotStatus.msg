@@ -1,5 +1,5 @@
 # Reply of robot/status (and robot/stop): a snapshot of the robot agent.
-uint16 VERSION=2
+uint16 VERSION=3
 std_msgs/Header header
 uint16 version
 string agent
@@ -11,6 +11,10 @@ bool emergency_stop
 string request_id
 float64[] q
 string detail
+# The client that holds the robot for a sequence of requests (robot/reserve), empty if none, and how
+# long its reservation lasts unless renewed.
+string owner
+float64 owner_lease_left_s
 # The joint-state publisher's own account since the agent started: messages published, deadlines
 # missed (it was more than a period late, so those samples were skipped, not sent late in a burst),
 # and the largest lateness of a message against its deadline.
