@@ -138,3 +138,25 @@ def deep_merge(base: dict, override: dict) -> dict:
         else:
             out[key] = value
     return out
+
+
+def parse_list(text: str) -> list[str]:
+    """A command-line list, the one syntax of every list flag: comma-separated values, ``--flag=a,b,c``
+    (blank entries are skipped)."""
+    return [part.strip() for part in str(text).split(",") if part.strip()]
+
+
+def parse_floats(text: str, flag: str, count: int | None = None, example: str = "") -> tuple[float, ...]:
+    """The numbers of a list flag (``--theta=0.1,-0.3,0``); a non-number is an error naming its
+    position, and with ``count`` another number of values is an error naming the count wanted
+    (``example``: the values' names, shown as ``flag=example``)."""
+    values = []
+    for i, part in enumerate(parse_list(text)):
+        try:
+            values.append(float(part))
+        except ValueError:
+            raise ConfigError(f"{flag} entry {i} is not a number: {part!r}") from None
+    if count is not None and len(values) != count:
+        shape = f" ({flag}={example})" if example else ""
+        raise ConfigError(f"{flag} takes {count} comma-separated numbers{shape}, got {len(values)}: {text!r}")
+    return tuple(values)

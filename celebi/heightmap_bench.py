@@ -1,4 +1,4 @@
-"""`celebi bench heightmap`: the height-map yardstick's noise floors, by resolution, with their cost.
+"""`celebi perception bench`: the height-map yardstick's noise floors, by resolution, with their cost.
 
 For each resolution (1, 2, 4, 8 and 16 particles per 10 mm cell of the default scene, and the
 CPU experiment profile) the same flat soil is sampled ``samplings`` ways (the simulator's own
@@ -21,7 +21,8 @@ and without skipping, from the same sampling, beside the floor.
 
 The measurements go to ``celebi/perception/floors.json`` (the data every floor printed beside a
 number comes from), a table into docs/benchmarks.md and a plot into docs/figures; ``--from-json``
-re-renders both from the data alone.
+re-renders both from the data alone. `celebi.cli`'s ``GROUP_COMMANDS`` makes
+`bench_heightmap_command` ``celebi perception bench``.
 """
 
 from __future__ import annotations
@@ -31,10 +32,13 @@ import platform
 import tempfile
 import time
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
+import typer
 from tqdm.auto import tqdm
 
+from celebi.errors import exit_codes
 from celebi.perception.floor import DECISION_FLOOR_M, FLOORS_FILE, mean_floor, pairwise_distance
 
 DENSITIES = (1, 2, 4, 8, 16)
@@ -197,7 +201,7 @@ def _mm(v) -> str:
 def render(data: dict) -> str:
     """The markdown block of the benchmarks document, from the measured data."""
     lines = [
-        "## Height-map yardstick (`celebi bench heightmap`)",
+        "## Height-map yardstick (`celebi perception bench`)",
         "",
         f"{data['machine']}. The same flat soil of the default scene sampled "
         f"{data['resolutions'][0]['samplings']} ways (the simulator's jittered lattice, other seeds), "
@@ -206,7 +210,7 @@ def render(data: dict) -> str:
         "three samplings; of a mean of K: mean |Δh| between two disjoint means of K. Surface: "
         "`SoilSurface`, the yardstick; tops: the particle-tops estimator it replaced (8 mm footprint, "
         "τ = 1 mm). Data: `celebi/perception/floors.json`; "
-        "`celebi bench heightmap --from-json` re-renders this block and the figure.",
+        "`celebi perception bench --from-json` re-renders this block and the figure.",
         "",
         "| resolution | spacing | particles | flat: surface / tops (mm) | dug: surface / tops (mm) | "
         "dug, mean of 2 / of 4 (mm) | K for ≤ 0.35 mm after the dig | one rollout (wall / CPU) | "
@@ -277,3 +281,24 @@ def bench_heightmap(doc: Path, from_json: bool = False, samplings: int = 8, incl
     update_benchmarks_doc("heightmap", render(data), doc)
     plot(data, Path(doc).parent / "figures" / "heightmap_floors.png")
     return data
+
+
+@exit_codes()
+def bench_heightmap_command(
+    doc: Annotated[Path, typer.Option(help="Markdown file that receives the table.")]
+    = Path("docs/benchmarks.md"),
+    samplings: Annotated[int, typer.Option(min=4, max=64, help="Samplings of the soil per resolution.")] = 8,
+    cpu_profile: Annotated[bool, typer.Option(help="Also measure the CPU experiment profile.")] = True,
+    from_json: Annotated[bool, typer.Option(help="Only re-render from celebi/perception/floors.json.")]
+    = False,
+    arch: Annotated[str, typer.Option(help="Taichi backend: cpu or cuda.")] = "cpu",
+    resume: Annotated[bool, typer.Option(help="Keep what floors.json already holds for these settings.")]
+    = False,
+) -> None:
+    """The height map's noise floors by resolution, flat and after a dig, with their cost.
+
+    Surface against particle tops, the samplings a decision needs, their cost, and free-air skipping's
+    error on that yardstick; written to celebi/perception/floors.json and the "heightmap" section of --doc."""
+    data = bench_heightmap(doc, from_json=from_json, samplings=samplings, include_cpu_profile=cpu_profile,
+                           arch=arch, resume=resume)
+    typer.echo(render(data))

@@ -1,7 +1,7 @@
-"""`celebi bench sim`: the simulator's speed and memory figures, written to docs/benchmarks.md.
+"""`celebi sim bench`: the simulator's speed and memory figures, written to docs/benchmarks.md.
 
 It lives above `celebi.sim` because its whole-excavation case plans the tool's path with a skill
-(the simulator itself knows no skills).
+(the simulator itself knows no skills); `celebi.cli`'s ``GROUP_COMMANDS`` adds it to ``celebi sim``.
 
 Each measurement runs in a fresh process (spawned), so peak resident memory is the peak of that
 measurement alone and Taichi's example, which initialises Taichi at import, cannot disturb ours.
@@ -22,6 +22,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
+from celebi.errors import exit_codes
 from celebi.report import update_benchmarks_doc
 
 MPM3D_MODULE = "taichi.examples.simulation.mpm3d"
@@ -402,7 +403,7 @@ def run_benchmarks(
 def render(r: dict) -> str:
     m3, ours, g, gl = r["mpm3d"], r["celebi"], r["grad"], r["grad_lean"]
     lines = [
-        "## Simulator (`celebi bench sim`)",
+        "## Simulator (`celebi sim bench`)",
         "",
         f"Backend: {ours['arch']}. Each figure comes from a fresh process of the same run.",
         "",
@@ -527,33 +528,7 @@ def render(r: dict) -> str:
     return "\n".join(lines)
 
 
-bench_app = typer.Typer(
-    help="Benchmarks (figures are printed and written to docs/benchmarks.md).", no_args_is_help=True
-)
-
-
-@bench_app.command("heightmap")
-def bench_heightmap_command(
-    doc: Annotated[Path, typer.Option(help="Markdown file that receives the table.")]
-    = Path("docs/benchmarks.md"),
-    samplings: Annotated[int, typer.Option(min=4, max=64, help="Samplings of the soil per resolution.")] = 8,
-    cpu_profile: Annotated[bool, typer.Option(help="Also measure the CPU experiment profile.")] = True,
-    from_json: Annotated[bool, typer.Option(help="Only re-render from celebi/perception/floors.json.")]
-    = False,
-    arch: Annotated[str, typer.Option(help="Taichi backend: cpu or cuda.")] = "cpu",
-    resume: Annotated[bool, typer.Option(help="Keep what floors.json already holds for these settings.")]
-    = False,
-) -> None:
-    """Noise floors of the height map by resolution (flat and after a dig), surface against particle
-    tops, the samplings a decision needs, their cost, and free-air skipping's error on that yardstick."""
-    from celebi.heightmap_bench import bench_heightmap, render
-
-    data = bench_heightmap(doc, from_json=from_json, samplings=samplings, include_cpu_profile=cpu_profile,
-                           arch=arch, resume=resume)
-    typer.echo(render(data))
-
-
-@bench_app.command("sim")
+@exit_codes()
 def bench_sim_command(
     arch: Annotated[
         str, typer.Option(help="Taichi backend: auto (CUDA if present, else CPU), cpu or cuda.")
@@ -565,5 +540,7 @@ def bench_sim_command(
         bool, typer.Option(help="Also measure the paper-scale gradient (slow on a CPU).")
     ] = True,
 ) -> None:
-    """Throughput against Taichi's mpm3d example, gradient cost, memory, free-air saving, paper scale."""
+    """Throughput against Taichi's mpm3d example, gradient cost, memory, free-air saving, paper scale.
+
+    Printed, and written into the "sim" section of --doc."""
     run_benchmarks(arch=arch, doc=doc, paper_scale=paper_scale)

@@ -7,16 +7,20 @@ from typing import Annotated
 
 import typer
 
-from celebi.errors import CelebiError
+from celebi.cli import DEFAULT_PROFILE, RUNS_DIR
+from celebi.config_io import parse_list
+from celebi.errors import CelebiError, exit_codes
 
 
+@exit_codes()
 def causal_command(
     task: Annotated[str, typer.Option("--task", help="Task name (excavate-1 … level-4).")],
-    profile: Annotated[str, typer.Option(help="Experiment profile (default, cpu) or a profile TOML.")]
-    = "default",
+    profile: Annotated[str, typer.Option(
+        help=f"Experiment profile: default (the packaged tasks), cpu or a profile TOML "
+             f"(default: {DEFAULT_PROFILE}).")] = DEFAULT_PROFILE,
     samples: Annotated[int, typer.Option(help="K environment samples per β.")] = 3,
     betas: Annotated[str, typer.Option(help="Comma-separated β grid, must contain 0.")] = "-1,-0.5,0,0.5,1",
-    out: Annotated[Path, typer.Option(help="Folder for the map JSON and PNGs.")] = Path("causal"),
+    out: Annotated[Path, typer.Option(help="Folder for the map JSON and PNGs.")] = RUNS_DIR / "causal",
     recompute: Annotated[bool, typer.Option(help="Estimate again even if the map is cached.")] = False,
 ) -> None:
     """Estimate the normalised ACE of every parameter on every feature (Eq. 3) by do-interventions;
@@ -27,17 +31,13 @@ def causal_command(
     from celebi.tasks.profiles import load_profile
 
     try:
-        try:
-            grid = [float(b) for b in betas.split(",")]
-        except ValueError as e:
-            raise CelebiError(f"--betas must be comma-separated numbers, got {betas!r}") from e
-        config = AceConfig(samples=samples, betas=grid)
-        t = load_profile(profile).task(task)
-        # cached under $CELEBI_CACHE/causal; a simulator is built only when the map is not there
-        cmap = causal_map(t, config=config, recompute=recompute)
-    except CelebiError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+        grid = [float(b) for b in parse_list(betas)]
+    except ValueError as e:
+        raise CelebiError(f"--betas must be comma-separated numbers, got {betas!r}") from e
+    config = AceConfig(samples=samples, betas=grid)
+    t = load_profile(profile).task(task)
+    # cached under $CELEBI_CACHE/causal; a simulator is built only when the map is not there
+    cmap = causal_map(t, config=config, recompute=recompute)
     json_path = cmap.save(out / f"{t.name}_causal_map.json")
     save_heatmap_png(cmap, out / f"{t.name}_causal_map.png")
     save_response_png(cmap, out / f"{t.name}_response.png")

@@ -8,7 +8,9 @@ from typing import Annotated
 
 import typer
 
-from celebi.errors import CelebiError, ConfigError
+from celebi.cli import DEFAULT_PROFILE, RUNS_DIR
+from celebi.config_io import parse_list
+from celebi.errors import ConfigError, exit_codes
 
 
 def _int_list(text: str, what: str) -> list[int]:
@@ -17,25 +19,27 @@ def _int_list(text: str, what: str) -> list[int]:
         if "-" in text.strip("-") and "," not in text:
             lo, hi = (int(v) for v in text.split("-"))
             return list(range(lo, hi + 1))
-        return [int(v) for v in text.split(",") if v.strip()]
+        return [int(v) for v in parse_list(text)]
     except ValueError as e:
         raise ConfigError(f"{what} must be like '0-4' or '0,2,3', got {text!r}") from e
 
 
-def _names(text: str) -> list[str]:
-    return [v.strip() for v in text.split(",") if v.strip()]
+ProfileOption = Annotated[str, typer.Option(
+    help=f"Experiment profile: default (the packaged tasks), cpu (a coarser, faster scene) or a profile "
+         f"TOML (default: {DEFAULT_PROFILE}).")]
+OutOption = Annotated[Path, typer.Option(
+    help="Experiment folder (the runs land in OUT/runs/...); rerun with the same folder to resume.")]
 
 
+@exit_codes()
 def optimise_command(
     task: Annotated[str, typer.Option("--task", help="Task name (excavate-1 … level-4).")],
     method: Annotated[str, typer.Option(help="causal, rmsprop-0.1, rmsprop-0.01, cma-es, or X+smoothed.")]
     = "causal",
     seed: Annotated[int, typer.Option(help="Sets Θ0 and the environment sample.")] = 0,
     epochs: Annotated[int | None, typer.Option(help="Rollouts (default: the profile's).")] = None,
-    profile: Annotated[str, typer.Option(help="Experiment profile (cpu, default) or a profile TOML.")]
-    = "cpu",
-    out: Annotated[Path, typer.Option(help="Experiment folder (the run lands in OUT/runs/...).")]
-    = Path("experiment"),
+    profile: ProfileOption = DEFAULT_PROFILE,
+    out: OutOption = RUNS_DIR / "experiment",
     samplings: Annotated[int | None, typer.Option(
         help="Environment draws per epoch: each epoch reads the mean height map of K rollouts "
              "(default: the profile's).")] = None,
@@ -46,14 +50,10 @@ def optimise_command(
     from celebi.experiments.runner import RunSpec, run_experiment
     from celebi.perception.floor import format_floor
 
-    try:
-        if method not in METHODS:
-            raise ConfigError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
-        run_experiment(out, profile=profile, tasks=[task], seeds=[seed], methods=[method], epochs=epochs,
-                       samplings=samplings)
-    except CelebiError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    if method not in METHODS:
+        raise ConfigError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
+    run_experiment(out, profile=profile, tasks=[task], seeds=[seed], methods=[method], epochs=epochs,
+                   samplings=samplings)
     path = RunSpec(task, method, seed).json_path(out)
     run = json.loads(path.read_text())
     for r in run["records"]:
@@ -65,11 +65,10 @@ def optimise_command(
     typer.echo(f"wrote {path}, {path.with_suffix('.csv').name}, {png.name}")
 
 
+@exit_codes()
 def experiment_command(
-    out: Annotated[Path, typer.Option(help="Experiment folder; rerun with the same folder to resume.")]
-    = Path("experiment"),
-    profile: Annotated[str, typer.Option(help="Experiment profile (cpu, default) or a profile TOML.")]
-    = "cpu",
+    out: OutOption = RUNS_DIR / "experiment",
+    profile: ProfileOption = DEFAULT_PROFILE,
     tasks: Annotated[str, typer.Option(help="Comma-separated tasks (default: all eight).")]
     = ",".join(f"{k}-{i}" for k in ("excavate", "level") for i in range(1, 5)),
     seeds: Annotated[str, typer.Option(help="Seeds, e.g. 0-4 or 0,3.")] = "0-4",
@@ -87,14 +86,10 @@ def experiment_command(
     from celebi.experiments.report import write_report
     from celebi.experiments.runner import run_experiment
 
-    try:
-        if not report_only:
-            run_experiment(out, profile=profile, tasks=_names(tasks), seeds=_int_list(seeds, "--seeds"),
-                           methods=_names(methods), epochs=epochs, executor=executor, workers=workers,
-                           samplings=samplings)
-        result = write_report(out)
-    except CelebiError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    if not report_only:
+        run_experiment(out, profile=profile, tasks=parse_list(tasks), seeds=_int_list(seeds, "--seeds"),
+                       methods=parse_list(methods), epochs=epochs, executor=executor, workers=workers,
+                       samplings=samplings)
+    result = write_report(out)
     typer.echo((out / "summary.md").read_text())
     typer.echo(f"{result['runs']} complete runs; figures in {out / 'figures'}")

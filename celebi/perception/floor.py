@@ -9,7 +9,7 @@ than the floor means anything, and no loss against a target can go below it.
 - `pairwise_distance`: the largest mean |Δh| between any two of a set of maps (what the
   yardstick benchmark reports for single samplings);
 - `mean_floor`: the floor of the *mean* of K maps, from the spread of the K maps themselves;
-- `floors_table`: the floors measured by `celebi bench heightmap` (``floors.json`` beside this
+- `floors_table`: the floors measured by `celebi perception bench` (``floors.json`` beside this
   module), for the resolution a single reading was made at.
 """
 
@@ -58,7 +58,7 @@ def mean_floor(maps) -> float:
 
 @lru_cache(maxsize=1)
 def floors_table() -> dict:
-    """The committed floors of `celebi bench heightmap` (empty when not measured yet)."""
+    """The committed floors of `celebi perception bench` (empty when not measured yet)."""
     if not FLOORS_FILE.is_file():
         return {}
     return json.loads(FLOORS_FILE.read_text())

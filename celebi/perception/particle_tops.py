@@ -1,5 +1,5 @@
 """The particle-tops height map: the estimator Celebi used before `SoilSurface`, kept as the
-yardstick's reference (`celebi bench heightmap` and the tests measure the surface against it).
+yardstick's reference (`celebi perception bench` and the tests measure the surface against it).
 
 Each particle covers a square footprint of half-width ``footprint_m`` around its (x, y) with a
 separable tent weight w_ic = (1 − |Δx|/ρ)₊ (1 − |Δy|/ρ)₊ to cell centre c. A cell's height is the

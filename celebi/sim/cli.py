@@ -1,4 +1,5 @@
-"""`celebi sim ...`: run a scene from the command line, validate the sand against experiments."""
+"""`celebi sim ...`: run a scene from the command line, validate the sand against experiments (and, added
+by `celebi.cli` from above the simulator, ``celebi sim bench``)."""
 
 from __future__ import annotations
 
@@ -10,11 +11,12 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from celebi.errors import CelebiError
+from celebi.config_io import parse_list
+from celebi.errors import CelebiError, exit_codes
 
-sim_app = typer.Typer(help="Differentiable soil simulation.", no_args_is_help=True)
+sim_app = typer.Typer(help="Differentiable soil simulation: run, validate, bench.", no_args_is_help=True)
 console = Console()
-errors = Console(stderr=True)  # errors go to stderr, so stdout stays the command's output
+errors = Console(stderr=True)  # failures go to stderr, so stdout stays the command's output
 
 ArchOpt = Annotated[str, typer.Option(help="Taichi backend: auto (CUDA if present, else CPU), cpu or cuda.")]
 PrecisionOpt = Annotated[str, typer.Option(help="Floating point precision: f32 or f64.")]
@@ -32,6 +34,7 @@ def load_controls(path: Path) -> np.ndarray:
 
 
 @sim_app.command("run")
+@exit_codes()
 def run_command(
     out: Annotated[
         Path, typer.Option(help="Output .npz: particle positions x (N×3, m), velocities v (N×3, m/s).")
@@ -57,34 +60,30 @@ def run_command(
     """Run a scene and save the final particle state."""
     from celebi.sim import Simulator, load_scene
 
-    try:
-        cfg = load_scene(scene)
-        if controls is not None:
-            u = load_controls(controls)
-            if steps is not None and steps > len(u):
-                raise CelebiError(f"--steps {steps} exceeds the {len(u)} rows of {controls}")
-            u = u[:steps] if steps is not None else u
-        else:
-            if steps is None:
-                raise CelebiError("give --steps (or --controls)")
-            u = np.zeros((steps, 6))
-        sim = Simulator(cfg, arch=arch, precision=precision, deterministic=deterministic, progress=True)
-        with sim:
-            state = sim.run(u, progress=True)
-            stats = sim.stats
-            out.parent.mkdir(parents=True, exist_ok=True)
-            np.savez_compressed(
-                out,
-                x=state.x,
-                v=state.v,
-                tool_position=np.array(state.tool_pose.position),
-                tool_rotvec=np.array(state.tool_pose.rotvec),
-                scene=json.dumps(cfg.model_dump()),
-                steps=len(u),
-            )
-    except CelebiError as e:
-        errors.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(2) from None
+    cfg = load_scene(scene)
+    if controls is not None:
+        u = load_controls(controls)
+        if steps is not None and steps > len(u):
+            raise CelebiError(f"--steps {steps} exceeds the {len(u)} rows of {controls}")
+        u = u[:steps] if steps is not None else u
+    else:
+        if steps is None:
+            raise CelebiError("give --steps (or --controls)")
+        u = np.zeros((steps, 6))
+    sim = Simulator(cfg, arch=arch, precision=precision, deterministic=deterministic, progress=True)
+    with sim:
+        state = sim.run(u, progress=True)
+        stats = sim.stats
+        out.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(
+            out,
+            x=state.x,
+            v=state.v,
+            tool_position=np.array(state.tool_pose.position),
+            tool_rotvec=np.array(state.tool_pose.rotvec),
+            scene=json.dumps(cfg.model_dump()),
+            steps=len(u),
+        )
     console.print(
         f"{sim.n_particles} particles, {stats.steps} steps ({stats.skipped_steps} in free air) in "
         f"{stats.wall_s:.1f} s on {sim.runtime.arch}/{sim.runtime.precision} → {out}"
@@ -92,13 +91,14 @@ def run_command(
 
 
 @sim_app.command("validate")
+@exit_codes()
 def validate_command(
     study: Annotated[
         str, typer.Option(help="Packaged study (quick, cpu, full) or a study TOML file.")
     ] = "quick",
     out: Annotated[
         Path, typer.Option(help="Folder for results.json/csv, plots and cases/ (finished cases are reused).")
-    ] = Path("validation"),
+    ] = Path("runs/validation"),
     series: Annotated[
         str | None, typer.Option(help="Comma-separated series of the study to run (default: all).")
     ] = None,
@@ -119,13 +119,9 @@ def validate_command(
     from celebi.sim.validation.report import markdown_tables, plot_all, update_doc, write_tables
     from celebi.sim.validation.study import load_study, run_study
 
-    try:
-        plan = load_study(study)
-        only = [s.strip() for s in series.split(",") if s.strip()] if series else None
-        results = run_study(plan, out, arch=arch, precision=precision, only=only, fresh=fresh)
-    except CelebiError as e:
-        errors.print(f"[red]error:[/red] {e}")
-        raise typer.Exit(2) from None
+    plan = load_study(study)
+    only = parse_list(series) if series else None
+    results = run_study(plan, out, arch=arch, precision=precision, only=only, fresh=fresh)
     write_tables(plan, results, out)
     tables = markdown_tables(plan, results)
     title = f"# Column-collapse validation ({study})\n\n{plan.description}\n\n"

@@ -3,36 +3,27 @@
 from __future__ import annotations
 
 import json
-from datetime import datetime
 from pathlib import Path
 from typing import Annotated
 
 import numpy as np
 import typer
 
-from celebi.errors import CelebiError, ConfigError
+from celebi.cli import DEFAULT_PROFILE, RUNS_DIR, new_run_folder
+from celebi.config_io import parse_floats, parse_list
+from celebi.errors import ConfigError, exit_codes
 
 tasks_app = typer.Typer(help="The eight excavation and levelling tasks.", no_args_is_help=True)
 
 
-def parse_theta(text: str) -> np.ndarray:
+def parse_theta(text: str, flag: str = "--theta") -> np.ndarray:
     """'0.1,-0.3,…' → array; a non-number is an error naming its position."""
-    parts = [p.strip() for p in text.split(",") if p.strip()]
-    values = []
-    for i, p in enumerate(parts):
-        try:
-            values.append(float(p))
-        except ValueError as e:
-            raise ConfigError(f"--theta entry {i} is not a number: {p!r}") from e
-    return np.array(values)
+    return np.array(parse_floats(text, flag))
 
 
-def _default_out(task: str) -> Path:
-    base = Path.cwd() / f"rollout-{Path(task).stem}-{datetime.now():%Y%m%d-%H%M%S}"
-    out, n = base, 1
-    while out.exists():
-        out, n = Path(f"{base}-{n}"), n + 1
-    return out
+ProfileOption = Annotated[str, typer.Option(
+    help=f"Experiment profile of the task: default (the packaged tasks), cpu or a profile TOML "
+         f"(default: {DEFAULT_PROFILE}).")]
 
 
 def write_rollout(result, task, out: Path) -> dict[str, Path]:
@@ -55,11 +46,12 @@ def write_rollout(result, task, out: Path) -> dict[str, Path]:
     return paths
 
 
+@exit_codes()
 def rollout_command(
     task: Annotated[str, typer.Option("--task", help="Task name (excavate-1 … level-4) or task TOML path.")],
     theta: Annotated[str, typer.Option("--theta", help="Comma-separated Θ in [-1, 1]: --theta=0.1,-0.3,0")],
-    out: Annotated[Path | None, typer.Option("--out", help="Output folder (default: new rollout-* folder).")]
-    = None,
+    out: Annotated[Path | None, typer.Option(
+        "--out", help="Output folder (default: a new runs/rollout-<task>-<time>).")] = None,
     arch: Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")] = "auto",
     deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
     grad: Annotated[bool, typer.Option("--grad", help="Also back-propagate: print and save dL/dΘ.")] = False,
@@ -74,19 +66,15 @@ def rollout_command(
     from celebi.tasks.rollout import expected_rollout, make_simulator
     from celebi.tasks.task import Task
 
-    try:
-        values = parse_theta(theta)
-        t = Task.load(task)
-        t.skill.plan(values)                      # validate Θ before building a simulator
-        if not 1 <= samplings <= 64:
-            raise ConfigError(f"--samplings must lie in [1, 64], got {samplings}")
-        envs = [None] if samplings == 1 else environment_draws(0, samplings)
-        result = expected_rollout(t, values, envs, with_grad=grad,
-                                  sim=make_simulator(t, arch=arch, deterministic=deterministic))
-        paths = write_rollout(result, t, out if out is not None else _default_out(task))
-    except CelebiError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    values = parse_theta(theta)
+    t = Task.load(task)
+    t.skill.plan(values)                      # validate Θ before building a simulator
+    if not 1 <= samplings <= 64:
+        raise ConfigError(f"--samplings must lie in [1, 64], got {samplings}")
+    envs = [None] if samplings == 1 else environment_draws(0, samplings)
+    result = expected_rollout(t, values, envs, with_grad=grad,
+                              sim=make_simulator(t, arch=arch, deterministic=deterministic))
+    paths = write_rollout(result, t, out if out is not None else new_run_folder(f"rollout-{Path(task).stem}"))
     spread = f", spread of the draws' losses {result.loss_spread_m * 1e3:.3f} mm" if samplings > 1 else ""
     typer.echo(f"{t.name}: loss {result.loss * 1e3:.3f} mm ({format_floor(result.floor_m)}, "
                f"{result.samplings} draw(s){spread}), features {result.features.to_dict()}")
@@ -110,13 +98,13 @@ def gradient_estimator(method: str, sigma: float, directions: int):
                            "gradient estimator")
 
 
+@exit_codes()
 def gradcheck_command(
     task: Annotated[str, typer.Option("--task", help="Task name (excavate-1 … level-4) or task TOML path.")],
     theta: Annotated[str, typer.Option("--theta", help="Comma-separated Θ in [-1, 1]: --theta=0,0,0,0,0")],
     eps: Annotated[str, typer.Option("--eps", help="Comma-separated step sizes of the central differences.")]
     = "0.05,0.15",
-    profile: Annotated[str, typer.Option(help="Experiment profile of the task: default, cpu or a TOML.")]
-    = "default",
+    profile: ProfileOption = DEFAULT_PROFILE,
     samples: Annotated[int, typer.Option(min=1, help="Average both sides over K environment samples.")]
     = 1,
     out: Annotated[Path | None, typer.Option("--out", help="Write the check as JSON to this file.")] = None,
@@ -125,8 +113,9 @@ def gradcheck_command(
     estimator: EstimatorOption = "exact",
     sigma: SigmaOption = 0.05,
     directions: DirectionsOption = 2,
-    scan: Annotated[str | None, typer.Option(help="Instead: scan the loss along this parameter "
-                                                  "(with reverse-mode slopes), JSON + PNG at --out.")] = None,
+    scan: Annotated[str | None, typer.Option(
+        help="Instead: scan the loss along this parameter (with reverse-mode slopes), JSON + PNG at --out "
+             "(default: runs/scan-<task>-<parameter>.json).")] = None,
     width: Annotated[float, typer.Option(help="Half-width of the scan in Θ.")] = 0.02,
     points: Annotated[int, typer.Option(min=3, help="Rollouts of the scan.")] = 41,
     deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
@@ -138,31 +127,27 @@ def gradcheck_command(
     from celebi.tasks.rollout import make_simulator
     from celebi.tasks.task import Task
 
-    try:
-        packaged = task.endswith(".toml") or profile == "default"
-        t = Task.load(task) if packaged else _profile_task(profile, task)
-        values, steps = check_inputs(t, parse_theta(theta), parse_theta(eps))
-        t.skill.plan(values)
-        if precision not in ("f32", "f64"):
-            raise ConfigError(f"--precision must be f32 or f64, got {precision!r}")
-        how = gradient_estimator(estimator, sigma, directions)
-        if scan is not None:
-            check_inputs(t, values, [width])
-            if scan not in t.skill.param_names:
-                raise ConfigError(f"--scan must be one of {', '.join(t.skill.param_names)}, got {scan!r}")
-        sim = make_simulator(t, arch=arch, precision=precision, deterministic=deterministic)
-        if scan is not None:
-            result = scan_loss(t, values, scan, width, points, sim, progress=True)
-            target = out if out is not None else Path(f"scan-{t.name}-{scan}.json")
-            target.parent.mkdir(parents=True, exist_ok=True)
-            target.write_text(json.dumps(result.to_dict(), indent=2))
-            result.plot(target.with_suffix(".png"))
-            typer.echo(f"wrote {target} and {target.with_suffix('.png')}")
-            return
-        check = check_gradient(t, values, eps=steps, sim=sim, samples=samples, progress=True, estimator=how)
-    except CelebiError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    packaged = task.endswith(".toml") or profile == "default"
+    t = Task.load(task) if packaged else _profile_task(profile, task)
+    values, steps = check_inputs(t, parse_theta(theta), parse_theta(eps, "--eps"))
+    t.skill.plan(values)
+    if precision not in ("f32", "f64"):
+        raise ConfigError(f"--precision must be f32 or f64, got {precision!r}")
+    how = gradient_estimator(estimator, sigma, directions)
+    if scan is not None:
+        check_inputs(t, values, [width])
+        if scan not in t.skill.param_names:
+            raise ConfigError(f"--scan must be one of {', '.join(t.skill.param_names)}, got {scan!r}")
+    sim = make_simulator(t, arch=arch, precision=precision, deterministic=deterministic)
+    if scan is not None:
+        result = scan_loss(t, values, scan, width, points, sim, progress=True)
+        target = out if out is not None else RUNS_DIR / f"scan-{t.name}-{scan}.json"
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(json.dumps(result.to_dict(), indent=2))
+        result.plot(target.with_suffix(".png"))
+        typer.echo(f"wrote {target} and {target.with_suffix('.png')}")
+        return
+    check = check_gradient(t, values, eps=steps, sim=sim, samples=samples, progress=True, estimator=how)
     typer.echo(f"{t.name} at Θ = {values.tolist()}: loss {check.loss * 1e3:.3f} mm "
                f"({format_floor(check.floor_m)}), {check.samples} environment sample(s), "
                f"estimator {check.estimator}")
@@ -174,6 +159,7 @@ def gradcheck_command(
 
 
 @tasks_app.command("generate")
+@exit_codes()
 def generate_command(
     out: Annotated[Path | None, typer.Option("--out", help="Folder for the task files (default: packaged).")]
     = None,
@@ -185,17 +171,14 @@ def generate_command(
     from celebi.tasks.generate import generate_tasks
     from celebi.tasks.task import DATA_DIR
 
-    try:
-        names = [n.strip() for n in only.split(",")] if only else None
-        written = generate_tasks(out if out is not None else DATA_DIR, scene=scene, names=names)
-    except CelebiError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    written = generate_tasks(out if out is not None else DATA_DIR, scene=scene,
+                             names=parse_list(only) if only else None)
     for p in written:
         typer.echo(f"wrote {p}")
 
 
 @tasks_app.command("list")
+@exit_codes()
 def list_command() -> None:
     """The packaged tasks and their target features."""
     from celebi.tasks.task import Task, list_tasks
@@ -205,9 +188,9 @@ def list_command() -> None:
         typer.echo(f"{name:12s} {t.spec.description}  target {t.target_features().to_dict()}")
 
 
+@exit_codes()
 def gradient_report_command(
-    profile: Annotated[str, typer.Option(help="Profile whose tasks to check: default, cpu or a TOML.")]
-    = "default",
+    profile: ProfileOption = DEFAULT_PROFILE,
     tasks: Annotated[str, typer.Option(help="Comma-separated task names, or 'all'.")] = "all",
     random: Annotated[int, typer.Option(min=0, help="Random Θ per task besides Θ = 0.")] = 2,
     eps: Annotated[str, typer.Option("--eps", help="Comma-separated step sizes of the central differences.")]
@@ -229,16 +212,12 @@ def gradient_report_command(
     from celebi.tasks.gradient_report import load_checks, markdown_table, write_report
     from celebi.tasks.profiles import load_profile
 
-    try:
-        prof = load_profile(profile)
-        how = gradient_estimator(estimator, sigma, directions)
-        if from_json is not None:
-            checks = load_checks(from_json)
-        else:
-            checks = _run_gradient_report(prof, tasks, random, eps, samples, how, arch)
-    except CelebiError as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(2) from e
+    prof = load_profile(profile)
+    how = gradient_estimator(estimator, sigma, directions)
+    if from_json is not None:
+        checks = load_checks(from_json)
+    else:
+        checks = _run_gradient_report(prof, tasks, random, eps, samples, how, arch)
     table = markdown_table(checks)
     method = checks[0].estimator  # the saved report's, with --from-json
     paths = write_report(checks, out, f"whole-skill dL/dΘ ({method}) vs central differences, "
@@ -257,9 +236,9 @@ def _run_gradient_report(prof, tasks: str, random: int, eps: str, samples: int, 
     from celebi.tasks.task import list_tasks
 
     folder = prof.ensure_tasks()
-    names = list_tasks(folder) if tasks == "all" else [t.strip() for t in tasks.split(",") if t.strip()]
+    names = list_tasks(folder) if tasks == "all" else parse_list(tasks)
     chosen = [prof.task(n) for n in names]
-    steps = [float(e) for e in parse_theta(eps)]
+    steps = list(parse_floats(eps, "--eps"))
     return gradient_quality(chosen, lambda t: make_simulator(t, arch=arch), n_random=random, eps=steps,
                             samples=samples, progress=True, estimator=how)
 

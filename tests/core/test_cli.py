@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from celebi import __version__
-from celebi.cli import COMMANDS, load_command
+from celebi.cli import command_names, load_command
 
 
 def celebi(*args: str) -> subprocess.CompletedProcess:
@@ -25,7 +25,8 @@ def celebi(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
 
 
-@pytest.mark.parametrize("args", [("--help",), ("hw", "--help"), ("hw", "plan", "--help"), ("--version",)])
+@pytest.mark.parametrize("args", [("--help",), ("hw", "--help"), ("hw", "plan", "--help"), ("--version",),
+                                  ("sim", "--help"), ("perception", "bench", "--help")])
 def test_commands_that_do_not_simulate_import_no_taichi(args):
     r = celebi(*args)
     assert r.returncode == 0, r.stderr
@@ -35,7 +36,8 @@ def test_commands_that_do_not_simulate_import_no_taichi(args):
 
 def test_help_lists_every_registered_command_and_version_prints_it():
     r = celebi("--help")
-    for name in COMMANDS:
+    assert {"sim", "perception", "hw"} <= set(command_names())  # hw: another package's, by entry point
+    for name in command_names():
         assert name in r.stdout
     assert celebi("--version").stdout.strip() == f"celebi {__version__}"
 
@@ -45,7 +47,7 @@ def test_an_unknown_command_is_a_usage_error_on_stderr():
     assert r.returncode == 2 and "No such command 'simulate'" in r.stderr
 
 
-@pytest.mark.parametrize("name", list(COMMANDS))
+@pytest.mark.parametrize("name", command_names())
 def test_every_registered_command_loads(name):
     command = load_command(name)
     assert command.name == name and (command.help or command.short_help or command.callback)

@@ -26,8 +26,8 @@ def path_file(tmp_path_factory):
 
 def test_plan_accepts_a_safe_path_and_saves_the_trajectory(tmp_path, path_file, hw_config):
     out = tmp_path / "traj.npz"
-    q = map(str, hw_config.home_q_rad)
-    r = celebi("hw", "plan", str(path_file), "--q-current", *q, "--save", str(out))
+    q = ",".join(map(str, hw_config.home_q_rad))
+    r = celebi("hw", "plan", str(path_file), f"--q-current={q}", "--save", str(out))
     assert r.returncode == 0, r.stderr
     assert "robot" in r.stdout and "simulator" in r.stdout and "all checks passed" in r.stdout
     np.testing.assert_allclose(np.load(out)["q_rad"][0], hw_config.home_q_rad)
@@ -37,8 +37,9 @@ def test_plan_refuses_an_unsafe_cell_with_status_1_on_stderr(tmp_path, path_file
     config = tmp_path / "hw.toml"
     config.write_text("[safety]\nmax_duration_s = 1.0\n")
     out = tmp_path / "traj.npz"
-    r = celebi("hw", "plan", str(path_file), "--config", str(config), "--save", str(out))
-    assert r.returncode == 1 and "REJECTED: duration" in r.stderr and "Traceback" not in r.stderr
+    r = celebi("hw", "plan", str(path_file), "--hardware", str(config), "--save", str(out))
+    assert r.returncode == 1 and r.stderr.startswith("error: REJECTED: duration")
+    assert "Traceback" not in r.stderr
     assert not out.exists(), "a refused trajectory is never written"
 
 
@@ -64,7 +65,7 @@ def test_unreadable_input_exits_2_on_stderr(tmp_path, path_file):
 
 def test_urdf_writes_the_model_and_python_m_hw_is_the_same_app(tmp_path):
     out = tmp_path / "ur5e.urdf"
-    cmd = [sys.executable, "-m", "hw", "urdf", str(out), "--tcp", "0", "0", "0.18", "3.14159", "0", "0"]
+    cmd = [sys.executable, "-m", "hw", "urdf", str(out), "--tcp=0,0,0.18,3.14159,0,0"]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     text = out.read_text()

@@ -1,4 +1,4 @@
-"""`celebi bench sim`'s measurement helpers and its report, on synthetic results (no Taichi)."""
+"""`celebi sim bench`'s measurement helpers and its report, on synthetic results (no Taichi)."""
 
 from __future__ import annotations
 
