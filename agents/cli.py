@@ -1,25 +1,35 @@
 """`celebi-agent`: the agents, one-shot execute-and-measure, the closed loop and the demo.
 
-Exit codes: 0 success, 2 bad input, 3 an agent is missing, 4 the robot is busy, 5 the request
-was refused (invalid or unsafe), 6 an agent answered with an error, 7 the execution did not
-complete (stopped, protective stop, lost link).
+The same conventions as ``celebi``: ``--version``; ``--config`` is the command's own TOML (an
+agent's TOML for ``robot`` and ``camera``, the loop TOML for ``loop``); ``--prefix`` on every
+command that talks to a cell; ``--cell`` wherever no task names the cell; lists comma-separated;
+``--print-config`` (``robot``, ``camera``, ``execute``, ``loop``) prints the merged configuration
+the command would use — its TOML after defaults and flags, and the Zenoh settings — as JSON and
+exits 0 without starting anything.
+
+Exit codes (`celebi.errors.exit_codes`, the one mapping of both command trees; each error of
+`agents.transport.errors` carries its own): 0 success, 1 a failed run (e.g. a worker process
+died), 2 bad input, 3 an agent is missing, 4 the robot is busy, 5 the request was refused
+(invalid or unsafe), 6 an agent answered with an error, 7 the execution did not complete
+(stopped, protective stop, lost link).
 """
 
 from __future__ import annotations
 
-import contextlib
 import functools
 import inspect
+import json
 import logging
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from agents.transport.errors import AgentError
 from agents.transport.keys import DEFAULT_PREFIX
 from agents.transport.zenoh_config import CAMERA_ENDPOINT, ROBOT_ENDPOINT, ZenohSettings
-from celebi.errors import CelebiError
+from celebi.cli import RUNS_DIR, version_option
+from celebi.config_io import parse_floats, parse_list
+from celebi.errors import exit_codes
 
 app = typer.Typer(
     name="celebi-agent",
@@ -29,13 +39,21 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+
+@app.callback()
+def _root(version: bool = version_option("celebi-agent")) -> None:
+    """Celebi's Zenoh agents and the hardware-in-the-loop commands."""
+
+
 ZenohFile = Annotated[Path | None, typer.Option("--zenoh-config", help="Zenoh json5 configuration file.")]
 Mode = Annotated[str | None, typer.Option("--mode", help="Zenoh mode: peer, client or router.")]
 Listen = Annotated[
-    list[str] | None, typer.Option("--listen", "-l", help="Zenoh listen endpoint (repeatable).")
+    list[str] | None,
+    typer.Option("--listen", "-l", help="Zenoh listen endpoints, comma-separated (the flag may repeat)."),
 ]
 Connect = Annotated[
-    list[str] | None, typer.Option("--connect", "-e", help="Zenoh connect endpoint (repeatable).")
+    list[str] | None,
+    typer.Option("--connect", "-e", help="Zenoh connect endpoints, comma-separated (the flag may repeat)."),
 ]
 LeaseMs = Annotated[
     int | None, typer.Option("--lease-ms", help="Zenoh link lease, ms (default 5000; same on every process).")
@@ -46,17 +64,10 @@ ZENOH_FLAGS = {
 Prefix = Annotated[str, typer.Option("--prefix", help="Key-expression prefix of the cell.")]
 WaitS = Annotated[float, typer.Option(help="Wait this long for agents.")]
 Verbose = Annotated[bool, typer.Option("--verbose", "-v", help="Log what the agent does.")]
+PrintConfig = Annotated[bool, typer.Option(
+    "--print-config", help="Print the merged configuration (TOML after defaults and flags, Zenoh settings) "
+                           "as JSON and exit without starting anything.")]
 CLIENT_DEFAULTS = {"connect": (ROBOT_ENDPOINT, CAMERA_ENDPOINT)}  # a client reaches both agents
-
-
-@contextlib.contextmanager
-def exit_codes():
-    """An `AgentError` or `CelebiError` becomes its message on stderr and its exit code (default 2)."""
-    try:
-        yield
-    except (AgentError, CelebiError) as e:
-        typer.echo(f"error: {e}", err=True)
-        raise typer.Exit(getattr(e, "exit_code", 2)) from e
 
 
 def zenoh_command(**defaults: tuple[str, ...]):
@@ -73,15 +84,32 @@ def zenoh_command(**defaults: tuple[str, ...]):
         @functools.wraps(fn)
         def command(**kwargs) -> None:
             f = {n: kwargs.pop(n) for n in ZENOH_FLAGS}
-            listen, connect = (tuple(f[n]) if f[n] else None for n in ("listen", "connect"))
-            with exit_codes():
-                settings = ZenohSettings(f["zenoh_config"], f["mode"], listen, connect, f["lease_ms"])
-                fn(zenoh=settings.with_defaults(**defaults), **kwargs)
+            listen, connect = (tuple(e for v in f[n] for e in parse_list(v)) if f[n] else None
+                               for n in ("listen", "connect"))
+            settings = ZenohSettings(f["zenoh_config"], f["mode"], listen, connect, f["lease_ms"])
+            fn(zenoh=settings.with_defaults(**defaults), **kwargs)
 
         command.__signature__ = signature.replace(parameters=own + flags)
-        return command
+        return exit_codes()(command)
 
     return decorate
+
+
+def zenoh_dict(settings: ZenohSettings) -> dict:
+    """The Zenoh settings a session would open with (after the file, the defaults and the flags)."""
+    conf = settings.build()
+    read = lambda key: json.loads(conf.get_json(key))  # noqa: E731
+    return {
+        "config_file": None if settings.config_file is None else str(settings.config_file),
+        "mode": read("mode"),
+        "listen": read("listen/endpoints"),
+        "connect": read("connect/endpoints"),
+        "lease_ms": read("transport/link/tx/lease"),
+    }
+
+
+def print_config(command: str, config: dict, zenoh: ZenohSettings, **extra: dict) -> None:
+    typer.echo(json.dumps({command: config, **extra, "zenoh": zenoh_dict(zenoh)}, indent=2))
 
 
 def _logging(verbose: bool) -> None:
@@ -101,16 +129,30 @@ def _agent_command(kind: str, endpoint: str, doc: str) -> None:
         sim: Annotated[
             bool, typer.Option("--sim", help="Simulated hardware (sim_mocks) on a world simulation.")
         ] = False,
-        config: Annotated[Path | None, typer.Option("--config", help="The agent's TOML.")] = None,
+        config: Annotated[Path | None, typer.Option(
+            "--config", help="The agent's TOML (default: agents/devices/defaults/robot.toml or camera.toml).")
+        ] = None,
+        prefix: Annotated[str | None, typer.Option(
+            "--prefix", help="Key-expression prefix of the cell (replaces the TOML's).")] = None,
+        cell: Annotated[str | None, typer.Option(
+            "--cell", help="Cell: a packaged name or a cell TOML (replaces the hardware file's).")] = None,
+        show: PrintConfig = False,
         verbose: Verbose = False,
         exit_with_parent: Annotated[
             bool, typer.Option("--exit-with-parent", help="Stop when the process that started this one ends.")
         ] = False,
     ) -> None:
+        from agents.devices.config import load_agent_config
+
+        agent = load_agent_config(kind, config, sim, prefix=prefix, cell=cell)
+        if show:
+            hardware = agent.hardware().model_dump(mode="json")
+            print_config(kind, agent.model_dump(mode="json"), zenoh, hardware=hardware)
+            return
         from agents.devices.serve import run_agent
 
         _logging(verbose)
-        run_agent(kind, config, sim, zenoh, exit_with_parent)
+        run_agent(kind, agent, zenoh, exit_with_parent)
 
 
 _agent_command("robot", ROBOT_ENDPOINT, "Serve the robot: execute, stop, status, joint states, progress.")
@@ -140,17 +182,27 @@ def execute(
     ] = None,
     prefix: Prefix = DEFAULT_PREFIX,
     wait_s: WaitS = 10.0,
+    show: PrintConfig = False,
 ) -> None:
     """Execute a skill at Θ on the robot, capture, and report loss and features (against a task's target),
     or the features of a bare skill against the surface before it."""
+    import numpy as np
+
+    values = np.array(parse_floats(theta, "--theta"))
+    if show:
+        name = task if task is not None else skill
+        print_config("execute", {
+            "theta": values.tolist(), "task": task, "skill": skill, "cell": cell, "prefix": prefix,
+            "out": str(out) if out is not None else f"{RUNS_DIR}/execute-{name}-<date>-<time>",
+            "record": None if record is None else str(record), "wait_s": wait_s}, zenoh)
+        return
     from agents.execute import execute_and_measure
-    from celebi.tasks.cli import parse_theta
 
     _logging(False)
     report = execute_and_measure(
         zenoh,
         prefix,
-        parse_theta(theta),
+        values,
         task_name=task,
         skill_name=skill,
         cell=cell,
@@ -180,20 +232,28 @@ def loop(
     ] = None,
     prefix: Prefix = DEFAULT_PREFIX,
     wait_s: WaitS = 10.0,
+    show: PrintConfig = False,
 ) -> None:
     """Optimise in the simulator, execute, measure, restart the model from the measurement; then level."""
     from agents.loop import load_loop_config, run_loop
 
-    _logging(False)
     loop_config = load_loop_config(config)
     if method is not None:
         loop_config = loop_config.replace(method=method)
+    if show:
+        print_config("loop", {
+            "task": task, "rounds": rounds, "prefix": prefix,
+            "out": str(out) if out is not None else f"{RUNS_DIR}/loop-{task}-<date>-<time>", "wait_s": wait_s,
+            "config": loop_config.model_dump(mode="json")}, zenoh)
+        return
+    _logging(False)
     typer.echo(f"wrote {run_loop(zenoh, prefix, task, rounds, loop_config, out=out, wait_s=wait_s)}")
 
 
 @app.command()
+@exit_codes()
 def demo(
-    out: Annotated[Path, typer.Option("--out", help="Report folder.")] = Path("runs/demo"),
+    out: Annotated[Path, typer.Option("--out", help="Report folder.")] = RUNS_DIR / "demo",
     task: Annotated[str, typer.Option("--task")] = "excavate-1",
     rounds: Annotated[int, typer.Option("--rounds", min=1)] = 1,
     method: Annotated[
@@ -204,8 +264,7 @@ def demo(
     from agents.demo import run_demo
 
     _logging(False)
-    with exit_codes():
-        run_demo(out, task, rounds, echo=typer.echo, method=method)
+    run_demo(out, task, rounds, echo=typer.echo, method=method)
 
 
 def main() -> None:

@@ -24,12 +24,13 @@ Rate = Annotated[float, Field(gt=0.0, le=2000.0, allow_inf_nan=False)]
 class _AgentConfig(ConfigModel):
     prefix: str = DEFAULT_PREFIX
     hardware_config: str | None = None  # hw settings incl. the cell (default: hw's packaged ones)
+    cell: str | None = None  # a packaged cell name or a cell TOML: replaces the hardware file's own
     sim_config: str | None = None
 
     def hardware(self):
         from hw.config import load_hardware_config
 
-        return load_hardware_config(self.hardware_config)
+        return load_hardware_config(self.hardware_config, cell=self.cell)
 
     def sim(self):
         from sim_mocks.config import load_sim_config
@@ -107,15 +108,23 @@ AGENT_CONFIGS: dict[str, type[RobotAgentConfig] | type[CameraAgentConfig]] = {
 }
 
 
-def load_agent_config(kind: str, path: Path | None = None, sim: bool = False):
-    """The ``kind`` ("robot" or "camera") agent's TOML (default: the packaged one); ``sim`` forces the
-    simulated driver."""
+def load_agent_config(kind: str, path: Path | None = None, sim: bool = False, prefix: str | None = None,
+                      cell: str | None = None):
+    """The ``kind`` ("robot" or "camera") agent's TOML (default: the packaged one) with the command
+    line's changes: ``sim`` forces the simulated driver, ``prefix`` and ``cell`` (a packaged name or a
+    cell TOML, relative to the working directory) replace the file's."""
     cls = AGENT_CONFIGS[kind]
     path = Path(path) if path is not None else DEFAULTS / f"{kind}.toml"
     data = read_toml(path, f"{cls.__name__} file")
     for key in ("hardware_config", "sim_config"):
         if data.get(key) is not None:
             data[key] = str((path.parent / data[key]).resolve())
+    if isinstance(data.get("cell"), str) and data["cell"].endswith(".toml"):
+        data["cell"] = str((path.parent / data["cell"]).resolve())
+    if cell is not None:
+        data["cell"] = str(Path(cell).resolve()) if cell.endswith(".toml") else cell
+    if prefix is not None:
+        data["prefix"] = prefix
     if sim:
         data["driver"] = "sim"
     config = validate_config(cls, data, str(path))

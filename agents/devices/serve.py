@@ -6,10 +6,8 @@ import logging
 import os
 import signal
 import threading
-from pathlib import Path
 
 from agents.devices.camera import CameraAgent
-from agents.devices.config import load_agent_config
 from agents.devices.robot import RobotAgent
 from agents.devices.worker import watch_parent
 from agents.transport.zenoh_config import ZenohSettings, open_session
@@ -33,15 +31,9 @@ def _wait_for_signal(exit_with_parent: bool) -> None:
             signal.signal(s, handler)
 
 
-def run_agent(
-    kind: str,
-    config_path: Path | None,
-    sim: bool,
-    zenoh_settings: ZenohSettings,
-    exit_with_parent: bool = False,
-) -> None:
-    """Serve the ``kind`` ("robot" or "camera") agent of the TOML at ``config_path`` until a signal."""
-    config = load_agent_config(kind, config_path, sim)
+def run_agent(kind: str, config, zenoh_settings: ZenohSettings, exit_with_parent: bool = False) -> None:
+    """Serve the ``kind`` ("robot" or "camera") agent of ``config`` (`load_agent_config`: the TOML with
+    the command line's changes) until a signal."""
     hardware = config.hardware()
     device = config.device(hardware)
     device.connect()

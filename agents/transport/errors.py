@@ -1,4 +1,9 @@
-"""Errors of the agent layer, each with the exit code `celebi-agent` uses for it."""
+"""Errors of the agent layer, each with the exit code `celebi-agent` uses for it.
+
+Each is a `CelebiError` whose ``exit_code`` `celebi.errors.exit_codes` (the one mapping of both
+command trees) exits with: 1 a failed run, 3 missing agent, 4 busy, 5 refused, 6 agent error, 7 not
+completed (a bad input, a `ConfigError`, is 2).
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,8 @@ from celebi.errors import CelebiError
 
 
 class AgentError(CelebiError, RuntimeError):
+    """A run through the agents failed (the subclasses say how)."""
+
     exit_code = 1
 
 
@@ -49,12 +56,3 @@ class ExecutionError(AgentError):
 class WorkerDiedError(AgentError):
     """A worker process (the robot agent's planner, the loop's model) died during a call."""
 
-
-EXIT_CODES = {
-    "missing agent": 3,
-    "busy": 4,
-    "refused": 5,
-    "agent error": 6,
-    "not completed": 7,
-    "bad input": 2,
-}
