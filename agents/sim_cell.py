@@ -8,6 +8,10 @@ simulated world on a third) with their logs beside the TOMLs, and returns once b
 liveliness tokens are up — or at once with the log of an agent that died starting. `SimCell.close`
 stops them with SIGINT and returns their exit codes (0: a clean shutdown); they also stop by
 themselves when the process that started them ends (``--exit-with-parent``), killed or not.
+
+A secure cell (``secure``: a folder made by `agents.transport.security`, its credentials and one
+Zenoh json5 per identity) runs the agents on their ``tls/localhost`` endpoints with mutual TLS
+and access control; the cell's own client then speaks as its ``coordinator``.
 """
 
 from __future__ import annotations
@@ -66,9 +70,12 @@ class SimCell:
     endpoints: dict[str, str]
     procs: dict[str, subprocess.Popen]
     folder: Path
+    client_config: Path | None = None  # a secure cell's coordinator json5
 
     @property
     def settings(self) -> ZenohSettings:
+        if self.client_config is not None:
+            return ZenohSettings(config_file=self.client_config)
         return ZenohSettings(connect=tuple(self.endpoints[k] for k in KINDS))
 
     def client(self) -> CelebiClient:
@@ -119,11 +126,14 @@ class SimCell:
                         raise
 
 
-def start_agent(kind: str, config: Path, endpoint: str, log: Path) -> subprocess.Popen:
-    """``celebi-agent <kind> --sim`` listening on ``endpoint``, its output into ``log``."""
+def start_agent(kind: str, config: Path, endpoint: str, log: Path, zenoh_config: Path | None = None,
+                ) -> subprocess.Popen:
+    """``celebi-agent <kind> --sim`` listening on ``endpoint`` (with ``zenoh_config``: that file's
+    endpoints, TLS and access control), its output into ``log``."""
+    zenoh = ["--listen", endpoint] if zenoh_config is None else ["--zenoh-config", str(zenoh_config)]
     with open(log, "w") as f:
         return subprocess.Popen(
-            [sys.executable, "-m", "agents.cli", kind, "--sim", "--config", str(config), "--listen", endpoint,
+            [sys.executable, "-m", "agents.cli", kind, "--sim", "--config", str(config), *zenoh,
              "--verbose", "--exit-with-parent"],
             stdout=f,
             stderr=subprocess.STDOUT,
@@ -138,13 +148,30 @@ def start_sim_cell(
     camera_extra: str = "",
     sim_extra: str = "",
     timeout_s: float = START_TIMEOUT_S,
+    secure: Path | None = None,
+    clients: tuple[str, ...] = ("coordinator",),
+    observers: tuple[str, ...] = (),
 ) -> SimCell:
-    """The agents of a simulated cell under ``prefix``, up (see the module docstring)."""
+    """The agents of a simulated cell under ``prefix``, up (see the module docstring); with
+    ``secure`` (a folder) a secure cell whose credentials and configurations for the agents,
+    ``clients`` and ``observers`` are written there."""
     world, *agents = free_ports(1 + len(KINDS))  # distinct: a world and an agent on one port broke a cell
     paths = write_agent_configs(Path(folder), prefix, world, robot_extra, camera_extra, sim_extra)
-    endpoints = {k: f"tcp/127.0.0.1:{port}" for k, port in zip(KINDS, agents, strict=True)}
-    procs = {k: start_agent(k, paths[k], endpoints[k], Path(folder) / f"{k}.log") for k in KINDS}
-    cell = SimCell(prefix, endpoints, procs, Path(folder))
+    zenoh: dict[str, Path | None] = dict.fromkeys(KINDS)
+    client_config = None
+    if secure is None:
+        endpoints = {k: f"tcp/127.0.0.1:{port}" for k, port in zip(KINDS, agents, strict=True)}
+    else:
+        from agents.transport.security import cell_configs, generate_credentials
+
+        endpoints = {k: f"tls/localhost:{port}" for k, port in zip(KINDS, agents, strict=True)}
+        generate_credentials(Path(secure) / "credentials", clients, observers)
+        configs = cell_configs(Path(secure) / "credentials", Path(secure), prefix, endpoints["robot"],
+                               endpoints["camera"], clients, observers)
+        zenoh = {k: configs[f"{k}-agent"] for k in KINDS}
+        client_config = configs[clients[0]]
+    procs = {k: start_agent(k, paths[k], endpoints[k], Path(folder) / f"{k}.log", zenoh[k]) for k in KINDS}
+    cell = SimCell(prefix, endpoints, procs, Path(folder), client_config)
     try:
         cell.wait_until_up(timeout_s)
     except BaseException:

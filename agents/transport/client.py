@@ -145,12 +145,15 @@ class CelebiClient:
                 if lost:
                     raise NoReplyError(
                         f"{key} ended after {waited:.1f} s without a reply: the link to the {agent} agent "
-                        f"dropped while it worked (it is alive again){late}"
+                        f"dropped while it worked (it is alive again), or, in a secure cell, this client's "
+                        f"identity is not authorised to ask it (access control refuses such a query at "
+                        f"once){late}"
                     )
                 raise NoReplyError(
                     f"the {agent} agent did not answer {key} within {timeout_s:g} s; it is alive, so it is "
                     f"slow (a simulated camera waits until the simulated world has caught up with the "
-                    f"robot's motion, which lags on a loaded machine){late}"
+                    f"robot's motion, which lags on a loaded machine), or, in a secure cell, this client's "
+                    f"identity is not authorised to ask it (access control drops such a query){late}"
                 )
             raise AgentMissingError(f"nothing answers {key}: is the {agent} agent running?")
         r = replies[0]
