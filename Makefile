@@ -16,4 +16,4 @@ test: $(STAMP)
 	$(VENV)/bin/python -m pytest -n auto --dist loadfile
 
 bench: $(STAMP)
-	$(VENV)/bin/celebi bench sim
+	$(VENV)/bin/celebi sim bench
