@@ -15,12 +15,14 @@ and, with ``record``, a rosbag2 (MCAP) of everything that was said.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +33,7 @@ from agents.transport.recorder import Recorder, publish_own
 from agents.transport.zenoh_config import ZenohSettings
 from celebi.errors import ConfigError
 from celebi.perception import HeightMapGrid
+from celebi.report import new_run_folder
 from celebi.skills import Skill
 from celebi.tasks.task import Task
 
@@ -120,20 +123,9 @@ def measure(client: CelebiClient, grid: HeightMapGrid, echo: Callable[[str], Non
     return measurement
 
 
-#: where report folders go unless ``--out`` names one (relative to the working directory; ignored by git)
-RUNS_DIR = Path("runs")
-
-
 def report_dir(out: Path | None, name: str) -> Path:
-    """``out``, or a new folder ``runs/<name>-<date>-<time>`` (a suffix keeps two of the same second
-    apart)."""
-    if out is not None:
-        return Path(out)
-    base = RUNS_DIR.absolute() / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
-    path, n = base, 1
-    while path.exists():
-        path, n = Path(f"{base}-{n}"), n + 1
-    return path
+    """``out``, or a new folder ``runs/<name>-<date>-<time>`` (`celebi.report.new_run_folder`)."""
+    return Path(out) if out is not None else new_run_folder(name)
 
 
 def result_dict(ack, result) -> dict:
@@ -172,6 +164,30 @@ def _skill_and_scoring(task_name: str | None, skill_name: str | None, cell: str 
     return skill, Scoring(skill_name, default_grid(c.container.size[:2])), f"execute-{skill_name}"
 
 
+class Terminated(SystemExit):
+    """SIGTERM arrived: the command ends as on Ctrl-C (bags closed, the client's token gone, so a
+    robot still moving for it stops), with exit status 143 (128 + SIGTERM)."""
+
+
+@contextlib.contextmanager
+def sigterm_ends_cleanly():
+    """Within the block SIGTERM (a service manager's stop, `kill`) raises `Terminated` in the main
+    thread, so every ``finally`` runs — the recorder's close above all — instead of the process
+    dying with its bag half written."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def terminate(signum, frame):
+        raise Terminated(128 + signum)
+
+    previous = signal.signal(signal.SIGTERM, terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def execute_and_measure(
     settings: ZenohSettings,
     prefix: str,
@@ -193,7 +209,7 @@ def execute_and_measure(
     skill.plan(theta)  # bad Θ fails here, naming the parameter, before anything is sent
     report = report_dir(out, name)
     before = None
-    with CelebiClient(settings, prefix) as client:
+    with sigterm_ends_cleanly(), CelebiClient(settings, prefix) as client:
         client.wait_for(("robot", "camera"), timeout_s=wait_s)
         recorder = Recorder(client.session, client.keys, record).start() if record is not None else None
         try:

@@ -21,9 +21,7 @@ from __future__ import annotations
 
 import functools
 import importlib
-from datetime import datetime
 from importlib.metadata import entry_points
-from pathlib import Path
 
 import typer
 from typer.core import TyperCommand, TyperGroup
@@ -57,21 +55,6 @@ ENTRY_POINT_GROUP = "celebi.commands"
 #: the experiment profile of every command that takes ``--profile`` when none is given: the packaged
 #: tasks on the default scene, the tasks ``celebi rollout --task NAME`` and ``celebi tasks list`` show
 DEFAULT_PROFILE = "default"
-
-#: where a command's results go when ``--out`` names no folder (relative to the working directory;
-#: ignored by git)
-RUNS_DIR = Path("runs")
-
-
-def new_run_folder(name: str) -> Path:
-    """A new folder ``runs/<name>-<date>-<time>`` (not created; a suffix keeps two of the same second
-    apart)."""
-    base = RUNS_DIR.absolute() / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
-    path, n = base, 1
-    while path.exists():
-        path, n = Path(f"{base}-{n}"), n + 1
-    return path
-
 
 def _import(target: str):
     module, attribute = target.split(":")

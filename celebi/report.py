@@ -1,5 +1,7 @@
-"""Writing benchmark figures into docs/benchmarks.md, one section per benchmark.
+"""Where results go: a new run folder under ``runs/``, and benchmark figures into docs/benchmarks.md.
 
+Every command that writes a report without being told where writes it to a new folder
+``runs/<name>-<date>-<time>`` (`new_run_folder`), never into the working directory itself.
 Each benchmark owns the block between ``<!-- begin NAME -->`` and ``<!-- end NAME -->`` and
 rewrites only that block, so benchmarks of different parts can be rerun independently.
 """
@@ -7,7 +9,21 @@ rewrites only that block, so benchmarks of different parts can be rerun independ
 from __future__ import annotations
 
 import re
+from datetime import datetime
 from pathlib import Path
+
+#: where report folders go unless a command is told (relative to the working directory; ignored by git)
+RUNS_DIR = Path("runs")
+
+
+def new_run_folder(name: str) -> Path:
+    """A new folder ``runs/<name>-<date>-<time>`` (not created; a suffix keeps two of the same second
+    apart)."""
+    base = RUNS_DIR.absolute() / f"{name}-{datetime.now():%Y%m%d-%H%M%S}"
+    path, n = base, 1
+    while path.exists():
+        path, n = Path(f"{base}-{n}"), n + 1
+    return path
 
 DEFAULT_BENCHMARKS_DOC = Path("docs/benchmarks.md")
 _HEADER = (

@@ -7,9 +7,10 @@ from typing import Annotated
 
 import typer
 
-from celebi.cli import DEFAULT_PROFILE, RUNS_DIR
+from celebi.cli import DEFAULT_PROFILE
 from celebi.config_io import parse_list
 from celebi.errors import CelebiError, exit_codes
+from celebi.report import RUNS_DIR
 
 
 @exit_codes()

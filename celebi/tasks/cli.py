@@ -9,9 +9,10 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from celebi.cli import DEFAULT_PROFILE, RUNS_DIR, new_run_folder
+from celebi.cli import DEFAULT_PROFILE
 from celebi.config_io import parse_floats, parse_list
 from celebi.errors import ConfigError, exit_codes
+from celebi.report import RUNS_DIR, new_run_folder
 
 tasks_app = typer.Typer(help="The eight excavation and levelling tasks.", no_args_is_help=True)
 

@@ -9,7 +9,7 @@ sampled K ways (and, with the noise on, K slightly different surfaces and tool s
 measures the **mean height map** of the K results — the loss, the features and the gradient are
 those of the mean map, so the sampling noise averages out of the number that decides — and
 reports the spread of the K losses and the floor of the mean map (`celebi.perception.floor`).
-A single rollout's floor is the one `celebi bench heightmap` measured at its resolution.
+A single rollout's floor is the one `celebi perception bench` measured at its resolution.
 
 Every rollout may start from an explicit soil (``starts``: particles, one per draw — the closed
 loop's model restarts from a reconstruction of the measured soil) instead of the task's, and may
