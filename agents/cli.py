@@ -11,7 +11,8 @@ Exit codes (`celebi.errors.exit_codes`, the one mapping of both command trees; e
 `agents.transport.errors` carries its own): 0 success, 1 a failed run (e.g. a worker process
 died), 2 bad input, 3 an agent is missing, 4 the robot is busy, 5 the request was refused
 (invalid or unsafe), 6 an agent answered with an error, 7 the execution did not complete
-(stopped, protective stop, lost link).
+(stopped, protective stop, lost link), 8 a recording is incomplete (a bag write failed), 143 ended
+by SIGTERM (bags closed first).
 """
 
 from __future__ import annotations
@@ -27,9 +28,10 @@ import typer
 
 from agents.transport.keys import DEFAULT_PREFIX
 from agents.transport.zenoh_config import CAMERA_ENDPOINT, ROBOT_ENDPOINT, ZenohSettings
-from celebi.cli import RUNS_DIR, version_option
+from celebi.cli import version_option
 from celebi.config_io import parse_floats, parse_list
-from celebi.errors import exit_codes
+from celebi.errors import ConfigError, exit_codes
+from celebi.report import RUNS_DIR
 
 app = typer.Typer(
     name="celebi-agent",
@@ -137,6 +139,9 @@ def _agent_command(kind: str, endpoint: str, doc: str) -> None:
         cell: Annotated[str | None, typer.Option(
             "--cell", help="Cell: a packaged name or a cell TOML (replaces the hardware file's).")] = None,
         show: PrintConfig = False,
+        insecure: Annotated[bool, typer.Option(
+            "--insecure", help="Allow listening off this machine without TLS (anyone on the network could "
+                               "command the agent).")] = False,
         verbose: Verbose = False,
         exit_with_parent: Annotated[
             bool, typer.Option("--exit-with-parent", help="Stop when the process that started this one ends.")
@@ -152,7 +157,7 @@ def _agent_command(kind: str, endpoint: str, doc: str) -> None:
         from agents.devices.serve import run_agent
 
         _logging(verbose)
-        run_agent(kind, agent, zenoh, exit_with_parent)
+        run_agent(kind, agent, zenoh, exit_with_parent, insecure)
 
 
 _agent_command("robot", ROBOT_ENDPOINT, "Serve the robot: execute, stop, status, joint states, progress.")
@@ -265,6 +270,66 @@ def demo(
 
     _logging(False)
     run_demo(out, task, rounds, echo=typer.echo, method=method)
+
+
+credentials_app = typer.Typer(help="A secure cell's identities: certificates and Zenoh configurations.",
+                               no_args_is_help=True)
+app.add_typer(credentials_app, name="credentials")
+
+
+@credentials_app.command("generate")
+@exit_codes()
+def credentials_generate(
+    out: Annotated[Path, typer.Argument(help="Folder for credentials/ (CA, keys, certificates) and json5s.")],
+    prefix: Prefix = DEFAULT_PREFIX,
+    robot_endpoint: Annotated[str, typer.Option(
+        "--robot-endpoint", help="The robot agent's tls/<host>:<port>.")] = "tls/localhost:7447",
+    camera_endpoint: Annotated[str, typer.Option(
+        "--camera-endpoint", help="The camera agent's tls/<host>:<port>.")] = "tls/localhost:7448",
+    clients: Annotated[str, typer.Option(
+        "--clients", help="Authorised clients (may command), comma-separated.")] = "coordinator",
+    observers: Annotated[str, typer.Option(
+        "--observers", help="Observers (may read, never command), comma-separated.")] = "",
+    hosts: Annotated[str, typer.Option(
+        "--hosts", help="Names and addresses the agents are reached by (certificate SANs), comma-separated.")
+    ] = "localhost,127.0.0.1",
+    days: Annotated[int, typer.Option("--days", help="Validity of the certificates, days.")] = 365,
+) -> None:
+    """Generate a cell's CA, one key pair per identity and one Zenoh json5 per identity (mutual TLS,
+    access control): run each process with its file (`--zenoh-config OUT/<identity>.json5`)."""
+    from agents.transport.security import cell_configs, generate_credentials
+
+    who = {"clients": tuple(parse_list(clients)), "observers": tuple(parse_list(observers))}
+    if not who["clients"]:
+        raise ConfigError("--clients must name at least one authorised client")
+    generate_credentials(out / "credentials", who["clients"], who["observers"],
+                         tuple(parse_list(hosts)), days)
+    paths = cell_configs(out / "credentials", out, prefix, robot_endpoint, camera_endpoint, who["clients"],
+                         who["observers"])
+    for identity, path in paths.items():
+        typer.echo(f"{identity}: --zenoh-config {path}")
+    typer.echo(f"private keys in {out / 'credentials'} (mode 0600): copy each only to its process's machine")
+
+
+bag_app = typer.Typer(help="Recordings (rosbag2, MCAP).", no_args_is_help=True)
+app.add_typer(bag_app, name="bag")
+
+
+@bag_app.command("repair")
+@exit_codes()
+def bag_repair(
+    bag: Annotated[Path, typer.Argument(help="The bag folder of a recorder that was killed.")],
+    out: Annotated[Path | None, typer.Option("--out", help="Where to (default <bag>-repaired).")] = None,
+) -> None:
+    """Recover every message of the complete chunks of a bag whose recorder was killed, as a closed bag
+    that rosbags and `ros2 bag` read (the damaged bag is left as it is)."""
+    from agents.transport.bag_repair import repair_bag
+
+    report = repair_bag(bag, out)
+    typer.echo(f"recovered {report.messages} messages into {report.out}"
+               + (f" (the damaged file ended: {report.stopped_at})" if report.stopped_at else ""))
+    for topic, n in sorted(report.counts.items()):
+        typer.echo(f"  {topic}: {n}")
 
 
 def main() -> None:

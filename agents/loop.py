@@ -29,7 +29,7 @@ from typing import Annotated
 import numpy as np
 from pydantic import Field, field_validator
 
-from agents.execute import Scoring, execute_measured, measure, report_dir, result_dict
+from agents.execute import Scoring, execute_measured, measure, report_dir, result_dict, sigterm_ends_cleanly
 from agents.transport import messages as m
 from agents.transport.client import CelebiClient
 from agents.transport.recorder import Recorder, publish_own
@@ -165,7 +165,7 @@ def run_loop(
     records: list[RoundRecord] = []
     # the model builds in its own process while the client finds the agents and measures
     model = ModelProcess(config, scene, hardware).start(wait=False)
-    with closing(model), CelebiClient(settings, prefix) as client:
+    with sigterm_ends_cleanly(), closing(model), CelebiClient(settings, prefix) as client:
         client.wait_for(("robot", "camera"), timeout_s=wait_s)
         ppc = scene.soil.particles_per_cell
         echo(f"agents found under {prefix}; the model ({ppc} per cell) builds in its own process")

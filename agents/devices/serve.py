@@ -10,7 +10,7 @@ import threading
 from agents.devices.camera import CameraAgent
 from agents.devices.robot import RobotAgent
 from agents.devices.worker import watch_parent
-from agents.transport.zenoh_config import ZenohSettings, open_session
+from agents.transport.zenoh_config import ZenohSettings, check_listen_is_secure, open_session
 
 logger = logging.getLogger(__name__)
 AGENTS = {"robot": RobotAgent, "camera": CameraAgent}
@@ -31,9 +31,14 @@ def _wait_for_signal(exit_with_parent: bool) -> None:
             signal.signal(s, handler)
 
 
-def run_agent(kind: str, config, zenoh_settings: ZenohSettings, exit_with_parent: bool = False) -> None:
+def run_agent(kind: str, config, zenoh_settings: ZenohSettings, exit_with_parent: bool = False,
+              insecure: bool = False) -> None:
     """Serve the ``kind`` ("robot" or "camera") agent of ``config`` (`load_agent_config`: the TOML with
-    the command line's changes) until a signal."""
+    the command line's changes) until a signal. It refuses to listen off this machine without TLS
+    unless ``insecure`` (`check_listen_is_secure`), and then says so loudly."""
+    for endpoint in check_listen_is_secure(zenoh_settings, f"{kind} agent", insecure):
+        logger.warning("INSECURE: the %s agent listens on %s without TLS or access control: anyone who "
+                       "reaches it can command it (--insecure)", kind, endpoint)
     hardware = config.hardware()
     device = config.device(hardware)
     device.connect()

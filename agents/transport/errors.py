@@ -2,7 +2,7 @@
 
 Each is a `CelebiError` whose ``exit_code`` `celebi.errors.exit_codes` (the one mapping of both
 command trees) exits with: 1 a failed run, 3 missing agent, 4 busy, 5 refused, 6 agent error, 7 not
-completed (a bad input, a `ConfigError`, is 2).
+completed, 8 an incomplete recording (a bad input, a `ConfigError`, is 2).
 """
 
 from __future__ import annotations
@@ -56,3 +56,8 @@ class ExecutionError(AgentError):
 class WorkerDiedError(AgentError):
     """A worker process (the robot agent's planner, the loop's model) died during a call."""
 
+
+class RecordingError(AgentError):
+    """A bag could not be written whole (a write or the close failed): the run's record is incomplete."""
+
+    exit_code = 8

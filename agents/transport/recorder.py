@@ -5,6 +5,12 @@ Every topic key of the cell becomes a ROS 2 topic of its message type (`agents.t
 ``tf_static`` queryables) as ``/tf_static``, so Foxglove or ``ros2 bag`` shows the robot's
 flange and tool, the container and the camera's point cloud in one 3D view. Zenoh callbacks
 only enqueue; one thread writes, so a slow disk never stalls the session.
+
+A write that fails (a full disk, a removed folder) is never silent: the writer thread keeps
+draining the queue, counts what it could not write, and `Recorder.stop` raises `RecordingError`
+(exit code 8) naming the first error and the count, after closing what it can — so a command
+that recorded never exits 0 with an incomplete bag. A process that is killed (SIGKILL, out of
+memory) leaves the chunks it had completed: `agents.transport.bag_repair` makes them readable.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ import zenoh
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from agents.transport import messages as m
+from agents.transport.errors import RecordingError
 from agents.transport.keys import KEYS, CellKeys, ros_topic
 
 logger = logging.getLogger(__name__)
@@ -48,6 +55,8 @@ class Recorder:
         self._thread: threading.Thread | None = None
         self.counts: dict[str, int] = {}
         self.bytes_written = 0
+        self.error: BaseException | None = None  # the first write that failed
+        self.lost = 0  # messages not written since
 
     def start(self) -> Recorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -95,20 +104,38 @@ class Recorder:
             if item is None:
                 return
             suffix, t_ns, data = item
-            self._writer.write(self._conns[suffix], t_ns, data)
+            if self.error is not None:
+                self.lost += 1
+                continue
+            try:
+                self._writer.write(self._conns[suffix], t_ns, data)
+            except Exception as e:  # e.g. OSError: no space left; reported by stop()
+                logger.error("writing the bag %s failed: %s", self.path, e)
+                self.error, self.lost = e, 1
+                continue
             self.counts[suffix] = self.counts.get(suffix, 0) + 1
             self.bytes_written += len(data)
 
     def stop(self) -> Path:
-        """Undeclare the subscribers, write what is queued, close the bag."""
+        """Undeclare the subscribers, write what is queued, close the bag; `RecordingError` if any of
+        it could not be written."""
         for s in self._subs:
             s.undeclare()
         self._subs = []
-        self.record_static_frames()  # again: the camera knows its pose once it has captured
-        self._queue.put(None)
-        if self._thread is not None:
-            self._thread.join()
-        self._writer.close()
+        try:
+            self.record_static_frames()  # again: the camera knows its pose once it has captured
+        finally:
+            self._queue.put(None)
+            if self._thread is not None:
+                self._thread.join()
+        try:
+            self._writer.close()
+        except Exception as e:
+            self.error = self.error or e
+            logger.error("closing the bag %s failed: %s", self.path, e)
+        if self.error is not None:
+            raise RecordingError(f"the bag {self.path} is incomplete: {type(self.error).__name__}: "
+                                 f"{self.error}; {self.lost} message(s) were not written")
         logger.info("recorded %s to %s", self.counts, self.path)
         return self.path
 

@@ -109,6 +109,39 @@ def _insert(conf: zenoh.Config, key: str, value) -> None:
         raise ConfigError(f"Zenoh config key {key!r} = {value!r} is invalid: {e}") from None
 
 
+_LOOPBACK_HOSTS = ("localhost", "127.0.0.1", "::1", "[::1]")
+
+
+def _listen_endpoints(conf: zenoh.Config) -> list[str]:
+    """The endpoints a configuration listens on (Zenoh gives a list, or one list per mode)."""
+    value = json.loads(conf.get_json("listen/endpoints"))
+    if isinstance(value, dict):
+        mode = json.loads(conf.get_json("mode")) or "peer"
+        value = value.get(mode, [])
+    return [str(e) for e in value or []]
+
+
+def _is_loopback(endpoint: str) -> bool:
+    address = endpoint.split("/", 1)[-1].split("#", 1)[0]
+    host = address.rsplit(":", 1)[0]
+    return host in _LOOPBACK_HOSTS or host.startswith("127.")
+
+
+def check_listen_is_secure(settings: ZenohSettings, who: str, insecure: bool = False) -> list[str]:
+    """An agent listens off this machine only over TLS: a ``tcp/`` (or other plain) endpoint that is
+    not loopback is a `ConfigError` — anyone on that network could command the agent — unless
+    ``insecure``; returns the plain non-loopback endpoints it allowed."""
+    plain = [e for e in _listen_endpoints(settings.build())
+             if not e.startswith("tls/") and not _is_loopback(e)]
+    if plain and not insecure:
+        raise ConfigError(
+            f"the {who} would listen on {', '.join(plain)} without TLS: anyone who reaches that network "
+            "could command it. Use a secure cell's tls/ endpoints (`celebi-agent credentials generate`, "
+            "docs/protocol.md \"A secure cell\"), listen on loopback, or pass --insecure to accept the risk"
+        )
+    return plain
+
+
 def open_session(settings: ZenohSettings) -> zenoh.Session:
     """Open a session; close it (``with`` or ``close()``): zenoh-python hangs at exit otherwise."""
     conf = settings.build()

@@ -129,3 +129,50 @@ def test_private_keys_are_the_owners_only(secure_cell):
     assert {k.stem for k in keys} == {"robot-agent", "camera-agent", "coordinator", "observer"}
     assert all(stat.S_IMODE(k.stat().st_mode) == 0o600 for k in keys)
     assert zenoh.Config.from_file(str(secure_cell.zenoh / "robot-agent.json5"))  # Zenoh reads what we write
+
+
+def test_an_agent_refuses_to_listen_off_this_machine_without_tls():
+    """A plain endpoint reachable from the network is refused before anything starts (exit 2, the
+    endpoint and the ways out named); loopback and TLS pass; --insecure passes and is returned to be
+    logged loudly."""
+    from typer.testing import CliRunner
+
+    from agents.cli import app
+    from agents.transport.zenoh_config import check_listen_is_secure
+
+    result = CliRunner().invoke(app, ["robot", "--sim", "-l", "tcp/0.0.0.0:7999"])
+    assert result.exit_code == 2
+    assert "tcp/0.0.0.0:7999 without TLS" in result.output and "--insecure" in result.output
+    for ok in ("tcp/127.0.0.1:7447", "tcp/localhost:7447", "tcp/[::1]:7447", "tls/192.168.1.20:7447"):
+        assert check_listen_is_secure(ZenohSettings(listen=(ok,)), "robot agent") == []
+    wide = ZenohSettings(listen=("tcp/192.168.1.20:7447",))
+    with pytest.raises(ConfigError, match="192.168.1.20:7447 without TLS"):
+        check_listen_is_secure(wide, "robot agent")
+    assert check_listen_is_secure(wide, "robot agent", insecure=True) == ["tcp/192.168.1.20:7447"]
+
+
+def test_credentials_generate_writes_a_cell_that_zenoh_reads(tmp_path):
+    from typer.testing import CliRunner
+
+    from agents.cli import app
+
+    out = tmp_path / "lab"
+    result = CliRunner().invoke(app, ["credentials", "generate", str(out), "--prefix", "celebi/lab-7",
+                                      "--robot-endpoint", "tls/robot-pc:7447", "--hosts", "robot-pc,10.0.0.5",
+                                      "--clients", "coordinator,calibration", "--observers", "recorder"])
+    assert result.exit_code == 0, result.output
+    identities = {"robot-agent", "camera-agent", "coordinator", "calibration", "recorder"}
+    assert {p.stem for p in out.glob("*.json5")} == identities
+    for identity in identities:
+        conf = json.loads((out / f"{identity}.json5").read_text())
+        assert zenoh.Config.from_file(str(out / f"{identity}.json5"))
+        assert conf["transport"]["link"]["tls"]["enable_mtls"] is True
+        assert conf["access_control"]["default_permission"] == "deny"
+        assert stat.S_IMODE((out / "credentials" / f"{identity}.key").stat().st_mode) == 0o600
+    robot = json.loads((out / "robot-agent.json5").read_text())
+    assert robot["listen"]["endpoints"] == ["tls/robot-pc:7447"]
+    commanders = next(p for p in robot["access_control"]["policies"] if p["id"] == "clients-command")
+    assert commanders["subjects"] == ["coordinator", "calibration"]  # the recorder may not command
+    bad = CliRunner().invoke(app, ["credentials", "generate", str(tmp_path / "x"), "--robot-endpoint",
+                                   "tcp/robot-pc:7447"])
+    assert bad.exit_code == 2 and "tls/<host>:<port>" in bad.output
