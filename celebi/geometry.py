@@ -149,6 +149,9 @@ class Box:
         return np.array([(k, k | 1 << a) for k in range(8) for a in range(3) if not k >> a & 1])
 
 
+MAX_MOTION_STEPS = 1e9  # steps of one straight move: far beyond any path a robot would follow
+
+
 def motion_steps(
     distance_m: float, angle_rad: float, translational_speed_mps: float, rotational_speed_radps: float,
     dt_s: float,
@@ -157,7 +160,12 @@ def motion_steps(
     ``max(1, round(max(|Δp| / (v Δt), |Δφ| / (ω Δt))))`` — the slower of translation and rotation decides."""
     n_t = abs(distance_m) / (translational_speed_mps * dt_s)
     n_r = abs(angle_rad) / (rotational_speed_radps * dt_s)
-    return max(1, int(round(max(n_t, n_r))))
+    n = max(n_t, n_r)
+    if not math.isfinite(n) or n > MAX_MOTION_STEPS:
+        raise ConfigError(f"a move of {distance_m:g} m and {angle_rad:g} rad at {translational_speed_mps:g} "
+                          f"m/s, {rotational_speed_radps:g} rad/s in steps of {dt_s:g} s would take {n:g} "
+                          f"steps (at most {MAX_MOTION_STEPS:g})")
+    return max(1, int(round(n)))
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,9 @@ from hw.config import HardwareConfig
 from hw.protocols import Camera
 
 logger = logging.getLogger(__name__)
+#: a capture's height-map grid, bounded before any work (a 5 mm grid over a 1 m container is 200 × 200)
+MAX_GRID_SIDE, MAX_GRID_CELLS = 4096, 1_000_000
+CELL_SIZE_RANGE_M = (1e-4, 1.0)
 
 
 class CameraAgent(Agent):
@@ -48,10 +51,15 @@ class CameraAgent(Agent):
 
     def capture_msg(self, req):
         """Capture and measure on the request's grid."""
-        if req.nx < 1 or req.ny < 1 or not (np.isfinite(req.cell_size_m) and req.cell_size_m > 0):
+        lo, hi = CELL_SIZE_RANGE_M
+        side = MAX_GRID_SIDE
+        if not (1 <= req.nx <= side and 1 <= req.ny <= side and req.nx * req.ny <= MAX_GRID_CELLS
+                and np.isfinite(req.cell_size_m) and lo <= req.cell_size_m <= hi
+                and np.isfinite(req.origin_x_m) and np.isfinite(req.origin_y_m)):
             raise CelebiError(
-                f"capture grid must have nx, ny >= 1 and cell_size_m > 0, got {req.nx}×{req.ny}, "
-                f"{req.cell_size_m}"
+                f"capture grid must have nx, ny in [1, {side}], nx·ny <= {MAX_GRID_CELLS}, cell_size_m in "
+                f"[{lo:g}, {hi:g}] and a finite origin; got {req.nx}×{req.ny}, {req.cell_size_m}, "
+                f"({req.origin_x_m}, {req.origin_y_m})"
             )
         grid = HeightMapGrid((req.origin_x_m, req.origin_y_m), req.cell_size_m, (req.nx, req.ny))
         with self._device:

@@ -22,7 +22,7 @@ import numpy as np
 from agents.devices.requests import Refusal, request_path, trajectory_msg
 from agents.devices.worker import WorkerProcess
 from agents.transport import messages as m
-from agents.transport.errors import WorkerDiedError
+from agents.transport.errors import WorkerDiedError, WorkerTimeoutError
 from celebi.errors import ConfigError
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from hw.config import HardwareConfig
@@ -31,6 +31,9 @@ from hw.safety import SafetyGuard
 from hw.trajectory import JointTrajectory
 
 logger = logging.getLogger(__name__)
+#: a planner call that takes longer is cut off (the worker is killed and started again): a path the
+#: guard allows (max_duration_s, 60 s by default) plans in ~2 s on a loaded 2-core machine
+PLAN_TIMEOUT_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -97,8 +100,10 @@ class RequestPlanner:
                 traj = plan_park(q_current, c.q, speeds, self.hardware, self.guard.model, self.data)
                 approach_s, simulated_s = traj.duration_s, 0.0
             else:
-                plan = plan_skill(request_path(req, self.skills), self.hardware, q_current=q_current,
-                                  model=self.guard.model, data=self.data)
+                path = request_path(req, self.skills)
+                self._check_cost(path)
+                plan = plan_skill(path, self.hardware, q_current=q_current, model=self.guard.model,
+                                  data=self.data)
                 traj = plan.full_trajectory()
                 approach_s, simulated_s = plan.report.approach_duration_s, plan.report.simulated_duration_s
         except (IKError, TrajectoryLimitError, PlanningError) as e:
@@ -107,6 +112,23 @@ class RequestPlanner:
         if violations:
             raise Refusal(A.REFUSAL_UNSAFE, "unsafe: " + "; ".join(violations), violations)
         return PlannedMotion(traj.q, traj.dt_s, approach_s, simulated_s, m.serialize(trajectory_msg(traj)))
+
+    def _check_cost(self, path: WaypointPath) -> None:
+        """Refuse what would cost too much before planning starts: a planned second costs ~28 ms and
+        ~4 MB of this process, so a path longer than the guard allows is refused from its length and
+        speeds (its duration at the path's speeds is a lower bound of the robot's), not after it was
+        planned."""
+        A = m.msg_class(m.T.EXECUTE_ACK)
+        limit = self.hardware.safety.max_duration_s
+        v, w = path.translational_speed_mps, path.rotational_speed_radps
+        with np.errstate(over="ignore"):  # a far waypoint is an infinite duration, refused below
+            at_least = sum(max(float(np.linalg.norm(dp)) / v, float(np.linalg.norm(r)) / w)
+                           for dp, r in path.segments())
+        if at_least > limit:
+            raise Refusal(A.REFUSAL_UNSAFE,
+                          f"unsafe: the path takes at least {at_least:.1f} s at its speeds, over "
+                          f"safety.max_duration_s {limit:g} s (refused before planning)",
+                          [f"duration {at_least:.1f} s > max_duration_s {limit:g} s"])
 
     def check(self, q: np.ndarray, dt_s: float) -> list:
         """`hw.SafetyGuard.violations` of the joint samples ``q`` (the ones about to be sent)."""
@@ -120,9 +142,14 @@ class PlannerProcess(WorkerProcess):
     def __init__(self, hardware: HardwareConfig, clear: CameraClear):
         super().__init__("celebi-planner", RequestPlanner, hardware, clear)
 
-    def _call(self, method: str, *args):
+    def _call(self, method: str, *args, timeout_s: float | None = None):
         try:
-            return self.call(method, *args)
+            return self.call(method, *args, timeout_s=timeout_s)
+        except WorkerTimeoutError as e:
+            logger.error("%s; starting a new one", e)
+            self.restart()
+            reason = f"planning took over {timeout_s:g} s (the planning process was restarted)"
+            raise Refusal(m.msg_class(m.T.EXECUTE_ACK).REFUSAL_UNPLANNABLE, reason) from None
         except WorkerDiedError:
             logger.error("the planning process died; starting a new one")
             self.restart()
@@ -130,11 +157,11 @@ class PlannerProcess(WorkerProcess):
             raise Refusal(m.msg_class(m.T.EXECUTE_ACK).REFUSAL_INTERNAL, reason) from None
 
     def plan(self, payload: bytes, q_current: np.ndarray) -> PlannedMotion:
-        return self._call("plan", payload, np.asarray(q_current, dtype=float))
+        return self._call("plan", payload, np.asarray(q_current, dtype=float), timeout_s=PLAN_TIMEOUT_S)
 
     def check(self, traj: JointTrajectory) -> list:
         """The safety guard's violations of ``traj``, computed in the worker on exactly these samples."""
-        return self._call("check", traj.q, traj.dt_s)
+        return self._call("check", traj.q, traj.dt_s, timeout_s=PLAN_TIMEOUT_S)
 
 
 class WorkerCheckedGuard(SafetyGuard):

@@ -20,6 +20,7 @@ from celebi.skills import Skill
 from hw.trajectory import JointTrajectory
 
 logger = logging.getLogger(__name__)
+MAX_WAYPOINTS = 1000  # a skill has a handful; a path of more is refused before it is decoded further
 
 
 class Refusal(CelebiError, ValueError):
@@ -59,7 +60,11 @@ def request_path(req, skills: dict[str, Skill]) -> WaypointPath:
                 )
             return skill.waypoints(np.asarray(req.skill.theta, dtype=float))
         if req.mode == Q.MODE_WAYPOINTS:
-            poses = [Pose.from_matrix(m.pose_matrix(p)) for p in req.waypoints.poses]
+            if len(req.waypoints.poses) > MAX_WAYPOINTS:
+                raise Refusal(A.REFUSAL_INVALID, f"waypoints has {len(req.waypoints.poses)} poses, over the "
+                                                 f"{MAX_WAYPOINTS} a path may have")
+            poses = [Pose.from_matrix(m.pose_matrix(p, f"waypoints.poses[{i}]"))
+                     for i, p in enumerate(req.waypoints.poses)]
             stages = list(req.waypoint_stages) or [f"w{i}" for i in range(len(poses))]
             if len(stages) != len(poses):
                 raise Refusal(

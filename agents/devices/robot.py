@@ -41,7 +41,7 @@ import zenoh
 from agents.devices.config import RobotAgentConfig
 from agents.devices.planning import PlannerProcess, WorkerCheckedGuard, camera_clear
 from agents.devices.realtime import Deadlines, make_process_threads_realtime, pin_current_thread, standby_cpus
-from agents.devices.requests import Refusal, refusal_ack, refused_result, result_msg
+from agents.devices.requests import MAX_WAYPOINTS, Refusal, refusal_ack, refused_result, result_msg
 from agents.devices.serving import CDR, Agent, answer_queries, payload_of
 from agents.transport import messages as m
 from hw.config import HardwareConfig
@@ -76,6 +76,8 @@ def _qos(topic: str) -> dict:
     return {"congestion_control": cc.BLOCK}
 
 
+#: what an execute request may hold: refused before it is decoded or planned
+MAX_REQUEST_BYTES = 256 * 1024
 #: a client's id: one chunk of a key expression, no wildcard (``*``, ``$*``), no separator
 CLIENT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
 
@@ -346,6 +348,11 @@ class RobotAgent(Agent):
         request_id = ""
         job = None
         try:
+            if len(payload) > MAX_REQUEST_BYTES:
+                raise Refusal(m.msg_class(m.T.EXECUTE_ACK).REFUSAL_INVALID,
+                              f"the request has {len(payload)} bytes, over the {MAX_REQUEST_BYTES} an "
+                              f"execute request may have ({MAX_WAYPOINTS} waypoints: "
+                              f"~{MAX_WAYPOINTS * 70} B)")
             if payload:
                 self.pub["request"].put(payload)
             req = m.deserialize(payload, m.T.EXECUTE_REQUEST, check_version=False)

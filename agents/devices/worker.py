@@ -25,7 +25,7 @@ import threading
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 
-from agents.transport.errors import WorkerDiedError
+from agents.transport.errors import WorkerDiedError, WorkerTimeoutError
 
 logger = logging.getLogger(__name__)
 
@@ -121,8 +121,9 @@ class WorkerProcess:
             status = self._proc.exitcode
             raise WorkerDiedError(f"the {self.name} process died (exit status {status})") from None
 
-    def call(self, method: str, *args):
-        """``method(*args)`` of the worker's object, computed in the worker."""
+    def call(self, method: str, *args, timeout_s: float | None = None):
+        """``method(*args)`` of the worker's object, computed in the worker; with ``timeout_s`` a call
+        that takes longer kills the worker (`WorkerTimeoutError`; `restart` brings a new one)."""
         with self._lock:
             if self._conn is None:
                 raise WorkerDiedError(f"the {self.name} process is not running")
@@ -131,6 +132,11 @@ class WorkerProcess:
                 self._conn.send((method, args))
             except OSError:
                 pass  # it died: the receive says so
+            if timeout_s is not None and not self._conn.poll(timeout_s):
+                self._proc.kill()
+                self._close()
+                raise WorkerTimeoutError(f"the {self.name} process took over {timeout_s:g} s for {method}: "
+                                         "killed")
             kind, value = self._receive()
         if kind == "error":
             raise value

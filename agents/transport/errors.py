@@ -57,6 +57,10 @@ class WorkerDiedError(AgentError):
     """A worker process (the robot agent's planner, the loop's model) died during a call."""
 
 
+class WorkerTimeoutError(WorkerDiedError):
+    """A worker's call took longer than it may (the worker was killed)."""
+
+
 class RecordingError(AgentError):
     """A bag could not be written whole (a write or the close failed): the run's record is incomplete."""
 

@@ -192,11 +192,24 @@ def pose_msg(matrix: np.ndarray):
     )
 
 
-def pose_matrix(pose) -> np.ndarray:
-    """4×4 homogeneous transform of a ``geometry_msgs/msg/Pose``."""
+QUATERNION_NORM_TOLERANCE = 1e-2  # a unit quaternion as a sender rounds it; anything else is not a rotation
+
+
+def pose_matrix(pose, what: str = "pose") -> np.ndarray:
+    """4×4 homogeneous transform of a ``geometry_msgs/msg/Pose``; a position that is not finite or an
+    orientation that is not a unit quaternion (zero, NaN, far from norm 1) is a `MessageError` naming
+    ``what``."""
     from scipy.spatial.transform import Rotation
 
-    q = pose.orientation
+    q, p = pose.orientation, pose.position
+    values = np.array([q.x, q.y, q.z, q.w, p.x, p.y, p.z], dtype=float)
+    if not np.all(np.isfinite(values)):
+        raise MessageError(f"{what} must be finite, got position ({p.x}, {p.y}, {p.z}), "
+                           f"orientation ({q.x}, {q.y}, {q.z}, {q.w})")
+    norm = float(np.linalg.norm(values[:4]))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise MessageError(f"{what}.orientation must be a unit quaternion (norm 1 ± "
+                           f"{QUATERNION_NORM_TOLERANCE:g}), got norm {norm:.6g}")
     M = np.eye(4)
     M[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
     M[:3, 3] = (pose.position.x, pose.position.y, pose.position.z)

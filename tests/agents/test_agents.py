@@ -29,7 +29,7 @@ from agents.transport.errors import AgentReplyError, ExecutionError, RequestRefu
 from agents.transport.zenoh_config import LEASE_MS, ZenohSettings
 from celebi.cell import load_cell
 from celebi.geometry import Pose, Waypoint, WaypointPath
-from celebi.perception import default_grid
+from celebi.perception import HeightMapGrid, default_grid
 from celebi.tasks.task import Task
 from hw.config import HardwareConfig
 from hw.kinematics import CellKinematics, load_model
@@ -380,6 +380,33 @@ def test_a_second_request_while_busy_is_refused_and_stop_ends_the_first(agent_ce
             states = joints.until(lambda items: len(items) >= 100, "100 joint states")
         np.testing.assert_allclose([s.position for s in states], [result.final_q] * len(states), atol=1e-12)
         np.testing.assert_array_equal([s.velocity for s in states], np.zeros((len(states), 6)))
+
+
+def test_requests_that_would_cost_too_much_are_refused_before_any_work(agent_cell):
+    """A path far longer than the guard allows is refused from its length and speeds before it is
+    planned (a 360 s motion used to take 10 s and 1.5 GB of the planner first); too many waypoints,
+    an oversized payload and a capture grid too large are refused too, each naming its bound, and
+    the robot does not move."""
+    import time as _time
+
+    slow = WaypointPath("slow", OVER_THE_SOIL.waypoints, 0.0002, 0.002, OVER_THE_SOIL.dt_s)
+    with agent_cell.client() as client:
+        q0 = _q(client)
+        t0 = _time.monotonic()
+        with pytest.raises(RequestRefusedError) as e:
+            client.submit(client.request(path=slow))
+        assert _time.monotonic() - t0 < 5.0
+        assert e.value.ack.refusal == ACK.REFUSAL_UNSAFE and "refused before planning" in e.value.ack.reason
+        many = WaypointPath("many", OVER_THE_SOIL.waypoints * 600, 0.05, 0.5, OVER_THE_SOIL.dt_s)
+        with pytest.raises(RequestRefusedError, match=r"(1200|over the 1000)"):
+            client.submit(client.request(path=many))
+        huge = client.request(path=OVER_THE_SOIL)
+        huge.waypoint_stages = ["x" * 1000] * 300 + list(huge.waypoint_stages)
+        with pytest.raises(RequestRefusedError, match=r"bytes, over the 262144"):
+            client.submit(huge)
+        with pytest.raises(AgentReplyError, match=r"nx, ny in \[1, 4096\]"):
+            client.capture(HeightMapGrid((0.0, 0.0), 0.005, (5000, 10)))
+        np.testing.assert_array_equal(_q(client), q0)
 
 
 def test_a_reserved_robot_moves_only_for_its_owner_and_anyone_may_stop_it(agent_cell):

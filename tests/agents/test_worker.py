@@ -58,3 +58,24 @@ def test_the_worker_ends_with_its_parent_even_in_the_middle_of_a_long_call():
         assert not worker.is_running() or worker.status() == psutil.STATUS_ZOMBIE
     finally:
         parent.kill()
+
+
+def test_a_call_over_its_timeout_kills_the_worker_and_a_restart_serves_again():
+    import time
+
+    from agents.transport.errors import WorkerTimeoutError
+
+    worker = WorkerProcess("test-worker", importlib.import_module, "time").start()
+    try:
+        pid = worker.pid
+        t0 = time.monotonic()
+        with pytest.raises(WorkerTimeoutError, match=r"took over 0.5 s for sleep: killed"):
+            worker.call("sleep", 30.0, timeout_s=0.5)
+        assert time.monotonic() - t0 < 10.0  # cut off, not waited for
+        assert not psutil.pid_exists(pid) or psutil.Process(pid).status() == psutil.STATUS_ZOMBIE
+        with pytest.raises(WorkerDiedError, match="not running"):
+            worker.call("time")
+        worker.restart()
+        assert worker.call("sleep", 0.0, timeout_s=10.0) is None
+    finally:
+        worker.close()
