@@ -96,6 +96,7 @@ class _Job:
     simulated_duration_s: float = float("nan")
     stop_reason: str = ""
     first_motion_at: float | None = None
+    samples_sent: int = 0
 
 
 #: how long a reservation may last without renewal (s)
@@ -472,6 +473,7 @@ class RobotAgent(Agent):
         def progress(p: ExecutionProgress) -> None:
             if job.first_motion_at is None:
                 job.first_motion_at = time.perf_counter()
+            job.samples_sent = p.sample_index + 1  # what the driver took, also if it then fails
             if p.sample_index % every == 0 or p.sample_index == p.n_samples - 1:
                 msg = m.make(
                     m.T.EXECUTE_PROGRESS,
@@ -513,7 +515,7 @@ class RobotAgent(Agent):
             status,
             reason,
             violations,
-            samples_sent=result.samples_sent if result else 0,
+            samples_sent=result.samples_sent if result else job.samples_sent,
             n_samples=len(job.trajectory),
             duration_s=result.duration_s if result else 0.0,
             planned_duration_s=job.planned_duration_s,

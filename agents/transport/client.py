@@ -236,7 +236,21 @@ class CelebiClient:
                 raise AgentReplyError(f"the robot agent is still executing after {timeout_s:g} s")
             time.sleep(0.2)
 
-    def capture(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:
+    def capture(self, grid: HeightMapGrid, timeout_s: float = 120.0,
+                restart_wait_s: float = 60.0) -> Measurement:
+        """A capture on ``grid``. A capture changes nothing, so a camera agent that is gone (crashed,
+        restarting) is waited for, up to ``restart_wait_s``, and asked again: a loop round survives a
+        camera restart. A camera still gone after that is an `AgentMissingError`."""
+        try:
+            return self._capture(grid, timeout_s)
+        except AgentMissingError as e:
+            if restart_wait_s <= 0:
+                raise
+            logger.warning("%s; waiting up to %.0f s for the camera agent to come back", e, restart_wait_s)
+            self.wait_for(("camera",), timeout_s=restart_wait_s)
+            return self._capture(grid, timeout_s)
+
+    def _capture(self, grid: HeightMapGrid, timeout_s: float) -> Measurement:
         req = m.make(
             m.T.CAPTURE_REQUEST,
             header=m.header(),
