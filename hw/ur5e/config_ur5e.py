@@ -38,6 +38,10 @@ class UR5eConfig(ConfigModel):
     # Sets the controller's TCP on connect, so its own safety limits (TCP speed, planes) apply to
     # the shovel tip (e.g. the cell's `shovel.flange_T_tool`); None leaves the pendant's TCP.
     tcp: Pose | None = None
+    # ur-rtde's watchdog (setWatchdog on connect): the controller stops the control script — and so
+    # the robot — when the driver has not kicked it for 1/this s: while a motion streams the servo loop
+    # kicks every cycle, otherwise a thread does; a hung agent therefore stops the robot.
+    watchdog_min_frequency_hz: Annotated[FiniteFloat, Field(ge=1.0, le=500.0)] = 10.0
     # Safety: never unlock a protective stop automatically; unlock_protective_stop() is explicit.
     # UR refuses an unlock earlier than 5 s after the stop.
     protective_stop_unlock_wait_s: Annotated[FiniteFloat, Field(ge=5.0, le=600.0)] = 5.0

@@ -64,6 +64,9 @@ class UR5e(Robot):
         self._idle = threading.Event()  # cleared while execute() runs, so close() can wait for it
         self._idle.set()
         self._protective_stop_since: float | None = None
+        self._io = threading.Lock()  # the watchdog thread's kick vs. the start of a motion stream
+        self._watchdog_done = threading.Event()
+        self._watchdog: threading.Thread | None = None
 
     def __str__(self) -> str:
         return f"UR5e({self.config.name}@{self.config.host})"
@@ -97,13 +100,39 @@ class UR5e(Robot):
             ) from e
         if self.config.tcp is not None:
             self._control.setTcp([*self.config.tcp.position, *self.config.tcp.rotvec])
+        self._start_watchdog()
         logger.info("%s connected.", self)
+
+    def _start_watchdog(self) -> None:
+        """Arm ur-rtde's watchdog and kick it from a thread while no motion streams (the stream kicks
+        it itself): if this process hangs, the controller stops the robot."""
+        f = self.config.watchdog_min_frequency_hz
+        self._control.setWatchdog(f)
+        self._control.kickWatchdog()
+        self._watchdog_done.clear()
+        self._watchdog = threading.Thread(target=self._keep_watchdog, args=(0.25 / f,), daemon=True,
+                                          name=f"{self.config.name}-watchdog")
+        self._watchdog.start()
+
+    def _keep_watchdog(self, period_s: float) -> None:
+        while not self._watchdog_done.wait(period_s):
+            with self._io:
+                if self._executing or self._control is None:
+                    continue
+                try:
+                    self._control.kickWatchdog()
+                except RuntimeError as e:  # the link went: the controller stops by itself
+                    logger.warning("%s: kicking the watchdog failed: %s", self, e)
 
     def close(self) -> None:
         if self._executing:  # called from another thread: stop the stream, let it end, then release
             self.stop()
             if not self._idle.wait(timeout=2.0):
                 logger.error("%s: the motion did not stop within 2 s; disconnecting anyway", self)
+        self._watchdog_done.set()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=2.0)
+            self._watchdog = None
         for attr in ("_control", "_receive", "_dashboard"):
             iface = getattr(self, attr)
             if iface is None:
@@ -181,7 +210,8 @@ class UR5e(Robot):
             )
         self._stop_requested.clear()
         self._idle.clear()
-        self._executing = True
+        with self._io:  # from here on only the stream uses the interface, and kicks the watchdog
+            self._executing = True
         try:
             run = self._servo if cfg.motion == "servoj" else self._move_path
             return run(trajectory, progress, abort)
@@ -213,6 +243,7 @@ class UR5e(Robot):
             # speed and acceleration are unused by servoJ; time = one cycle
             ok = ctl.servoJ(traj.q[k].tolist(), 0.0, 0.0, traj.dt_s, cfg.servo_lookahead_time_s,
                             cfg.servo_gain)
+            ctl.kickWatchdog()
             if not ok or k % cfg.status_check_every == 0:
                 self._raise_if_faulted(f"at sample {k}/{n} (t={k * traj.dt_s:.3f} s)")
                 if not ok:
@@ -241,6 +272,7 @@ class UR5e(Robot):
                 ctl.stopJ(cfg.stop_deceleration_radps2, False)
                 return self._result(ExecutionStatus.ABORTED, 0, traj, t_start)
             self._raise_if_faulted("during the moveJ path")
+            ctl.kickWatchdog()
             st = ctl.getAsyncOperationProgressEx()
             if not st.isAsyncOperationRunning():
                 break

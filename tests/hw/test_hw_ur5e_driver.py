@@ -224,3 +224,28 @@ def test_movej_path_mode_sends_a_subsampled_path(ur_controller):
     np.testing.assert_allclose(r.joint_positions(), traj.q[-1])
     assert "moveJ" in ur_controller.names()
     r.close()
+
+
+def test_the_watchdog_is_armed_on_connect_and_kept_alive_while_idle_and_while_streaming(robot, ur_controller):
+    """ur-rtde's watchdog at the configured 10 Hz: an idle driver keeps the control script running
+    (its thread kicks), and the stream kicks every cycle."""
+    assert "setWatchdog" in ur_controller.names() and ur_controller.watchdog_period_s == pytest.approx(0.1)
+    time.sleep(0.5)  # five watchdog periods idle
+    assert ur_controller.program_running and ur_controller.watchdog_tripped_at is None
+    before = ur_controller.kicks
+    result = robot.execute(_ramp(ur_controller.q, n=100))
+    assert result.status is ExecutionStatus.COMPLETED
+    assert ur_controller.kicks - before >= 99  # one per streamed sample at least
+
+
+def test_a_hung_agent_makes_the_controller_stop_the_robot(robot, ur_controller):
+    """The agent's loop hangs mid-stream (its progress callback blocks for 0.5 s, five watchdog
+    periods): nobody kicks the watchdog — the idle kicker stays out of a running stream — so the
+    controller stops the control script; the stream then finds the script gone and fails."""
+    hung = {30}
+    traj = _ramp(ur_controller.q, n=300)
+    with pytest.raises((HardwareError, ProtectiveStopError)):
+        robot.execute(traj, progress=lambda p: time.sleep(0.5) if p.sample_index in hung else None)
+    assert ur_controller.watchdog_tripped_at is not None and not ur_controller.program_running
+    assert len(ur_controller.servo_q) == 30  # no sample reached the controller after the hang
+    assert "watchdog stopped the control script" in ur_controller.names()

@@ -4,6 +4,7 @@ simulated UR controller."""
 from __future__ import annotations
 
 import datetime
+import threading
 import time
 import types
 from dataclasses import dataclass, field
@@ -36,12 +37,32 @@ class FakeURController:
     last_move_path: list[list[float]] | None = None
     move_started: float | None = None
     move_duration_s: float = 0.05
+    # ur-rtde's watchdog, as its control script runs it: armed by setWatchdog(min_frequency), it stops
+    # the script (and so the robot) once no kickWatchdog came for 1/min_frequency s
+    watchdog_period_s: float | None = None
+    last_kick: float = 0.0
+    kicks: int = 0
+    watchdog_tripped_at: float | None = None
 
     def record(self, name: str, at: float | None = None) -> None:
         self.calls.append((name, time.monotonic() if at is None else at))
 
     def names(self) -> list[str]:
         return [c[0] for c in self.calls]
+
+    def arm_watchdog(self, min_frequency: float) -> None:
+        self.watchdog_period_s, self.last_kick = 1.0 / min_frequency, time.monotonic()
+        threading.Thread(target=self._watch, daemon=True).start()
+
+    def _watch(self) -> None:
+        """The controller's side: checks every millisecond, like the script's own loop."""
+        while self.watchdog_tripped_at is None and self.link_up:
+            if self.program_running and time.monotonic() - self.last_kick > self.watchdog_period_s:
+                self.program_running, self.qd = False, [0.0] * 6
+                self.watchdog_tripped_at = time.monotonic()
+                self.record("watchdog stopped the control script")
+                return
+            time.sleep(0.001)
 
     def trigger_protective_stop(self) -> None:
         self.protective_stop, self.program_running = True, False
@@ -167,6 +188,19 @@ def make_modules(ctrl: FakeURController) -> dict[str, types.ModuleType]:
             if ctrl.protective_stop or ctrl.program_running:
                 return False
             ctrl.program_running = True
+            return True
+
+        def setWatchdog(self, min_frequency: float = 10.0) -> bool:  # noqa: N802
+            ctrl.record("setWatchdog")
+            if not min_frequency > 0:
+                raise ValueError("min_frequency must be > 0")
+            ctrl.arm_watchdog(min_frequency)
+            return True
+
+        def kickWatchdog(self) -> bool:  # noqa: N802
+            if not self.isConnected():
+                return False
+            ctrl.last_kick, ctrl.kicks = time.monotonic(), ctrl.kicks + 1
             return True
 
         def stopScript(self) -> None:  # noqa: N802
