@@ -9,6 +9,8 @@ them, so a bug upstream cannot slip past it:
   within the joint limits;
 - the TCP inside the workspace box (robot base frame);
 - TCP speed at most ``max_tcp_speed_mps``;
+- every link of the arm (`hw.arm_collision`: capsules on Pinocchio's collision model, coal) at
+  least ``arm_clearance_m`` from the table, the container walls and the camera mount;
 - the whole shovel solid — the blade with its thickness, both side plates and the back plate,
   the very boxes the simulator collides with (`celebi.cell.shovel_boxes`) — at least
   ``wall_clearance_m`` from every container wall wherever it is below the wall tops, and never
@@ -31,6 +33,7 @@ import numpy as np
 import pinocchio as pin
 
 from celebi.geometry import Box
+from hw.arm_collision import ArmCollisionChecker
 from hw.config import HardwareConfig
 from hw.errors import ProtectiveStopError, SafetyViolation
 from hw.kinematics import frame_id, load_model
@@ -72,6 +75,7 @@ class SafetyGuard:
         self._fid = frame_id(self.model)
         self._boxes = config.cell.shovel.boxes()
         self._corners = np.stack([b.corners() for b in self._boxes])  # (B, 8, 3), tool frame
+        self.arm = ArmCollisionChecker(self.model, config.cell, config.safety.camera_mount_size_m)
 
     def _tool_poses(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         P, R = np.empty((len(q), 3)), np.empty((len(q), 3, 3))
@@ -117,6 +121,7 @@ class SafetyGuard:
                     message=f"TCP speed {speed[k]:.4f} m/s at t={k * traj.dt_s:.3f} s exceeds "
                             f"max_tcp_speed_mps {s.max_tcp_speed_mps} m/s"))
         out += self._container_violations(P, R, traj.dt_s)
+        out += self.arm.violations(traj.q, traj.dt_s, s.arm_clearance_m)
         return out
 
     def _shovel_corners(self, P: np.ndarray, R: np.ndarray) -> np.ndarray:

@@ -23,6 +23,7 @@ Check = Literal[
     "path_speed",  # a waypoint path's cruise speed above the Cartesian cap
     "wall_clearance",  # a part of the shovel too close to (or through) a container wall, below its top
     "floor_clearance",  # a part of the shovel below the container floor (+ clearance)
+    "arm_clearance",  # a link of the arm too close to the table, a container wall or the camera mount
     "start_offset",  # the robot is not at the trajectory's first sample
 ]
 
@@ -33,8 +34,9 @@ class Violation:
 
     ``value`` and ``limit`` are in ``unit`` (``limit`` is a (lo, hi) pair for a range); the first
     offending ``sample`` and its ``time_s``; ``count`` samples fail in all. ``joint`` names the
-    joint of a joint check; ``part`` the part of the shovel (a `celebi.cell.shovel_boxes` name)
-    and ``wall`` the wall ("back", "front", "side_y0", "side_y1", "floor") of a clearance check.
+    joint of a joint check; ``part`` the part of the shovel (a `celebi.cell.shovel_boxes` name) or the
+    arm's link, and ``wall`` the wall ("back", "front", "side_y0", "side_y1", "floor") or the obstacle
+    (`hw.arm_collision.cell_obstacles`) of a clearance check.
     """
 
     check: Check

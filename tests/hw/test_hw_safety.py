@@ -251,3 +251,60 @@ def test_below_top_vertices_give_the_exact_distance_of_a_tilted_box():
         # z = top < 0 it reaches |x| = √2/2 + top, below a top above 0 the full √2/2
         expected = np.sqrt(2) / 2 + min(top, 0.0)
         assert points[0][mask[0]][:, 0].max() == pytest.approx(expected, abs=1e-12), top
+
+
+# --- the arm's links against the cell's obstacles (hw.arm_collision) ------------------------------
+
+
+def _joint_origin(model, data, q, joint: str) -> tuple[np.ndarray, np.ndarray]:
+    """A joint frame's origin and rotation in the base frame at ``q`` (Pinocchio's FK)."""
+    import pinocchio as pin
+
+    pin.forwardKinematics(model, data, q)
+    M = data.oMi[model.getJointId(joint)]
+    return M.translation.copy(), M.rotation.copy()
+
+
+def test_a_links_distance_to_the_table_matches_an_independent_formula(model):
+    """The upper arm's capsule over the table: its distance is the lower end of its segment above the
+    table top minus its radius, computed here from the joint frame without coal."""
+    from hw.arm_collision import UR5E_LINKS, ArmCollisionChecker
+
+    hw_config = HardwareConfig()
+    checker = ArmCollisionChecker(model, hw_config.cell)
+    table = [i for i, (_, o) in enumerate(checker.pairs) if o == "table"]
+    upper = next(i for i in table if checker.pairs[i][0] == "upper_arm")
+    link = next(lk for lk in UR5E_LINKS if lk.name == "upper_arm")
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        q = np.array(hw_config.home_q_rad) + rng.uniform(-0.3, 0.3, 6)
+        p, R = _joint_origin(model, model.createData(), q, link.joint)
+        ends = p + (R @ np.array([link.start, link.end]).T).T
+        expected = ends[:, 2].min() - link.radius_m - hw_config.cell.container.base_T_container.position[2]
+        assert checker.distances(q[None])[0, upper] == pytest.approx(expected, abs=1e-6)
+
+
+def test_a_camera_mount_only_the_elbow_would_hit_refuses_a_plan_the_shovel_checks_pass(model, safe_plan):
+    """The packaged path is safe for the shovel; a cell whose camera mount hangs where the elbow
+    passes (and nowhere near the tool) makes the guard refuse it, naming the elbow's links and the
+    mount — the shovel checks alone would have let the arm run into it."""
+    from hw.arm_collision import ArmCollisionChecker
+
+    traj = safe_plan.trajectory
+    assert _guard(model).violations(traj) == []
+    k = len(traj) // 2
+    elbow, _ = _joint_origin(model, model.createData(), traj.q[k], "elbow_joint")
+    hw_config = HardwareConfig()
+    cell = hw_config.cell.replace(camera=hw_config.cell.camera.replace(
+        base_T_camera=Pose(tuple(elbow), (np.pi, 0.0, 0.0))))
+    guard = SafetyGuard(hw_config.replace(cell=cell), model)
+    found = [v for v in guard.violations(traj) if v.check == "arm_clearance"]
+    assert found and {v.wall for v in found} == {"camera mount"}
+    assert {v.part for v in found} & {"upper_arm", "elbow", "forearm"}
+    assert all(v.value < 0.01 for v in found)
+    assert not [v for v in guard.violations(traj) if v.check in ("wall_clearance", "floor_clearance")]
+    assert ArmCollisionChecker(model, cell).distances(traj.q[k:k + 1]).min() < 0  # inside the mount there
+    robot = SpyRobot(traj.q[0])
+    with pytest.raises(SafetyViolation, match="camera mount"):
+        guard.execute(robot, traj)
+    assert robot.calls == []  # refused before any driver call
