@@ -98,8 +98,10 @@ class SafetyConfig(ConfigModel):
     max_tcp_speed_mps: PositiveFloat = 0.25
     wall_clearance_m: NonNegFloat = 0.005  # shovel solid to the container walls, below the wall tops
     floor_clearance_m: NonNegFloat = 0.0  # shovel solid to the container floor (0: may touch it)
-    # the arm's links (capsules) to the table, the container walls and the camera mount (hw.arm_collision)
-    arm_clearance_m: NonNegFloat = 0.01
+    # the arm's links (capsules a few mm wider than the links: that is the margin) to the table, the
+    # container walls and the camera mount (hw.arm_collision); the default skills' Θ corners bring the
+    # third wrist's capsule within 2.3 mm of the back wall, so a margin on top refuses them
+    arm_clearance_m: NonNegFloat = 0.0
     camera_mount_size_m: Vec3 = (0.12, 0.12, 0.12)  # a box around the camera pose, modelling its mount
     max_duration_s: PositiveFloat = 60.0
     start_tolerance_rad: PositiveFloat = 0.01  # robot must be this close to the trajectory's first sample

@@ -41,11 +41,13 @@ class _AgentConfig(ConfigModel):
 class CameraClearConfig(ConfigModel):
     """Where the tool waits while the camera captures (container frame): out of the camera's view.
 
-    The default parks the shovel 0.25 m beside the container's centre line, 0.25 m above its
-    floor, outside the nominal camera's view; a lab with another camera mount sets its own.
+    The default parks the shovel 0.31 m beside the container's centre line, 0.20 m above its
+    floor, outside the nominal camera's view, with the arm's links at least 5 cm from the camera
+    mount (the earlier 0.25 m beside and 0.25 m up swung the first wrist into the mount's box, which
+    the guard's arm check refuses); a lab with another camera mount sets its own.
     """
 
-    pose: Pose = Pose((0.12, -0.19, 0.25))
+    pose: Pose = Pose((0.12, -0.25, 0.20))
     speed_mps: Annotated[float, Field(gt=0.0, le=0.25)] = 0.1  # the straight lift out of the container
     speed_radps: Annotated[float, Field(gt=0.0, le=1.5)] = 0.5
 

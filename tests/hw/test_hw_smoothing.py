@@ -145,7 +145,7 @@ def test_approach_from_anywhere_goes_over_the_walls_and_passes_safety(model, hw_
 def test_a_long_approach_keeps_the_tcp_under_the_safety_cap(model, hw_config):
     """From a park pose beside the container: a joint move at a quarter of the joint speeds would
     carry the tool at ~0.35 m/s; the approach slows down to stay under max_tcp_speed_mps."""
-    park = Pose((0.12, -0.19, 0.25))  # container frame, 0.25 m beside the container's centre line
+    park = Pose((0.12, -0.25, 0.20))  # container frame, 0.31 m beside the centre line: the clear pose
     oMpark = se3(hw_config.cell.container.base_T_container) * se3(park)
     q_park = solve_ik(model, model.createData(), np.array(hw_config.home_q_rad), oMpark, frame_id(model)).q
     plan = plan_skill(excavation_path(), hw_config, q_current=q_park, model=model)
@@ -157,7 +157,7 @@ def test_park_lifts_out_of_the_container_then_moves_to_the_joint_configuration(m
     """plan_park from the end of a levelling stroke (tool inside the container, turned) to a park
     configuration beside the container: it lifts first, ends exactly there, and passes safety."""
     guard, data = SafetyGuard(hw_config, model), model.createData()
-    park = Pose((0.12, -0.19, 0.25))
+    park = Pose((0.12, -0.25, 0.20))
     oMpark = se3(hw_config.cell.container.base_T_container) * se3(park)
     q_park = solve_ik(model, data, np.array(hw_config.home_q_rad), oMpark, frame_id(model)).q
     end = plan_skill(levelling_path(), hw_config, model=model).trajectory.q[-1]
