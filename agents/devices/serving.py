@@ -90,7 +90,10 @@ class Agent:
         return entity
 
     def _queryable(self, suffix: str, depth: int = 16):
-        queryable = self.session.declare_queryable(self.keys(suffix), zenoh.handlers.FifoChannel(depth))
+        """A queryable whose queries wait in a ring of ``depth``: a burst beyond it drops the oldest
+        query (its querier sees it end without a reply) instead of blocking the Zenoh thread that
+        delivers it, which would stall every other key of the session."""
+        queryable = self.session.declare_queryable(self.keys(suffix), zenoh.handlers.RingChannel(depth))
         return self._declare(queryable)
 
     def _spawn(self, target: Callable, *args, priority: int = 0, loop: bool = False) -> threading.Thread:

@@ -30,6 +30,9 @@ from agents.transport.keys import KEYS, CellKeys, ros_topic
 
 logger = logging.getLogger(__name__)
 TF_TOPIC, TF_STATIC_TOPIC = "/tf", "/tf_static"
+#: messages the writer may be behind before new ones are dropped (and the recording fails): ~20 s of
+#: a cell's traffic at 500 Hz joint states — the memory a slow disk may take is bounded
+MAX_QUEUED = 10_000
 
 
 def bag_topic(prefix: str, suffix: str) -> str:
@@ -50,7 +53,8 @@ class Recorder:
 
     def __init__(self, session: zenoh.Session, keys: CellKeys, path: str | Path):
         self.session, self.keys, self.path = session, keys, Path(path)
-        self._queue: queue.Queue = queue.Queue()
+        self._queue: queue.Queue = queue.Queue(maxsize=MAX_QUEUED)
+        self.dropped = 0  # messages that arrived while the queue was full (the disk could not keep up)
         self._subs: list = []
         self._thread: threading.Thread | None = None
         self.counts: dict[str, int] = {}
@@ -79,9 +83,8 @@ class Recorder:
                 self._subs.append(
                     self.session.declare_subscriber(
                         self.keys(suffix),
-                        lambda s, suffix=suffix: self._queue.put(
-                            (suffix, time.time_ns(), s.payload.to_bytes())
-                        ),
+                        lambda s, suffix=suffix: self._enqueue(
+                            (suffix, time.time_ns(), s.payload.to_bytes())),
                     )
                 )
         self.record_static_frames()
@@ -92,11 +95,19 @@ class Recorder:
         for agent in ("robot", "camera"):
             for r in self.session.get(self.keys(f"{agent}/tf_static"), timeout=2.0):
                 if r.ok is not None:
-                    self._queue.put(("tf_static", time.time_ns(), r.ok.payload.to_bytes()))
+                    self._enqueue(("tf_static", time.time_ns(), r.ok.payload.to_bytes()))
 
     def write(self, suffix: str, msg) -> None:
         """Record a message that did not travel over Zenoh (e.g. computed by the recording process)."""
-        self._queue.put((suffix, time.time_ns(), m.serialize(msg)))
+        self._enqueue((suffix, time.time_ns(), m.serialize(msg)))
+
+    def _enqueue(self, item) -> None:
+        """Never blocks a Zenoh thread: a message that finds the queue full is counted, and `stop`
+        fails the recording naming the count."""
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
 
     def _write_loop(self) -> None:
         while True:
@@ -136,6 +147,9 @@ class Recorder:
         if self.error is not None:
             raise RecordingError(f"the bag {self.path} is incomplete: {type(self.error).__name__}: "
                                  f"{self.error}; {self.lost} message(s) were not written")
+        if self.dropped:
+            raise RecordingError(f"the bag {self.path} is incomplete: {self.dropped} message(s) arrived "
+                                 f"while the writer was {MAX_QUEUED} behind (a disk too slow for the cell)")
         logger.info("recorded %s to %s", self.counts, self.path)
         return self.path
 

@@ -122,3 +122,29 @@ def test_a_write_that_fails_makes_the_recorder_fail_naming_the_error(tmp_path):
         assert RecordingError("x").exit_code == 8
     finally:
         session.close()
+
+
+def test_a_writer_that_falls_behind_drops_into_a_failed_recording_never_into_unbounded_memory(tmp_path):
+    """The queue between Zenoh's threads and the writer is bounded: with the writer stalled, what does
+    not fit is counted (the Zenoh thread is never blocked) and the recording fails naming it."""
+    import threading
+
+    from agents.transport import recorder as rec
+
+    session = open_session(ZenohSettings())
+    try:
+        from agents.transport.keys import CellKeys
+
+        recorder = Recorder(session, CellKeys("celebi/bag-full"), tmp_path / "bag").start()
+        gate = threading.Event()
+        real = recorder._writer.write
+        recorder._writer.write = lambda *a: (gate.wait(), real(*a))
+        msg = m.make(m.T.EXECUTE_RESULT, header=m.header(), request_id="r")
+        for _ in range(rec.MAX_QUEUED + 50):
+            recorder.write("robot/result", msg)  # returns at once even with the writer stalled
+        assert recorder.dropped >= 49
+        gate.set()
+        with pytest.raises(RecordingError, match=r"message\(s\) arrived while the writer was 10000 behind"):
+            recorder.stop()
+    finally:
+        session.close()
