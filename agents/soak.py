@@ -102,6 +102,7 @@ def summary(rows: list[dict]) -> dict:
         "failed": [r["cycle"] for r in rows if r["status"] != 0],
         "median_cycle_s": float(np.median([r["wall_s"] for r in rows])),
         "previews": rows[-1]["previews"],
+        "previews_per_s": rows[-1]["previews"] / sum(r["wall_s"] for r in rows),
         "max_recorder_queue": max(r["recorder_queue"] for r in rows),
         "rss_mb": {k: {"after_first": first[k], "end": last[k], "growth": last[k] - first[k]} for k in last},
     }
@@ -115,7 +116,8 @@ def markdown(data: dict) -> str:
         f"{s['cycles']} execute-and-measure cycles through simulated agents (an excavation at a random Θ, "
         f"the clear move, a capture), the camera's preview at {data['preview_hz']:g} Hz subscribed to; "
         f"median cycle {s['median_cycle_s']:.1f} s; failed cycles: {len(s['failed'])}; previews received "
-        f"{s['previews']}; longest recorder queue {s['max_recorder_queue']} "
+        f"{s['previews']} ({s['previews_per_s']:.1f} per s: what the simulated camera renders at most on "
+        f"this machine); longest recorder queue {s['max_recorder_queue']} "
         f"({'recording' if data['record'] else 'not recording'}). Data: docs/data/soak.json.",
         "",
         "| process | memory after cycle 1 (MB) | at the end (MB) | growth (MB) |",
@@ -131,7 +133,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--cycles", type=int, default=200)
     parser.add_argument("--record", action="store_true", help="record a bag meanwhile (its queue is sampled)")
     parser.add_argument("--no-doc", action="store_true", help="print only; leave docs/ alone")
+    parser.add_argument("--from-json", action="store_true", help=f"rewrite the block from {DATA} (no run)")
     args = parser.parse_args(argv)
+    if args.from_json:
+        data = json.loads(DATA.read_text())
+        data["summary"] = summary(data["cycles"])
+        DATA.write_text(json.dumps(data, indent=1) + "\n")
+        update_benchmarks_doc("soak", markdown(data))
+        print(markdown(data))
+        return
     if args.cycles < 2:
         parser.error("--cycles must be >= 2")
     with tempfile.TemporaryDirectory() as d:
