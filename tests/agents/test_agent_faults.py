@@ -8,8 +8,11 @@ from __future__ import annotations
 
 import psutil
 import pytest
+from rosbags.highlevel import AnyReader
 
+from agents.transport import messages as m
 from agents.transport.errors import AgentMissingError, AgentReplyError
+from agents.transport.recorder import Recorder
 from celebi.perception import default_grid
 from tests.agents.conftest import module_cell
 
@@ -42,16 +45,19 @@ def _alive(procs: list[psutil.Process]) -> list[psutil.Process]:
     return alive
 
 
-def test_a_robot_agent_that_crashes_mid_motion_fails_the_request_and_its_processes_end(faulty_cell):
-    """The crash is a dead stop of the agent process (os._exit): the client's request fails at once, and
-    the processes the agent started — the simulated world and the planning worker — see their parent
-    go and end by themselves (the world's parent watch, the worker's pipe and parent watch)."""
+def test_a_robot_agent_that_crashes_mid_motion_fails_the_request_and_its_processes_end(faulty_cell, tmp_path):
+    """The crash is a dead stop of the agent process (os._exit, as a SIGKILL): the client's request
+    fails at once, its recording of the motion is whole, and the processes the agent started — the
+    simulated world and the planning worker — see their parent go and end by themselves (the
+    world's parent watch, the worker's pipe and parent watch)."""
+    bag = tmp_path / "bag"
     robot = psutil.Process(faulty_cell.procs["robot"].pid)
     children = robot.children(recursive=True)
     commands = [" ".join(c.cmdline()) for c in children]
     assert any("sim_mocks.world_process" in c for c in commands), commands
     assert any("multiprocessing" in c for c in commands), commands  # the planning worker (spawned)
     with faulty_cell.client() as client:
+        recorder = Recorder(client.session, client.keys, bag).start()
         req = client.request("excavate", [0.0, -0.5, 0.0, 0.0, 0.0])
         ack = client.submit(req)
         with pytest.raises(AgentMissingError, match="vanished while executing") as e:
@@ -59,5 +65,9 @@ def test_a_robot_agent_that_crashes_mid_motion_fails_the_request_and_its_process
         assert e.value.exit_code == 3
         assert faulty_cell.procs["robot"].wait(timeout=10) == 70  # the injected crash's exit status
         assert "robot" not in client.agents(timeout_s=1.0)
+        recorder.stop()  # the client's bag is whole: what the robot said until it died
+    with AnyReader([bag], default_typestore=m.typestore()) as reader:
+        counts = {c.topic.rsplit("/", 1)[-1]: c.msgcount for c in reader.connections}
+    assert counts["joint_states"] > 100 and counts["trajectory"] == 1 and counts["progress"] > 0
     psutil.wait_procs(children, timeout=10)
     assert _alive(children) == [], [" ".join(p.cmdline()) for p in _alive(children)]
