@@ -45,12 +45,17 @@ class CameraAgent(Agent):
             for n in ("points", "height_map", "preview")
         }
         self._spawn(answer_queries, self._queryable("camera/capture", 8), self._capture)
+        self._spawn(answer_queries, self._queryable("camera/reserve", 64), self._answer_reserve)
+        self._declare_client_watch()
         self._spawn(answer_queries, self._queryable("camera/tf_static", 8), self._tf_static)
         if self.config.preview_rate_hz > 0:
             self._spawn(self._serve_preview, loop=True)
 
     def capture_msg(self, req):
-        """Capture and measure on the request's grid."""
+        """Capture and measure on the request's grid (refused while another client holds the camera)."""
+        held = self.ownership.held_by_other(req.client_key)  # the owner's own capture renews it
+        if held:
+            raise CelebiError(held)
         lo, hi = CELL_SIZE_RANGE_M
         side = MAX_GRID_SIDE
         if not (1 <= req.nx <= side and 1 <= req.ny <= side and req.nx * req.ny <= MAX_GRID_CELLS

@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import gc
 import logging
-import re
 import sys
 import threading
 import time
@@ -39,6 +38,7 @@ import pinocchio as pin
 import zenoh
 
 from agents.devices.config import RobotAgentConfig
+from agents.devices.ownership import client_key_problem
 from agents.devices.planning import PlannerProcess, WorkerCheckedGuard, camera_clear
 from agents.devices.realtime import Deadlines, make_process_threads_realtime, pin_current_thread, standby_cpus
 from agents.devices.requests import MAX_WAYPOINTS, Refusal, refusal_ack, refused_result, result_msg
@@ -78,9 +78,6 @@ def _qos(topic: str) -> dict:
 
 #: what an execute request may hold: refused before it is decoded or planned
 MAX_REQUEST_BYTES = 256 * 1024
-#: a client's id: one chunk of a key expression, no wildcard (``*``, ``$*``), no separator
-CLIENT_ID = re.compile(r"[A-Za-z0-9_-]{1,64}")
-
 
 @dataclass
 class _Job:
@@ -97,25 +94,6 @@ class _Job:
     stop_reason: str = ""
     first_motion_at: float | None = None
     samples_sent: int = 0
-
-
-#: how long a reservation may last without renewal (s)
-RESERVE_LEASE_RANGE_S = (0.5, 600.0)
-
-
-@dataclass
-class _Reservation:
-    """The client that holds the robot for a sequence of requests, until ``expires_at`` (monotonic)."""
-
-    client_key: str
-    lease_s: float
-    expires_at: float
-
-    def left_s(self) -> float:
-        return max(0.0, self.expires_at - time.monotonic())
-
-    def renew(self) -> None:
-        self.expires_at = time.monotonic() + self.lease_s
 
 
 class _StoppedBeforeMotion(Exception):
@@ -139,9 +117,8 @@ class RobotAgent(Agent):
         self.rt_priority = config.realtime_priority
         self.service_priority = max(1, self.rt_priority - 1) if self.rt_priority else 0
         self.joint_states = Deadlines(1.0 / config.joint_state_rate_hz)
-        self._lock = threading.Lock()  # guards _job and _owner
+        self._lock = threading.Lock()  # guards _job
         self._job: _Job | None = None
-        self._owner: _Reservation | None = None
         self._job_thread: threading.Thread | None = None
 
     # ------------------------------------------------------------------ lifecycle
@@ -154,7 +131,6 @@ class RobotAgent(Agent):
             name: self._declare(s.declare_publisher(k(f"robot/{name}"), encoding=CDR, **_qos(name)))
             for name in ("joint_states", "tf", "request", "trajectory", "progress", "result")
         }
-        clients = self._declare(s.liveliness().declare_subscriber(k.clients, zenoh.handlers.FifoChannel(64)))
         for i, cpu in enumerate(standby_cpus()):
             offset_s = i * STANDBY_OFFSET * self.joint_states.period_s
             self._spawn(self._publish_joint_states, cpu, offset_s, priority=self.rt_priority, loop=True)
@@ -169,7 +145,7 @@ class RobotAgent(Agent):
             ("robot/tf_static", lambda _: m.serialize(self.tf_static())),
         ):
             self._spawn(answer_queries, self._queryable(suffix, 64), answer, priority=self.service_priority)
-        self._spawn(self._watch_clients, clients, priority=self.service_priority)
+        self._declare_client_watch()
         if self.rt_priority:
             self._spawn(self._keep_zenoh_threads_realtime, priority=self.service_priority, loop=True)
         gc.freeze()  # what exists now is long-lived: later collections need not scan it
@@ -242,7 +218,8 @@ class RobotAgent(Agent):
     def status_msg(self):
         st = self.robot.status()
         with self._lock:
-            job, owner = self._job, self._current_owner()
+            job = self._job
+        owner = self.ownership.owner()
         js = self.joint_states
         return m.make(
             m.T.ROBOT_STATUS,
@@ -285,60 +262,13 @@ class RobotAgent(Agent):
         self.robot.stop()
         logger.warning("stopping request %s: %s", job.request_id, reason)
 
-    def _current_owner(self) -> _Reservation | None:
-        """The reservation in force (call with ``_lock`` held); an expired one ends here."""
-        if self._owner is not None and self._owner.left_s() <= 0.0:
-            logger.info("the reservation of %s ran out", self._owner.client_key)
-            self._owner = None
-        return self._owner
-
-    def _answer_reserve(self, query: zenoh.Query) -> bytes:
-        """Reserve (or release) the robot for the request's client; a robot another client holds is
-        an error naming it."""
-        req = m.deserialize(payload_of(query), m.T.RESERVE_REQUEST)
-        self._check_client_key(req.client_key, what="ReserveRequest.client_key")
-        lo, hi = RESERVE_LEASE_RANGE_S
-        if not req.release and not (np.isfinite(req.lease_s) and lo <= req.lease_s <= hi):
-            raise ValueError(f"ReserveRequest.lease_s must lie in [{lo:g}, {hi:g}] s, got {req.lease_s}")
-        if not req.release and not self._token_alive(req.client_key):
-            raise ValueError(f"client token {req.client_key} is not alive; declare it first")
+    def _client_gone(self, key: str) -> None:
+        """A client's token went: its reservation ends, and the running execution stops if it is its."""
+        super()._client_gone(key)
         with self._lock:
-            owner = self._current_owner()
-            if owner is not None and owner.client_key != req.client_key:
-                raise ValueError(f"the robot is reserved by {owner.client_key} for {owner.left_s():.1f} s "
-                                 "more; wait for it to release the robot")
-            if req.release:
-                if owner is not None:
-                    logger.info("%s released the robot", req.client_key)
-                self._owner = None
-            else:
-                if owner is None:
-                    logger.info("%s reserved the robot (lease %.1f s, renewed by its requests)",
-                                req.client_key, req.lease_s)
-                self._owner = _Reservation(req.client_key, float(req.lease_s), 0.0)
-                self._owner.renew()
-        return m.serialize(self.status_msg())
-
-    def _token_alive(self, key: str) -> bool:
-        return any(r.ok is not None for r in self.session.liveliness().get(key, timeout=1.0))
-
-    def _watch_clients(self, clients) -> None:
-        """Stop the robot when the client of the running execution loses its liveliness token."""
-        while True:
-            try:
-                sample = clients.handler.recv()
-            except zenoh.ZError:
-                return
-            if sample.kind != zenoh.SampleKind.DELETE:
-                continue
-            key = str(sample.key_expr)
-            with self._lock:
-                job = self._job
-                if self._owner is not None and self._owner.client_key == key:
-                    logger.warning("the reservation of %s ended: its liveliness token went away", key)
-                    self._owner = None
-            if job is not None and key == job.client_key:
-                self._abort(job, f"client {job.client_key} vanished (its liveliness token went away)")
+            job = self._job
+        if job is not None and key == job.client_key:
+            self._abort(job, f"client {job.client_key} vanished (its liveliness token went away)")
 
     # ------------------------------------------------------------------ execute
 
@@ -392,15 +322,9 @@ class RobotAgent(Agent):
                     f"busy: {doing} request {self._job.request_id}; one execution "
                     "at a time (stop it, or wait for its result)",
                 )
-            owner = self._current_owner()
-            if owner is not None and owner.client_key != req.client_key:
-                raise Refusal(
-                    A.REFUSAL_BUSY,
-                    f"reserved: the robot is held by {owner.client_key} for {owner.left_s():.1f} s more "
-                    "(a sequence of its requests); wait for it to release the robot",
-                )
-            if owner is not None:
-                owner.renew()
+            held = self.ownership.held_by_other(req.client_key)  # the owner's own request renews it
+            if held:
+                raise Refusal(A.REFUSAL_BUSY, f"reserved: {held}")
             self._job = job  # before the client check: its token going from now on aborts the job
         try:
             self._check_client_alive(job)
@@ -444,14 +368,9 @@ class RobotAgent(Agent):
     def _check_client_key(self, client_key: str, what: str = "client_key") -> None:
         """The request must name exactly one client token of this cell: ``<prefix>/clients/<id>``, the
         id without wildcards — a wildcard would match any live client and watch none."""
-        A = m.msg_class(m.T.EXECUTE_ACK)
-        head = self.keys.prefix + "/clients/"
-        if not client_key.startswith(head) or not CLIENT_ID.fullmatch(client_key[len(head):]):
-            raise Refusal(
-                A.REFUSAL_INVALID,
-                f"{what} must be one client's liveliness token {head}<id> (id: 1-64 of A-Z a-z 0-9 _ -, "
-                f"no wildcard), got {client_key!r}",
-            )
+        problem = client_key_problem(self.keys.prefix, client_key, what)
+        if problem:
+            raise Refusal(m.msg_class(m.T.EXECUTE_ACK).REFUSAL_INVALID, problem)
 
     def _check_client_alive(self, job: _Job) -> None:
         """The robot must be able to see its client go: its token must be alive, and must not have
@@ -505,9 +424,7 @@ class RobotAgent(Agent):
         finally:
             with self._lock:
                 self._job = None
-                owner = self._current_owner()
-                if owner is not None and owner.client_key == job.client_key:
-                    owner.renew()  # its sequence goes on from here (the clear move, the capture)
+            self.ownership.renew(job.client_key)  # its sequence goes on from here (clear move, capture)
         q = self.robot.joint_positions() if self.robot.is_connected else np.zeros(0)
         delay = (job.first_motion_at - job.received_at) if job.first_motion_at is not None else float("nan")
         done = result_msg(

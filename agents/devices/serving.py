@@ -15,6 +15,7 @@ from collections.abc import Callable
 
 import zenoh
 
+from agents.devices.ownership import Ownership, client_key_problem
 from agents.devices.realtime import make_current_thread_realtime
 from agents.transport import messages as m
 from agents.transport.keys import KEYS, CellKeys
@@ -75,6 +76,7 @@ class Agent:
         self._loops: list[threading.Thread] = []  # end on _closing
         self._declared: list = []
         self._token = None
+        self.ownership = Ownership(self.kind)  # which client holds this agent (<kind>/reserve)
 
     def declare(self) -> None:
         raise NotImplementedError
@@ -88,6 +90,47 @@ class Agent:
     def _declare(self, entity):
         self._declared.append(entity)
         return entity
+
+    # ------------------------------------------------------------------ clients and ownership
+
+    def _token_alive(self, key: str) -> bool:
+        return any(r.ok is not None for r in self.session.liveliness().get(key, timeout=1.0))
+
+    def _answer_reserve(self, query: zenoh.Query) -> bytes:
+        """``<kind>/reserve``: reserve (or release) this agent for the request's client; an agent
+        another client holds is an error naming it (`agents.devices.ownership`)."""
+        req = m.deserialize(payload_of(query), m.T.RESERVE_REQUEST)
+        problem = client_key_problem(self.keys.prefix, req.client_key, "ReserveRequest.client_key")
+        if problem:
+            raise ValueError(problem)
+        if not req.release and not self._token_alive(req.client_key):
+            raise ValueError(f"client token {req.client_key} is not alive; declare it first")
+        self.ownership.reserve(req.client_key, req.lease_s, req.release)
+        return m.serialize(self.reservation_msg())
+
+    def reservation_msg(self):
+        owner = self.ownership.owner()
+        return m.make(m.T.RESERVATION, header=m.header(), agent=self.kind,
+                      owner=owner.client_key if owner else "",
+                      owner_lease_left_s=owner.left_s() if owner else 0.0)
+
+    def _declare_client_watch(self) -> None:
+        """Watch the cell's client tokens: one that goes ends its reservation (`_client_gone`)."""
+        clients = self._declare(self.session.liveliness().declare_subscriber(
+            self.keys.clients, zenoh.handlers.FifoChannel(64)))
+        self._spawn(self._watch_clients, clients, priority=getattr(self, "service_priority", 0))
+
+    def _watch_clients(self, clients) -> None:
+        while True:
+            try:
+                sample = clients.handler.recv()
+            except zenoh.ZError:
+                return
+            if sample.kind == zenoh.SampleKind.DELETE:
+                self._client_gone(str(sample.key_expr))
+
+    def _client_gone(self, key: str) -> None:
+        self.ownership.client_gone(key)
 
     def _queryable(self, suffix: str, depth: int = 16):
         """A queryable whose queries wait in a ring of ``depth``: a burst beyond it drops the oldest

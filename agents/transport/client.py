@@ -179,30 +179,38 @@ class CelebiClient:
                      client_key=self.token_key)
         return self._query("robot/stop", m.serialize(req), m.T.ROBOT_STATUS, timeout_s)
 
-    def reserve(self, lease_s: float = 60.0, release: bool = False, timeout_s: float = 5.0):
-        """Hold the robot for this client (``lease_s``, renewed by each of its requests), or with
-        ``release`` let it go; the RobotStatus after. Held by another client: `AgentReplyError` naming it."""
+    def reserve(self, lease_s: float = 60.0, release: bool = False, timeout_s: float = 5.0,
+                agent: str = "robot"):
+        """Hold ``agent`` ("robot" or "camera") for this client (``lease_s``, renewed by each of its
+        requests), or with ``release`` let it go; the Reservation after. Held by another client:
+        `AgentReplyError` naming it."""
         req = m.make(m.T.RESERVE_REQUEST, header=m.header(), client_key=self.token_key,
                      lease_s=float(lease_s), release=release)
-        return self._query("robot/reserve", m.serialize(req), m.T.ROBOT_STATUS, timeout_s)
+        return self._query(f"{agent}/reserve", m.serialize(req), m.T.RESERVATION, timeout_s)
 
     @contextlib.contextmanager
     def reserved(self, lease_s: float = 60.0):
-        """The robot held by this client for the block (a skill, the clear move and the capture: no
-        other client's motion can slip in between); released at its end, also on an error. Blocks
-        nest: only the outermost reserves and releases."""
+        """The robot and the camera held by this client for the block (a skill, the clear move and the
+        capture: no other client's motion or capture can slip in between); released at its end, also
+        on an error. Blocks nest: only the outermost reserves and releases."""
         if self._reservations == 0:
             self.reserve(lease_s)
+            try:
+                self.reserve(lease_s, agent="camera")
+            except BaseException:
+                self.reserve(release=True)
+                raise
         self._reservations += 1
         try:
             yield self
         finally:
             self._reservations -= 1
             if self._reservations == 0:
-                try:
-                    self.reserve(release=True)
-                except AgentError as e:  # the lease, or the token's going, ends it anyway
-                    logger.warning("could not release the robot: %s", e)
+                for agent in ("camera", "robot"):
+                    try:
+                        self.reserve(release=True, agent=agent)
+                    except AgentError as e:  # the lease, or the token's going, ends it anyway
+                        logger.warning("could not release the %s: %s", agent, e)
 
     def measure(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:
         """Move the tool to the robot's camera-clear pose (planned and checked like any motion), then
@@ -260,6 +268,7 @@ class CelebiClient:
             cell_size_m=grid.cell_size,
             nx=grid.shape[0],
             ny=grid.shape[1],
+            client_key=self.token_key,
         )
         cap = self._query("camera/capture", m.serialize(req), m.T.CAPTURE, timeout_s, again=True)
         heights = m.image_heights(cap.height_map)

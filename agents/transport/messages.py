@@ -39,6 +39,7 @@ class T:
     EXECUTE_RESULT = "celebi_msgs/msg/ExecuteResult"
     FEATURES = "celebi_msgs/msg/Features"
     METRICS = "celebi_msgs/msg/Metrics"
+    RESERVATION = "celebi_msgs/msg/Reservation"
     RESERVE_REQUEST = "celebi_msgs/msg/ReserveRequest"
     ROBOT_STATUS = "celebi_msgs/msg/RobotStatus"
     SKILL_PARAMS = "celebi_msgs/msg/SkillParams"

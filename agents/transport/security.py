@@ -13,10 +13,10 @@ made of three things, all Zenoh's own mechanisms (docs/protocol.md, "A secure ce
   without a certificate of the cell's authority cannot open a link at all.
 - **Access control** (`access_control`, default deny) in every process's configuration
   (`cell_configs`): only authorised clients may query ``robot/execute``, ``robot/stop``,
-  ``robot/reserve`` and ``camera/capture``; only the agents may publish the cell's streams,
-  declare the agents' tokens and answer the agents' queryables — so a client drops a reply or a
-  sample on ``robot/**`` that does not come from ``robot-agent``, and a forged answer is never
-  read; observers may read streams and status, never command.
+  ``robot/reserve``, ``camera/capture`` and ``camera/reserve``; only the agents may publish the
+  cell's streams, declare the agents' tokens and answer the agents' queryables — so a client drops
+  a reply or a sample on ``robot/**`` that does not come from ``robot-agent``, and a forged answer
+  is never read; observers may read streams and status, never command.
 """
 
 from __future__ import annotations
@@ -140,7 +140,8 @@ def access_control(identity: str, prefix: str, clients: tuple[str, ...], observe
             _rule("status", ["ingress"], ["query"], [f"{p}/{kind}/status", f"{p}/{kind}/tf_static"]),
             # commands and the clients' tokens (the dead-man switch) only from authorised clients
             _rule("command", ["ingress"], ["query"],
-                  [f"{p}/robot/execute", f"{p}/robot/stop", f"{p}/robot/reserve", f"{p}/camera/capture"]),
+                  [f"{p}/robot/execute", f"{p}/robot/stop", f"{p}/robot/reserve", f"{p}/camera/capture",
+                   f"{p}/camera/reserve"]),
             _rule("client-tokens", ["ingress"], ["liveliness_token", "reply"], [f"{p}/clients/**"]),
             _rule("watch-clients", ["egress"], ["declare_liveliness_subscriber", "liveliness_query"],
                   [f"{p}/clients/**"]),
@@ -166,7 +167,8 @@ def access_control(identity: str, prefix: str, clients: tuple[str, ...], observe
         policies = [
             {"id": "to-robot", "rules": ["ask-robot", "robot-says", "token-lookups"]
              + (["own-token"] if commanding else []), "subjects": ["robot-agent"]},
-            {"id": "to-camera", "rules": ["ask-camera", "camera-says"], "subjects": ["camera-agent"]},
+            {"id": "to-camera", "rules": ["ask-camera", "camera-says", "token-lookups"]
+             + (["own-token"] if commanding else []), "subjects": ["camera-agent"]},
         ]
     return {"enabled": True, "default_permission": "deny", "rules": rules, "subjects": subjects,
             "policies": policies}
