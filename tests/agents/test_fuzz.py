@@ -3,8 +3,9 @@ random bytes, mutated CDR and well-formed messages with extreme or broken fields
 
 The agents stay up; each query gets an answer naming the problem — a refusal or an error reply,
 never "internal error" (a zero quaternion is a validation error) — and the robot never moves.
-The suite runs a small budget per property; a long run is the same test with more examples:
-``CELEBI_FUZZ_EXAMPLES=5000 .venv/bin/python -m pytest tests/agents/test_fuzz.py -q -p no:xdist``.
+The suite runs a small budget per property; the long run is the same test with more examples, a
+benchmark that writes the "fuzz" block of docs/benchmarks.md: ``python -m agents.fuzz_bench
+--examples 1000`` (or ``CELEBI_FUZZ_EXAMPLES=5000 .venv/bin/python -m pytest tests/agents/test_fuzz.py``).
 """
 
 from __future__ import annotations
