@@ -97,7 +97,7 @@ class LoopModel:
         """The phase's task, read at the model's sampling; for the causal method its guide, from the
         phase's causal map on this model (levelling: against the features of ``measured``)."""
         from celebi.causal.interventions import causal_map
-        from celebi.optim import CausalGuide
+        from celebi.experiments.optimise import causal_guide
 
         c = self.config
         self.task = task.read_on(self.model.scene)
@@ -105,7 +105,7 @@ class LoopModel:
         if c.method == "causal":
             cmap = causal_map(task, sim=self.model.sim, config=c.causal)
             initial = task.features(measured) if task.kind == "level" else None
-            self.guide = CausalGuide(task.kind, cmap, task.target_features(), initial)
+            self.guide = causal_guide(task, cmap, initial_features=initial)
 
     def optimise(self, theta: np.ndarray, iterations: int, seed: int, desc: str):
         """(Θ to execute after ``iterations`` model rollouts from ``theta`` on the first rebuilt soil,

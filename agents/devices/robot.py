@@ -79,6 +79,7 @@ def _qos(topic: str) -> dict:
 #: what an execute request may hold: refused before it is decoded or planned
 MAX_REQUEST_BYTES = 256 * 1024
 
+
 @dataclass
 class _Job:
     """A request from the moment it is taken (planning) until its result: registered before its

@@ -128,9 +128,12 @@ def _record(epoch, result, best, t0, rollouts, **extra) -> EpochRecord:
                        rollouts=rollouts, floor_m=result.floor_m, loss_spread_m=result.loss_spread_m, **extra)
 
 
-def causal_guide(task: Task, causal_map, settings: RunSettings, initial_features=None) -> CausalGuide:
-    """The causal guidance of ``task``: its map and target features, and for levelling the features
-    of the start state (``initial_features``) the phases of Table I compare with."""
+def causal_guide(task: Task, causal_map, settings: RunSettings | None = None,
+                 initial_features=None) -> CausalGuide:
+    """The causal guidance of ``task``: its map and target features, the guidance configs of
+    ``settings`` (default: the defaults), and for levelling the features of the start state
+    (``initial_features``) the phases of Table I compare with."""
+    settings = settings or RunSettings()
     return CausalGuide(task.kind, causal_map, task.target_features(), initial_features, settings.excavation,
                        settings.levelling)
 
