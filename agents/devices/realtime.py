@@ -26,6 +26,7 @@ import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 logger = logging.getLogger(__name__)
@@ -82,10 +83,20 @@ class Deadlines:
     late. ``max_late_s`` is the largest
     lateness against a deadline, of a cycle's claim or of the end of its work (measured when its
     thread next calls `wait`) — the publisher's own account of the gaps a subscriber may see.
+
+    ``clock`` and ``sleep`` are the schedule's own time source (a simulated clock in tests, so that no
+    other thread's use of the process-wide `time` functions can move it).
     """
 
-    def __init__(self, period_s: float):
+    def __init__(
+        self,
+        period_s: float,
+        *,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+    ):
         self.period_s = period_s
+        self._clock, self._sleep = clock, sleep
         self.cycles = self.missed = 0
         self.max_late_s = 0.0
         self._lock = threading.Lock()
@@ -98,17 +109,17 @@ class Deadlines:
         with self._lock:
             claimed = getattr(self._mine, "deadline", None)
             if claimed is not None:
-                self.max_late_s = max(self.max_late_s, time.perf_counter() - claimed)
+                self.max_late_s = max(self.max_late_s, self._clock() - claimed)
                 self._mine.deadline = None
             epoch, k = self._epoch, self._served + 1
             deadline = self._t0 + k * self.period_s
-        ahead = deadline + offset_s - time.perf_counter()
+        ahead = deadline + offset_s - self._clock()
         if ahead > 0:
-            time.sleep(ahead)
+            self._sleep(ahead)
         with self._lock:
             if epoch != self._epoch or k <= self._served:
                 return None  # restarted meanwhile, or another thread served it
-            late = time.perf_counter() - deadline
+            late = self._clock() - deadline
             self.cycles += 1
             self._served = k
             self.max_late_s = max(self.max_late_s, late)
@@ -122,7 +133,7 @@ class Deadlines:
     def restart(self) -> None:
         """Deadlines from now on (after a pause that is no lateness, e.g. a reconnect)."""
         with self._lock:
-            self._t0, self._served = time.perf_counter(), 0
+            self._t0, self._served = self._clock(), 0
             self._epoch += 1
             self._mine = threading.local()
 

@@ -11,7 +11,8 @@ from agents.devices import realtime
 
 
 class FakeClock:
-    """`time.perf_counter` / `time.sleep` of `agents.devices.realtime`, advanced by the test."""
+    """A schedule's clock and sleep, advanced by the test alone (the process-wide `time` functions are
+    left to the other threads a test worker may still run)."""
 
     def __init__(self):
         self.now = 100.0
@@ -40,15 +41,16 @@ def in_thread(fn):
 
 
 @pytest.fixture
-def clock(monkeypatch) -> FakeClock:
-    c = FakeClock()
-    monkeypatch.setattr(realtime.time, "perf_counter", c.perf_counter)
-    monkeypatch.setattr(realtime.time, "sleep", c.sleep)
-    return c
+def clock() -> FakeClock:
+    return FakeClock()
+
+
+def deadlines(clock: FakeClock, period_s: float = 0.002) -> realtime.Deadlines:
+    return realtime.Deadlines(period_s, clock=clock.perf_counter, sleep=clock.sleep)
 
 
 def test_an_on_time_publisher_sleeps_to_each_absolute_deadline(clock):
-    d = realtime.Deadlines(0.002)
+    d = deadlines(clock)
     starts = []
     for _ in range(5):
         d.wait()
@@ -59,7 +61,7 @@ def test_an_on_time_publisher_sleeps_to_each_absolute_deadline(clock):
 
 
 def test_a_late_cycle_skips_the_deadlines_it_missed_instead_of_bursting(clock):
-    d = realtime.Deadlines(0.002)
+    d = deadlines(clock)
     d.wait()  # at 100.002
     clock.now += 0.0071  # a stall of 3.55 periods inside the cycle
     d.wait()  # deadline 100.004 is 5.1 ms past: 100.006 and 100.008 are past too, skipped
@@ -70,7 +72,7 @@ def test_a_late_cycle_skips_the_deadlines_it_missed_instead_of_bursting(clock):
 
 
 def test_restart_starts_a_fresh_schedule_without_counting_the_pause(clock):
-    d = realtime.Deadlines(0.002)
+    d = deadlines(clock)
     d.wait()
     clock.now += 5.0  # e.g. a reconnect, after which the publisher restarts its clock
     d.restart()
@@ -79,7 +81,7 @@ def test_restart_starts_a_fresh_schedule_without_counting_the_pause(clock):
 
 
 def test_a_standby_serves_the_deadline_its_primary_slept_through_late_by_its_offset_only(clock):
-    d = realtime.Deadlines(0.002)
+    d = deadlines(clock)
     assert in_thread(d.wait) == 1  # the primary, on time at 100.002
     # the primary's CPU stalls: the standby wakes 0.5 ms after the next deadline and serves it
     assert in_thread(lambda: d.wait(0.0005)) == 2
@@ -88,7 +90,7 @@ def test_a_standby_serves_the_deadline_its_primary_slept_through_late_by_its_off
 
 
 def test_a_standby_leaves_a_deadline_its_primary_served_and_no_deadline_is_served_twice(clock):
-    d = realtime.Deadlines(0.002)
+    d = deadlines(clock)
     served = []
     # while the standby sleeps towards deadline 1 + 0.5 ms, the primary serves deadline 1 on time
     clock.during_sleep = lambda: served.append(in_thread(d.wait))

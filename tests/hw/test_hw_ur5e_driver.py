@@ -169,16 +169,24 @@ def test_unlock_protective_stop_waits_for_ur_five_seconds_then_reuploads(robot, 
         robot.execute(_ramp(ur_controller.q))
     clock = {"t": ur_controller.protective_stop_time}
     slept = []
+    test_thread = threading.current_thread()
+    real_sleep, real_monotonic = time.sleep, time.monotonic
 
+    # simulated time for this thread only: another thread (a fake controller's watchdog) keeps real time
     def fake_sleep(s):
+        if threading.current_thread() is not test_thread:
+            return real_sleep(s)
         slept.append(s)
         clock["t"] += s
+
+    def fake_monotonic():
+        return clock["t"] if threading.current_thread() is test_thread else real_monotonic()
 
     import fakes.ur_rtde as fake_module
 
     import hw.ur5e.ur5e as driver
 
-    monkeypatch.setattr(driver.time, "monotonic", lambda: clock["t"])
+    monkeypatch.setattr(driver.time, "monotonic", fake_monotonic)
     monkeypatch.setattr(driver.time, "sleep", fake_sleep)
     assert fake_module.time is driver.time  # the fake controller shares the patched clock
     robot.unlock_protective_stop()
