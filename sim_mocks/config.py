@@ -32,6 +32,10 @@ class WorldConfig(ConfigModel):
     # 15, so it is not starved by other nice-10 jobs of the machine.
     nice: Annotated[int, Field(ge=0, le=19)] = 10
     scene_overrides: dict[str, dict] = Field(default_factory=dict)
+    # Motion the world holds before simulating it, in control steps (one tool pose each; 30000 is 5 min
+    # of motion at 10 ms, ~4 MB). A world this far behind holds the simulated robot back until it catches
+    # up (backpressure on the robot's stream): a motion is never dropped, and the backlog never grows.
+    max_backlog_steps: Annotated[int, Field(ge=1, le=10_000_000)] = 30_000
 
     @property
     def host_port(self) -> tuple[str, int]:

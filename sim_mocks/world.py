@@ -12,6 +12,8 @@ answered once every motion sent before it has been simulated, so a capture after
 sees its result. Transport:
 `multiprocessing.connection` on a loopback address (pickled numpy arrays), one handler thread
 per connection feeding one FIFO that the main thread — the only one touching Taichi — drains.
+The FIFO holds at most ``max_backlog_steps`` steps of motion (`Backlog`): beyond it a connection's
+handler stops reading, and the robot that streams the motion waits for the world.
 """
 
 from __future__ import annotations
@@ -48,6 +50,26 @@ class WorldState:
     container_T_tool: np.ndarray
 
 
+class Backlog:
+    """Control steps queued and not yet simulated, at most ``limit`` of them: `admit` waits until a
+    motion fits (a motion longer than the limit waits for an empty backlog, then goes alone)."""
+
+    def __init__(self, limit: int):
+        self.limit, self.pending, self.largest = limit, 0, 0
+        self._changed = threading.Condition()
+
+    def admit(self, steps: int) -> None:
+        with self._changed:
+            self._changed.wait_for(lambda: self.pending == 0 or self.pending + steps <= self.limit)
+            self.pending += steps
+            self.largest = max(self.largest, self.pending)
+
+    def done(self, steps: int) -> None:
+        with self._changed:
+            self.pending -= steps
+            self._changed.notify_all()
+
+
 def world_scene(config: WorldConfig):
     """The world's scene: the named scene with the config's overrides."""
     from celebi.sim import load_scene, with_overrides
@@ -70,6 +92,7 @@ class WorldServer:
         self.sim = Simulator(self.scene, arch=config.arch, precision=config.precision)
         self.sim.reset(tool_pose=Pose.from_matrix(tool_pose))
         self.fifo: queue.Queue = queue.Queue()
+        self.backlog = Backlog(config.max_backlog_steps)
         self.steps = 0
 
     def serve(self, parent: int) -> None:
@@ -84,6 +107,7 @@ class WorldServer:
                 item = self.fifo.get()
                 if item[0] == "motion":
                     self._simulate(item[1])
+                    self.backlog.done(len(item[1]))
                 elif item[0] == "state":
                     x, tool = self.sim.particles(), self.sim.tool_pose.matrix()
                     item[1].put(WorldState(x, self.scene.lattice_spacing, self.steps, tool))
@@ -112,7 +136,9 @@ class WorldServer:
                 except (EOFError, OSError):
                     return
                 if kind == "motion":
-                    self.fifo.put(("motion", np.asarray(args[0], dtype=float)))
+                    poses = np.asarray(args[0], dtype=float)
+                    self.backlog.admit(len(poses))
+                    self.fifo.put(("motion", poses))
                 elif kind == "flush":  # every earlier motion of this connection is queued
                     conn.send(("flushed",))
                 elif kind == "state":
