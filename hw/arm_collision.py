@@ -1,10 +1,10 @@
 """The arm's own links against the cell's obstacles: Pinocchio's collision model, on coal.
 
 `hw.safety` checks the shovel solid against the container exactly; this module checks the rest of
-the arm — the upper arm, the elbow, the forearm and the three wrist links, each a capsule around
-the UR5e's real link (its DH frames carry no geometry: the shipped URDF is kinematic only) —
-against what stands in the cell: the table the robot and the container stand on (its top at the
-container's floor), the container's four walls (their thickness, up to the wall tops) and the
+the arm — the base, the shoulder, the upper arm, the elbow, the forearm and the three wrist links,
+each a capsule around the UR5e's real link (its DH frames carry no geometry: the shipped URDF is
+kinematic only) — against what stands in the cell: the table the robot and the container stand on
+(its top at the container's floor), the container's four walls (their thickness, up to the wall tops) and the
 camera mount (a box around the camera pose). Every pair is a `pinocchio.CollisionPair` of a
 `pinocchio.GeometryModel`; its distance per checked sample comes from `pinocchio.computeDistances`
 (coal's exact capsule–box distance). A trajectory whose links come closer than
@@ -13,7 +13,10 @@ and the time.
 
 The capsules (radius, and the segment in the link's joint frame) follow the UR5e's published
 dimensions: upper arm Ø ~110 mm offset 138 mm from the DH line along the shoulder axis, forearm
-Ø ~85 mm, wrists Ø ~90 mm. They are a few millimetres generous, never smaller than the link.
+Ø ~85 mm, wrists Ø ~90 mm, base Ø 149 mm and 90 mm high under a shoulder Ø ~120 mm up to the
+shoulder-lift axis (d1 = 162.5 mm). They are a few millimetres generous, never smaller than the link.
+The base and the shoulder's vertical part stand on the table (their distance to it never changes:
+that pair is not checked); against the walls and the camera mount they are.
 Samples are checked every ``ARM_CHECK_STRIDE`` control periods (20 ms: at the guard's TCP speed
 limit of 0.25 m/s a link moves at most ~1 cm between checks, and the clearance is kept on top).
 """
@@ -44,9 +47,13 @@ class LinkCapsule:
     radius_m: float
     start: tuple[float, float, float]
     end: tuple[float, float, float]
+    on_table: bool = False  # stands on the table: its distance to it is fixed, not checked
 
 
 UR5E_LINKS = (
+    LinkCapsule("base", "universe", 0.076, (0.0, 0.0, 0.0), (0.0, 0.0, 0.09), on_table=True),
+    LinkCapsule("shoulder", "shoulder_pan_joint", 0.062, (0.0, 0.0, 0.0), (0.0, 0.0, 0.1625), on_table=True),
+    LinkCapsule("shoulder_lift", "shoulder_lift_joint", 0.062, (0.0, 0.0, -0.062), (0.0, 0.0, 0.138)),
     LinkCapsule("upper_arm", "shoulder_lift_joint", 0.058, (0.0, 0.0, 0.138), (-0.425, 0.0, 0.138)),
     LinkCapsule("elbow", "elbow_joint", 0.055, (0.0, 0.0, 0.0), (0.0, 0.0, 0.138)),
     LinkCapsule("forearm", "elbow_joint", 0.045, (0.0, 0.0, 0.007), (-0.3922, 0.0, 0.007)),
@@ -114,6 +121,8 @@ class ArmCollisionChecker:
         self.pairs: list[tuple[str, str]] = []
         for i, link in zip(link_ids, links, strict=True):
             for j, obstacle in zip(obstacle_ids, obstacles, strict=True):
+                if link.on_table and obstacle.name == "table":
+                    continue
                 self.geometry.addCollisionPair(pin.CollisionPair(i, j))
                 self.pairs.append((link.name, obstacle.name))
         self.geometry_data = pin.GeometryData(self.geometry)

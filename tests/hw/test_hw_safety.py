@@ -308,3 +308,31 @@ def test_a_camera_mount_only_the_elbow_would_hit_refuses_a_plan_the_shovel_check
     with pytest.raises(SafetyViolation, match="camera mount"):
         guard.execute(robot, traj)
     assert robot.calls == []  # refused before any driver call
+
+
+def test_a_camera_mount_beside_the_shoulder_refuses_a_plan_the_moving_links_never_come_near(model, safe_plan):
+    """The base and the shoulder have shapes too: a mount hung low beside the shoulder's vertical
+    housing is hit by it (its distance as an independent formula gives it); the base and the shoulder
+    are never reported against the table they stand on."""
+    from hw.arm_collision import UR5E_LINKS, ArmCollisionChecker
+
+    traj = safe_plan.trajectory
+    hw_config = HardwareConfig()
+    checker = ArmCollisionChecker(model, hw_config.cell)
+    assert ("base", "table") not in checker.pairs and ("shoulder", "table") not in checker.pairs
+    shoulder = next(lk for lk in UR5E_LINKS if lk.name == "shoulder")
+    # the shoulder's axis is the base's z: a box centred 0.11 m from it at mid-height, 0.12 m wide
+    mount_at = np.array([-0.11, 0.0, 0.08])
+    cell = hw_config.cell.replace(camera=hw_config.cell.camera.replace(
+        base_T_camera=Pose(tuple(mount_at), (np.pi, 0.0, 0.0))))
+    d = ArmCollisionChecker(model, cell).distances(traj.q[:1])[0]
+    pairs = ArmCollisionChecker(model, cell).pairs
+    expected = 0.11 - 0.06 - shoulder.radius_m  # box face to the vertical segment, minus the radius
+    assert d[pairs.index(("shoulder", "camera mount"))] == pytest.approx(expected, abs=1e-6)
+    guard = SafetyGuard(hw_config.replace(cell=cell), model)
+    found = [v for v in guard.violations(traj) if v.check == "arm_clearance"]
+    assert found and {v.part for v in found} >= {"shoulder"} and {v.wall for v in found} == {"camera mount"}
+    robot = SpyRobot(traj.q[0])
+    with pytest.raises(SafetyViolation, match="shoulder"):
+        guard.execute(robot, traj)
+    assert robot.calls == []
