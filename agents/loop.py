@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from contextlib import closing
+from contextlib import ExitStack, closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
@@ -165,8 +165,16 @@ def run_loop(
     records: list[RoundRecord] = []
     # the model builds in its own process while the client finds the agents and measures
     model = ModelProcess(config, scene, hardware).start(wait=False)
-    with sigterm_ends_cleanly(), closing(model), CelebiClient(settings, prefix) as client:
+    with (
+        sigterm_ends_cleanly(),
+        closing(model),
+        CelebiClient(settings, prefix) as client,
+        ExitStack() as reservation,
+    ):
         client.wait_for(("robot", "camera"), timeout_s=wait_s)
+        # the cell is this loop's from its first capture to its last: no other client digs or captures
+        # between its rounds (renewed while the model optimises; it ends with this process or its token)
+        reservation.enter_context(client.reserved(renew=True))
         ppc = scene.soil.particles_per_cell
         echo(f"agents found under {prefix}; the model ({ppc} per cell) builds in its own process")
         measured = measure(client, task.grid, echo).heights

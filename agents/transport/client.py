@@ -189,10 +189,17 @@ class CelebiClient:
         return self._query(f"{agent}/reserve", m.serialize(req), m.T.RESERVATION, timeout_s)
 
     @contextlib.contextmanager
-    def reserved(self, lease_s: float = 60.0):
+    def reserved(self, lease_s: float = 60.0, renew: bool = False):
         """The robot and the camera held by this client for the block (a skill, the clear move and the
         capture: no other client's motion or capture can slip in between); released at its end, also
-        on an error. Blocks nest: only the outermost reserves and releases."""
+        on an error. Blocks nest: only the outermost reserves and releases.
+
+        ``renew``: a thread renews both reservations every third of ``lease_s`` for as long as the block
+        lasts, also while this client sends nothing (the loop's whole run, its model's optimisation
+        included). They still end within the lease when this process stops or hangs, and at once when
+        its token goes."""
+        stop_renewing = threading.Event()
+        renewer = None
         if self._reservations == 0:
             self.reserve(lease_s)
             try:
@@ -200,17 +207,32 @@ class CelebiClient:
             except BaseException:
                 self.reserve(release=True)
                 raise
+            if renew:
+                renewer = threading.Thread(target=self._renew_reservations, args=(lease_s, stop_renewing),
+                                           name="reservation-renewer", daemon=True)
+                renewer.start()
         self._reservations += 1
         try:
             yield self
         finally:
             self._reservations -= 1
+            stop_renewing.set()
+            if renewer is not None:
+                renewer.join()
             if self._reservations == 0:
                 for agent in ("camera", "robot"):
                     try:
                         self.reserve(release=True, agent=agent)
                     except AgentError as e:  # the lease, or the token's going, ends it anyway
                         logger.warning("could not release the %s: %s", agent, e)
+
+    def _renew_reservations(self, lease_s: float, stop: threading.Event) -> None:
+        while not stop.wait(lease_s / 3):
+            for agent in ("robot", "camera"):
+                try:
+                    self.reserve(lease_s, agent=agent)
+                except AgentError as e:  # e.g. the agent restarting: the next renewal tries again
+                    logger.warning("could not renew the reservation of the %s: %s", agent, e)
 
     def measure(self, grid: HeightMapGrid, timeout_s: float = 120.0) -> Measurement:
         """Move the tool to the robot's camera-clear pose (planned and checked like any motion), then

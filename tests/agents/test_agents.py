@@ -446,6 +446,24 @@ def test_a_reserved_robot_moves_only_for_its_owner_and_anyone_may_stop_it(agent_
             next_client.reserve(lease_s=0.0)
 
 
+def test_a_renewed_reservation_outlasts_its_lease_while_its_owner_sends_nothing(agent_cell):
+    """The loop holds the cell across a whole run, its model's optimisation included (minutes with no
+    request): `reserved(renew=True)` keeps both agents its own past the lease; without it the
+    reservation runs out within the lease."""
+    lease = 1.0
+    with agent_cell.client() as owner, agent_cell.client() as other:
+        with owner.reserved(lease_s=lease):
+            time.sleep(1.5 * lease)
+            assert other.robot_status().owner == ""  # ran out: nothing renewed it
+        with owner.reserved(lease_s=lease, renew=True):
+            time.sleep(2.5 * lease)
+            assert other.robot_status().owner == owner.token_key
+            for agent in ("robot", "camera"):
+                with pytest.raises(AgentReplyError, match=f"reserved by {owner.token_key}"):
+                    other.reserve(agent=agent)
+        assert other.robot_status().owner == ""  # released at the block's end
+
+
 CLIENT_SCRIPT = """
 import sys
 from agents.transport.client import CelebiClient
