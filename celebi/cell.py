@@ -13,13 +13,14 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import model_validator
+from pydantic import Field, model_validator
 
 from celebi.config_io import (
     ConfigModel,
+    FiniteFloat,
     NonNegFloat,
     PositiveFloat,
     PositiveVec3,
@@ -42,11 +43,14 @@ Landmark = Literal["back_wall", "front_wall"]
 
 class ContainerConfig(ConfigModel):
     """The soil container: inner ``size`` (m: length x, width y, wall height z), the soil–wall
-    Coulomb ``friction``, and ``base_T_container``, the container frame (origin at the inner floor
-    corner, x along the length = the push direction, z up) in the robot's base frame."""
+    Coulomb ``friction``, the soil–floor ``floor_friction`` (None: the walls' value; a floor may
+    be rougher than the walls, e.g. a rubber mat), and ``base_T_container``, the container frame
+    (origin at the inner floor corner, x along the length = the push direction, z up) in the
+    robot's base frame."""
 
     size: PositiveVec3
     friction: NonNegFloat
+    floor_friction: NonNegFloat | None = None
     base_T_container: Pose
 
     def landmark(self, name: Landmark) -> np.ndarray:
@@ -88,12 +92,76 @@ class CameraMount(ConfigModel):
     base_T_camera: Pose
 
 
+#: the ArUco dictionaries a calibration board may use (OpenCV's names, `cv2.aruco.DICT_*`)
+ArucoDictionary = Literal["DICT_4X4_50", "DICT_4X4_100", "DICT_5X5_50", "DICT_5X5_100", "DICT_6X6_50",
+                          "DICT_6X6_250"]
+
+
+class CalibrationBoard(ConfigModel):
+    """The ChArUco board hand-eye calibration watches: ``squares_x`` × ``squares_y`` chessboard squares
+    of ``square_m`` with ArUco markers of ``marker_m`` from ``dictionary``, on a plate with a white
+    border of ``margin_m``, mounted on the tool at ``tool_T_board`` (board frame: OpenCV's, origin at
+    the pattern's first corner, x along its squares_x side, z into the plate — the printed face looks
+    along −z). The mount is a CAD guess: hand-eye calibration measures it along with the camera."""
+
+    squares_x: Annotated[int, Field(ge=3, le=40)]
+    squares_y: Annotated[int, Field(ge=3, le=40)]
+    square_m: PositiveFloat
+    marker_m: PositiveFloat
+    dictionary: ArucoDictionary
+    margin_m: NonNegFloat
+    tool_T_board: Pose
+
+    @model_validator(mode="after")
+    def _marker_fits(self) -> CalibrationBoard:
+        if not self.marker_m < self.square_m:
+            raise ConfigError(f"board.marker_m ({self.marker_m} m) must be below board.square_m "
+                              f"({self.square_m} m)")
+        return self
+
+    @property
+    def size_m(self) -> tuple[float, float]:
+        """The pattern's extent (m) along board x and y (the plate adds ``margin_m`` on every side)."""
+        return self.squares_x * self.square_m, self.squares_y * self.square_m
+
+
+class CalibrationRecord(ConfigModel):
+    """How a frame of this cell was measured: when (ISO ``date``), by which ``method``, with which
+    ``residuals`` (named with their units, e.g. ``reprojection_rms_px``), from how many ``views``."""
+
+    date: str
+    method: str
+    residuals: dict[str, FiniteFloat] = Field(default_factory=dict)
+    views: Annotated[int, Field(ge=0)] = 0
+
+
+CalibrationName = Literal["hand_eye", "container", "tcp"]
+
+#: the calibrations a cell records, and the frame each one measures
+CALIBRATED_FRAMES = {
+    "hand_eye": "camera.base_T_camera",
+    "container": "container.base_T_container",
+    "tcp": "shovel.flange_T_tool",
+}
+
+
 class Cell(ConfigModel):
-    """The container, the shovel and the camera mount of one lab set-up."""
+    """The container, the shovel and the camera mount of one lab set-up, the board that calibrates
+    them, and ``calibration``: how each measured frame was measured (keys of `CALIBRATED_FRAMES`;
+    a frame without a record is nominal)."""
 
     container: ContainerConfig
     shovel: ShovelConfig
     camera: CameraMount
+    board: CalibrationBoard
+    calibration: dict[CalibrationName, CalibrationRecord] = Field(default_factory=dict)
+
+    def camera_pose_source(self) -> str:
+        """Where ``camera.base_T_camera`` comes from, for `hw.protocols.CameraPose.source`."""
+        r = self.calibration.get("hand_eye")
+        if r is None:
+            return "configured (the cell's nominal camera mount)"
+        return f"hand-eye calibration {r.date} ({r.method})"
 
     def container_T_camera(self, parent_T_camera: Pose | None = None, parent_frame: str = "base") -> Pose:
         """The camera's pose in the container frame: the one transform every reader of camera data

@@ -232,8 +232,57 @@ class PointCloud:
         return self.container_T_camera(cell).apply(self.points_m)
 
 
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """A pinhole camera with OpenCV's distortion model: focal lengths and principal point (px),
+    ``distortion`` (k1, k2, p1, p2, k3) and the image size (px)."""
+
+    fx_px: float
+    fy_px: float
+    cx_px: float
+    cy_px: float
+    width_px: int
+    height_px: int
+    distortion: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def matrix(self) -> np.ndarray:
+        """OpenCV's 3×3 camera matrix K."""
+        return np.array([[self.fx_px, 0.0, self.cx_px], [0.0, self.fy_px, self.cy_px], [0.0, 0.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class IntensityImage:
+    """A grey image (H, W) uint8 taken in the frame of the camera's point clouds (``frame_id``), with
+    the intrinsics that project that frame onto it: what hand-eye calibration detects a board in."""
+
+    pixels: np.ndarray
+    intrinsics: CameraIntrinsics
+    timestamp_s: float
+    frame_id: str
+    pose: CameraPose = field(default_factory=CameraPose)
+
+    def __post_init__(self) -> None:
+        px = np.asarray(self.pixels)
+        k = self.intrinsics
+        if px.dtype != np.uint8 or px.shape != (k.height_px, k.width_px):
+            raise ConfigError(f"IntensityImage.pixels must be uint8 of shape ({k.height_px}, {k.width_px}) "
+                              f"(the intrinsics' size), got {px.dtype} {px.shape}")
+
+
 class Camera(_Device):
-    """A depth camera that captures point clouds (real: RealSense, Zivid)."""
+    """A depth camera that captures point clouds (real: RealSense, Zivid) and, for calibration, grey
+    images in the same frame (`capture_image`)."""
+
+    def capture_image(self) -> IntensityImage:
+        """Capture one grey image in the point clouds' frame, with its intrinsics (blocking).
+
+        Raises:
+            HardwareError: this camera gives no such image (the default).
+            DeviceNotConnectedError, TimeoutError, ConnectionLostError: as `capture`.
+        """
+        from hw.errors import HardwareError
+
+        raise HardwareError(f"{self} gives no intensity image, so it cannot be hand-eye calibrated here")
 
     @abc.abstractmethod
     def capture(self) -> PointCloud:
