@@ -12,6 +12,7 @@ from pydantic import Field
 
 from celebi.config_io import ConfigModel, deep_merge, read_toml, validate_config
 from celebi.errors import ConfigError
+from celebi.geometry import Pose
 from hw.config import Vec6
 
 DEFAULT_SIM_CONFIG = Path(__file__).with_name("defaults") / "sim.toml"
@@ -76,13 +77,32 @@ class SimCameraSettings(ConfigModel):
     missing_fraction: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.02
     seed: Annotated[int, Field(ge=0)] = 0
     surface_cell_m: Positive = 0.0025
+    # the container's walls as the camera sees them (their tops: the rim; 0: not rendered, only the soil)
+    wall_thickness_m: NonNegative = 0.0
+    image_noise: Annotated[float, Field(ge=0.0, le=50.0)] = 2.0  # grey levels (of 255), the intensity image's
     faults: CameraFaults = CameraFaults()
+
+
+class TruthConfig(ConfigModel):
+    """The simulated cell's *true* frames: the nominal ones of ``cell`` (a packaged name or cell TOML;
+    None: the agents' own cell) with these errors, each in its own frame
+    (``base_T_camera_true = base_T_camera @ camera_error``, likewise the container and the board on
+    the tool). The world, the simulated camera's rendering and the simulated robot's effect on the
+    soil use the truth; everything else — planning, the camera's reported pose, the loop's model —
+    uses the cell the agents read, as on a real cell, so a calibration error shows and can be
+    measured. Pin ``cell`` when the agents will read a calibrated cell file, so the truth stays put."""
+
+    cell: str | None = None
+    camera_error: Pose = Pose()
+    container_error: Pose = Pose()
+    board_error: Pose = Pose()
 
 
 class SimConfig(ConfigModel):
     world: WorldConfig = WorldConfig()
     robot: SimRobotSettings = SimRobotSettings()
     camera: SimCameraSettings = SimCameraSettings()
+    truth: TruthConfig = TruthConfig()
 
 
 def load_sim_config(path: str | Path | None = None) -> SimConfig:

@@ -7,9 +7,20 @@ casts one ray per pixel onto the soil surface of the world process's particles (
 grid; each ray is intersected by fixed-point iteration, exact for a camera looking down at a
 surface of moderate slope) and onto the shovel solid — the cell's shovel boxes at the world's
 current tool pose — which hides what lies behind it, as it would from a real camera (the arm
-itself is not rendered). Depth gets Gaussian noise along the optical axis and a random fraction
-of pixels returns nothing, as on a real sensor; rays that meet neither soil nor shovel are
-dropped. Faults: capture latency, every n-th capture timing out.
+itself is not rendered) and, with ``wall_thickness_m``, the container's walls and rim (the
+calibration board on the tool is left out of depth, so a capture with it mounted measures the soil
+as one without). Depth gets Gaussian noise
+along the optical axis and a random fraction of pixels returns nothing, as on a real sensor; rays
+that meet nothing are dropped. Faults: capture latency, every n-th capture timing out.
+
+The camera renders from the cell's **true** frames (`sim_mocks.truth`: the nominal ones with the
+configured errors) but reports the pose the cell file gives (`pose`), as a real camera reports
+whatever it was told: a wrong cell file shows in the measurement, and calibration can find it.
+
+`capture_image` renders a grey image in the depth frame (intrinsics: `intrinsics`; pixel centres
+at OpenCV's integer coordinates): the board's printed face sampled from its image, the plate's
+edges, the shovel and the walls in flat greys (the board plate in front of them), the soil darker, with Gaussian noise — what hand-eye
+calibration detects the board in.
 """
 
 from __future__ import annotations
@@ -18,17 +29,31 @@ import logging
 import time
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 
-from celebi.geometry import Pose
+from celebi.geometry import Box, Pose
 from celebi.perception import HeightMapGrid, SoilSurface
+from hw.charuco import board_image
 from hw.config import HardwareConfig
-from hw.protocols import Camera, CameraPose, PointCloud, check_if_already_connected, check_if_not_connected
+from hw.protocols import (
+    Camera,
+    CameraIntrinsics,
+    CameraPose,
+    IntensityImage,
+    PointCloud,
+    check_if_already_connected,
+    check_if_not_connected,
+)
 from sim_mocks.config import SimConfig
+from sim_mocks.truth import true_frames
 from sim_mocks.world import WorldClient
 
 logger = logging.getLogger(__name__)
 RAY_ITERATIONS = 12
+PLATE_THICKNESS_M = 0.004  # the board's plate
+BOARD_PX_PER_M = 8000.0  # the board image's resolution: finer than a pixel's footprint at 0.2 m
+GREY = {"soil": 70.0, "shovel": 150.0, "wall": 190.0, "plate": 170.0}
 
 
 @dataclass(frozen=True)
@@ -60,6 +85,41 @@ class SimDepthCamera(Camera):
         self._rays = np.stack(
             [(u - s.width_px / 2) / s.fx_px, (v - s.height_px / 2) / s.fy_px, np.ones_like(u)], axis=-1
         ).reshape(-1, 3)  # camera frame, z = 1
+        cell = config.hardware.cell
+        self.truth = true_frames(config.sim.truth, cell)
+        b = cell.board
+        w, h = b.size_m
+        # the plate in the board frame: the pattern plus its margin, printed face at z = 0
+        self._plate = Box("board_plate", (w / 2, h / 2, PLATE_THICKNESS_M / 2),
+                          (w / 2 + b.margin_m, h / 2 + b.margin_m, PLATE_THICKNESS_M / 2))
+        self._board_image: np.ndarray | None = None  # made on the first image capture
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The pinhole of the rendering (OpenCV's convention: pixel centres at integer coordinates)."""
+        s = self.config.sim.camera
+        return CameraIntrinsics(s.fx_px, s.fy_px, s.width_px / 2 - 0.5, s.height_px / 2 - 0.5, s.width_px,
+                                s.height_px)
+
+    def _walls(self) -> tuple[Box, ...]:
+        """The container's four walls (container frame) around its inner extent, if rendered."""
+        t = self.config.sim.camera.wall_thickness_m
+        if t <= 0:
+            return ()
+        L, W, H = self.config.hardware.cell.container.size
+        return (
+            Box("wall_back", (-t / 2, W / 2, H / 2), (t / 2, W / 2 + t, H / 2)),
+            Box("wall_front", (L + t / 2, W / 2, H / 2), (t / 2, W / 2 + t, H / 2)),
+            Box("wall_neg_y", (L / 2, -t / 2, H / 2), (L / 2, t / 2, H / 2)),
+            Box("wall_pos_y", (L / 2, W + t / 2, H / 2), (L / 2, t / 2, H / 2)),
+        )
+
+    def _container_T_camera(self) -> np.ndarray:
+        """The true camera in the true container frame (what the world really looks like from it)."""
+        return np.linalg.inv(self.truth.base_T_container.matrix()) @ self.truth.base_T_camera.matrix()
+
+    def _container_T_board(self, container_T_tool: np.ndarray) -> np.ndarray:
+        return np.asarray(container_T_tool) @ self.truth.tool_T_board.matrix()
 
     @property
     def is_connected(self) -> bool:
@@ -98,6 +158,64 @@ class SimDepthCamera(Camera):
         points = self.render(world.particles, world.spacing_m, rng, world.container_T_tool)
         return PointCloud(points_m=points, timestamp_s=t, frame_id="camera", pose=self.pose)
 
+    @check_if_not_connected
+    def capture_image(self) -> IntensityImage:
+        s = self.config.sim.camera
+        self._captures += 1
+        time.sleep(s.faults.latency_s)
+        if self._world is None:
+            self._world = WorldClient(self.config.sim.world, timeout_s=self.config.world_timeout_s)
+        world = self._world.state()
+        rng = np.random.default_rng(s.seed + self._captures)
+        pixels = self.render_image(world.container_T_tool, rng)
+        return IntensityImage(pixels, self.intrinsics, time.time(), "camera", self.pose)
+
+    def render_image(self, container_T_tool: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """The grey image (H, W) uint8 with the tool at ``container_T_tool`` (the soil as a flat grey:
+        calibration needs the board, not the soil's shading)."""
+        s, cell = self.config.sim.camera, self.config.hardware.cell
+        cTcam = self._container_T_camera()
+        o, d = cTcam[:3, 3], self._rays @ cTcam[:3, :3].T
+        cTb = self._container_T_board(container_T_tool)
+        hits = {
+            "board": ray_box_depths(o, d, cTb, (self._plate,)),
+            "shovel": ray_box_depths(o, d, np.asarray(container_T_tool), cell.shovel.boxes()),
+            "wall": ray_box_depths(o, d, np.eye(4), self._walls()),
+        }
+        names = list(hits)
+        t = np.stack([hits[n] for n in names])
+        first = np.argmin(t, axis=0)
+        nearest = np.min(t, axis=0)
+        img = np.full(len(d), GREY["soil"])
+        for k, name in enumerate(names):
+            if name != "board":
+                img[(first == k) & np.isfinite(nearest)] = GREY[name]
+        on_board = (first == names.index("board")) & np.isfinite(nearest)
+        img[on_board] = self._board_texture(o, d[on_board], nearest[on_board], cTb)
+        img = img.reshape(s.height_px, s.width_px).astype(np.float32)
+        img = cv2.GaussianBlur(img, (0, 0), 0.6)  # the optics' blur, about a pixel
+        img += rng.normal(0.0, s.image_noise, img.shape).astype(np.float32)
+        return np.clip(np.round(img), 0, 255).astype(np.uint8)
+
+    def _board_texture(self, o: np.ndarray, d: np.ndarray, t: np.ndarray, container_T_board: np.ndarray):
+        """Grey levels where the rays hit the plate: the printed face from OpenCV's board image,
+        the plate's edges and back plain."""
+        b = self.config.hardware.cell.board
+        if self._board_image is None:
+            self._board_image = board_image(b, BOARD_PX_PER_M).astype(np.float32)
+        bTc = np.linalg.inv(container_T_board)
+        p = (o + t[:, None] * d) @ bTc[:3, :3].T + bTc[:3, 3]  # hit points, board frame
+        face = np.abs(p[:, 2]) < 1e-6 * max(1.0, float(np.max(np.abs(t))))
+        margin = b.margin_m * BOARD_PX_PER_M
+        col = (p[:, 0] * BOARD_PX_PER_M + margin - 0.5).astype(np.float32)
+        row = (p[:, 1] * BOARD_PX_PER_M + margin - 0.5).astype(np.float32)
+        n, side = len(col), 1024  # remap's maps are images (under 32767 rows): lay the rays out in rows
+        pad = (-n) % side
+        maps = [np.pad(c, (0, pad)).reshape(-1, side) for c in (col, row)]
+        texture = cv2.remap(self._board_image, maps[0], maps[1], cv2.INTER_LINEAR,
+                            borderMode=cv2.BORDER_CONSTANT, borderValue=255.0).reshape(-1)[:n]
+        return np.where(face, texture, GREY["plate"])
+
     def render(
         self,
         particles: np.ndarray,
@@ -111,9 +229,7 @@ class SimDepthCamera(Camera):
         size = hw.cell.container.size
         grid = HeightMapGrid.covering(size[:2], s.surface_cell_m)
         surface = SoilSurface(grid, spacing_m).heights(particles)
-        cTcam = (
-            np.linalg.inv(hw.cell.container.base_T_container.matrix()) @ self.config.base_T_camera.matrix()
-        )
+        cTcam = self._container_T_camera()
         o, d = cTcam[:3, 3], self._rays @ cTcam[:3, :3].T
         if np.any(d[:, 2] >= 0):
             raise ValueError(
@@ -127,10 +243,12 @@ class SimDepthCamera(Camera):
             z = np.where(
                 inside, surface[np.clip(ix, 0, grid.shape[0] - 1), np.clip(iy, 0, grid.shape[1] - 1)], z
             )
+        solids = [ray_box_depths(o, d, np.eye(4), self._walls())]
         if container_T_tool is not None:
-            shovel = ray_box_depths(o, d, np.asarray(container_T_tool), hw.cell.shovel.boxes())
-            in_front = shovel < np.where(inside, depth, np.inf)
-            depth, inside = np.where(in_front, shovel, depth), inside | in_front
+            solids.append(ray_box_depths(o, d, np.asarray(container_T_tool), hw.cell.shovel.boxes()))
+        for hit in solids:
+            in_front = hit < np.where(inside, depth, np.inf)
+            depth, inside = np.where(in_front, hit, depth), inside | in_front
         keep = inside & (rng.random(len(d)) >= s.missing_fraction)
         depth = (
             depth[keep] + rng.normal(0.0, s.depth_noise_m, int(keep.sum()))

@@ -16,15 +16,18 @@ from hw.config import HardwareConfig
 from hw.errors import ProtectiveStopError
 from hw.trajectory import JointTrajectory, limit_violations, plan_joint_move
 from sim_mocks import SimDepthCamera, SimDepthCameraConfig, SimUR5e, SimUR5eConfig, load_sim_config
+from sim_mocks.config import TruthConfig
 from sim_mocks.stopping import controlled_stop
 
 
 def _sim(**camera):
+    """The packaged simulated hardware on a free port, its cell's true frames the nominal ones."""
     base = load_sim_config()
     return base.model_copy(
         update={
             "world": base.world.model_copy(update={"address": f"127.0.0.1:{free_port()}"}),
             "camera": base.camera.model_copy(update=camera),
+            "truth": TruthConfig(),
         }
     )
 
