@@ -23,6 +23,7 @@ from calibration.errors import CalibrationError
 from celebi.cell import Cell
 
 PLANE_THRESHOLD_M = 0.002
+SURFACE_BAND_M = 0.01  # points this close to the plane are the surface (the rim stands higher)
 MIN_RIM_POINTS = 200
 
 
@@ -30,7 +31,7 @@ MIN_RIM_POINTS = 200
 class ContainerSettings:
     surface_height_m: float | None = None  # the soil's height over the floor, where no rim is seen
     max_size_error_m: float = 0.004  # measured inner length/width vs the cell's size
-    max_plane_rms_m: float = 0.002  # the surface must be flat to this
+    max_plane_sigma_m: float = 0.002  # the surface must be flat to this (σ about its plane)
     max_rim_tilt_deg: float = 1.0  # rim vs surface: not parallel means the fit is of something else
 
 
@@ -41,7 +42,7 @@ class ContainerResult:
     base_T_container: np.ndarray
     size_m: tuple[float, float]  # measured inner length (x) and width (y)
     surface_height_m: float  # the plane over the floor
-    plane_rms_m: float
+    plane_sigma_m: float
     plane_inliers: int
     rim_points: int  # 0: no rim seen, the floor came from surface_height_m
     floor_from: str
@@ -64,7 +65,7 @@ def _plane(points: np.ndarray, threshold_m: float, seed: int) -> tuple[np.ndarra
     mask[np.asarray(idx, dtype=int)] = True
     # least squares on the inliers (RANSAC's plane is a 3-point one)
     c = points[mask].mean(axis=0)
-    n = np.linalg.svd(points[mask] - c)[2][-1]
+    n = np.linalg.eigh(np.cov((points[mask] - c).T))[1][:, 0]  # the direction of least spread
     n = n if n[2] > 0 else -n
     return n, -float(n @ c), mask
 
@@ -98,10 +99,15 @@ def fit_container(points_base: np.ndarray, cell: Cell, settings: ContainerSettin
                                          "view?)")
     n, d, inliers = _plane(pts, PLANE_THRESHOLD_M, seed)
     surface = pts[inliers]
-    rms = float(np.sqrt(np.mean((surface @ n + d) ** 2)))
-    if rms > s.max_plane_rms_m:
-        raise CalibrationError("plane_rms_m", f"the surface deviates {rms * 1e3:.2f} mm RMS from its plane, "
-                                              f"at most {s.max_plane_rms_m * 1e3:g} mm: level the soil")
+    # the surface's roughness: of every point near the plane (not only RANSAC's inliers), robust to
+    # the few on the walls' inner faces (1.4826 × the median absolute deviation: σ of a Gaussian)
+    dist = pts @ n + d
+    dist = dist[np.abs(dist) < SURFACE_BAND_M]
+    rms = float(1.4826 * np.median(np.abs(dist - np.median(dist))))
+    if rms > s.max_plane_sigma_m:
+        raise CalibrationError("plane_sigma_m", f"the surface deviates {rms * 1e3:.2f} mm (σ) from its "
+                                                f"plane, at most {s.max_plane_sigma_m * 1e3:g} mm: level the "
+                                                f"soil")
     # in-plane axes: the nominal container x, laid into the plane
     nominal = cell.container.base_T_container.matrix()
     ex = nominal[:3, 0] - (nominal[:3, 0] @ n) * n

@@ -19,8 +19,8 @@ whatever it was told: a wrong cell file shows in the measurement, and calibratio
 
 `capture_image` renders a grey image in the depth frame (intrinsics: `intrinsics`; pixel centres
 at OpenCV's integer coordinates): the board's printed face sampled from its image, the plate's
-edges, the shovel and the walls in flat greys (the board plate in front of them), the soil darker, with Gaussian noise — what hand-eye
-calibration detects the board in.
+edges, the shovel and the walls in flat greys (the board plate in front of them), the soil darker,
+with Gaussian noise — what hand-eye calibration detects the board in.
 """
 
 from __future__ import annotations

@@ -4,9 +4,9 @@ also inside functions).
 celebi.geometry is a leaf; celebi.cell stands on geometry and the config base only; celebi.sim
 knows no skills (nor anything built on them); the library modules of hw import only celebi's
 geometry, errors, config and cell (its benchmark may plan the real skills); sim_mocks stands on
-celebi and hw; inside agents, transport stands on nothing of agents, devices on transport, and the
-orchestration on both — and no loop or model module imports sim_mocks or a CLI module; nothing
-lower imports a higher folder.
+celebi and hw, and so does calibration; inside agents, transport stands on nothing of agents,
+devices on transport, and the orchestration on both — and no loop or model module imports
+sim_mocks or a CLI module; nothing lower imports a higher folder.
 """
 
 from __future__ import annotations
@@ -77,6 +77,13 @@ def test_hw_library_modules_use_only_celebis_leaf_modules():
 @pytest.mark.parametrize("package", ["celebi"])
 def test_nothing_lower_imports_a_higher_folder(package):
     assert offending(sources(package), lambda m: not _is(m, *HIGHER)) == {}
+
+
+def test_calibration_stands_on_celebi_and_hw_only():
+    """The solvers and the calibration file know no agents and no mocks: the commands that drive a
+    cell through a calibration are the agents' orchestration (agents/calibrate.py)."""
+    assert sources("calibration"), "calibration/ is a package of the layout"
+    assert offending(sources("calibration"), lambda m: not _is(m, "agents", "sim_mocks")) == {}
 
 
 def test_sim_mocks_stand_on_celebi_and_hw_only():
