@@ -311,6 +311,123 @@ def credentials_generate(
     typer.echo(f"private keys in {out / 'credentials'} (mode 0600): copy each only to its process's machine")
 
 
+calibrate_app = typer.Typer(
+    help="Measure the cell's frames through its agents into one calibration file (a cell TOML): the "
+         "camera mount (hand-eye), the container frame (container), the shovel's TCP (tcp); print the "
+         "board (board).",
+    no_args_is_help=True)
+app.add_typer(calibrate_app, name="calibrate")
+CalibrationCell = Annotated[str, typer.Option(
+    "--cell", help="The cell the agents run: a packaged name or a cell TOML (a TOML is also the default "
+                   "--file).")]
+CalibrationFile = Annotated[Path | None, typer.Option(
+    "--file", help="The calibration file to write (a cell TOML; each calibration adds its frame). Default: "
+                   "the --cell TOML, else calibrated-cell.toml.")]
+ReportOut = Annotated[Path | None, typer.Option(
+    "--out", help="Report folder (default: a new runs/calibrate-<kind>-<time>).")]
+
+
+def _calibration_run(kind: str, zenoh: ZenohSettings, prefix: str, cell: str, file: Path | None,
+                     out: Path | None, wait_s: float):
+    from agents.calibrate import CalibrationRun
+    from celebi.report import new_run_folder
+
+    if file is None:
+        file = Path(cell) if cell.endswith(".toml") else Path("calibrated-cell.toml")
+    _logging(False)
+    return CalibrationRun(zenoh, prefix, cell, file, out if out is not None else new_run_folder(
+        f"calibrate-{kind}"), wait_s, typer.echo)
+
+
+@calibrate_app.command("hand-eye")
+@zenoh_command(**CLIENT_DEFAULTS)
+def calibrate_hand_eye(
+    zenoh: ZenohSettings,
+    cell: CalibrationCell = "default",
+    file: CalibrationFile = None,
+    views: Annotated[int, typer.Option("--views", min=3, max=12, help="Poses of the plan.")] = 12,
+    out: ReportOut = None,
+    prefix: Prefix = DEFAULT_PREFIX,
+    wait_s: WaitS = 10.0,
+) -> None:
+    """Eye-to-hand: the robot shows the tool's ChArUco board to the camera from a pose plan; the camera
+    mount and the board's mount are solved (OpenCV's five methods compared, refined, bad views dropped)
+    and written only if every check passes (else exit 1 naming the check)."""
+    from agents.calibrate import run_hand_eye
+
+    run_hand_eye(_calibration_run("hand-eye", zenoh, prefix, cell, file, out, wait_s), views)
+
+
+@calibrate_app.command("container")
+@zenoh_command(**CLIENT_DEFAULTS)
+def calibrate_container(
+    zenoh: ZenohSettings,
+    cell: CalibrationCell = "default",
+    file: CalibrationFile = None,
+    surface_height: Annotated[float | None, typer.Option(
+        "--surface-height", min=0.0, max=1.0,
+        help="The soil's height over the floor (m), used only where the rim is not in view (0: empty).")
+    ] = None,
+    nominal_camera: Annotated[bool, typer.Option(
+        "--nominal-camera", help="Allow a camera mount that hand-eye calibration has not measured.")] = False,
+    out: ReportOut = None,
+    prefix: Prefix = DEFAULT_PREFIX,
+    wait_s: WaitS = 10.0,
+) -> None:
+    """The container frame (and so the height-map grid) from one cloud of the flat-filled or empty
+    container: RANSAC plane, inner rectangle, floor from the rim; written only if every check passes."""
+    from agents.calibrate import run_container
+    from calibration import ContainerSettings
+
+    run = _calibration_run("container", zenoh, prefix, cell, file, out, wait_s)
+    run_container(run, ContainerSettings(surface_height_m=surface_height), nominal_camera)
+
+
+@calibrate_app.command("tcp")
+@zenoh_command(**CLIENT_DEFAULTS)
+def calibrate_tcp(
+    zenoh: ZenohSettings,
+    cell: CalibrationCell = "default",
+    file: CalibrationFile = None,
+    planned: Annotated[bool, typer.Option(
+        "--planned", help="The robot pivots about its own TCP (a check of it; a simulated cell) instead of "
+                          "the operator jogging the tip onto a pointer.")] = False,
+    poses: Annotated[int, typer.Option("--poses", min=4, max=24, help="Poses about the point.")] = 6,
+    out: ReportOut = None,
+    prefix: Prefix = DEFAULT_PREFIX,
+    wait_s: WaitS = 10.0,
+) -> None:
+    """The shovel's TCP by the pivot method (the tip on one point from several orientations), checked
+    against the CAD flange_T_tool; written only if every check passes."""
+    from agents.calibrate import run_tcp
+
+    run_tcp(_calibration_run("tcp", zenoh, prefix, cell, file, out, wait_s), planned, poses)
+
+
+@calibrate_app.command("board")
+@exit_codes()
+def calibrate_board(
+    out: Annotated[Path, typer.Option("--out", help="The PNG to print.")] = Path("charuco-board.png"),
+    cell: CalibrationCell = "default",
+    dpi: Annotated[float, typer.Option("--dpi", min=72.0, max=2400.0, help="The printer's resolution.")
+                   ] = 600.0,
+) -> None:
+    """Write the cell's ChArUco board as a PNG to print at 100 % (its DPI is in the file)."""
+    from PIL import Image
+
+    from celebi.cell import load_cell
+    from hw.charuco import board_image, print_scale_note
+
+    board = load_cell(cell).board
+    image = board_image(board, dpi / 0.0254)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(image).save(out, dpi=(dpi, dpi))
+    w, h = board.size_m
+    plate_mm = [(x + 2 * board.margin_m) * 1e3 for x in (w, h)]
+    typer.echo(f"wrote {out}: {board.squares_x}×{board.squares_y} squares, {plate_mm[0]:.0f} × "
+               f"{plate_mm[1]:.0f} mm with its margin; {print_scale_note(board, dpi)}")
+
+
 bag_app = typer.Typer(help="Recordings (rosbag2, MCAP).", no_args_is_help=True)
 app.add_typer(bag_app, name="bag")
 

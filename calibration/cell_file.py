@@ -35,18 +35,18 @@ def now_iso() -> str:
 
 
 def write_calibration(path: str | Path, name: str, pose: Pose, record: dict,
-                      base: dict | None = None) -> Cell:
+                      base: dict | None = None, also: dict | None = None) -> Cell:
     """Lay the frame ``name`` measures (a key of `CALIBRATED_FRAMES`) and its ``record`` over the cell
     file at ``path`` (created if missing, starting from ``base``: more cell tables, e.g. a nominal
-    cell's own), atomically; returns the cell the file now describes (validated before it replaces
-    the old file)."""
+    cell's own), with ``also`` (more cell tables the same run measured, e.g. the board's mount),
+    atomically; returns the cell the file now describes (validated before it replaces the old file)."""
     if name not in CALIBRATED_FRAMES:
         raise ConfigError(f"unknown calibration {name!r}; allowed: {sorted(CALIBRATED_FRAMES)}")
     path = Path(path)
     data = read_toml(path, "calibration file") if path.is_file() else dict(base or {})
     section, key = CALIBRATED_FRAMES[name].split(".")
     update = {section: {key: pose.to_dict()}, "calibration": {name: {"date": now_iso(), **record}}}
-    data = deep_merge(data, update)
+    data = deep_merge(deep_merge(data, also or {}), update)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".toml")
     try:

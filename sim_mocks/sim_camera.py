@@ -128,7 +128,7 @@ class SimDepthCamera(Camera):
     @property
     def pose(self) -> CameraPose:
         return CameraPose(
-            source="configured (simulated camera mount)",
+            source=f"{self.config.hardware.cell.camera_pose_source()}, simulated",
             parent_frame="base",
             parent_T_camera=self.config.base_T_camera,
         )

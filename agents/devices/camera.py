@@ -45,6 +45,7 @@ class CameraAgent(Agent):
             for n in ("points", "height_map", "preview")
         }
         self._spawn(answer_queries, self._queryable("camera/capture", 8), self._capture)
+        self._spawn(answer_queries, self._queryable("camera/image", 8), self._image)
         self._spawn(answer_queries, self._queryable("camera/reserve", 64), self._answer_reserve)
         self._declare_client_watch()
         self._spawn(answer_queries, self._queryable("camera/tf_static", 8), self._tf_static)
@@ -94,6 +95,36 @@ class CameraAgent(Agent):
         self.pub["points"].put(m.serialize(cap.cloud))
         self.pub["height_map"].put(m.serialize(cap.height_map))
         return m.serialize(cap)
+
+    def image_msg(self, req):
+        """A grey image for calibration, with its intrinsics and the camera pose in use (refused while
+        another client holds the camera)."""
+        held = self.ownership.held_by_other(req.client_key)
+        if held:
+            raise CelebiError(held)
+        with self._device:
+            image = self.camera.capture_image()
+        t = image.timestamp_s
+        pose = image.pose
+        cell = self.hardware.cell
+        if pose.parent_T_camera is None:  # uncalibrated: a zero pose, and the source says so
+            pose_msg = m.make(m.T.POSE)
+        else:
+            c_T_cam = cell.container_T_camera(pose.parent_T_camera, pose.parent_frame)
+            pose_msg = m.pose_msg((cell.container.base_T_container @ c_T_cam).matrix())
+        stamped = m.make(m.T.POSE_STAMPED, header=m.header("base", t), pose=pose_msg)
+        return m.make(
+            m.T.CALIBRATION_IMAGE,
+            header=m.header(image.frame_id, t),
+            request_id=req.request_id,
+            image=m.mono_image(image.pixels, image.frame_id, t),
+            info=m.camera_info(image.intrinsics, image.frame_id, t),
+            camera_pose=stamped,
+            pose_source=pose.source,
+        )
+
+    def _image(self, query: zenoh.Query) -> bytes:
+        return m.serialize(self.image_msg(m.deserialize(payload_of(query), m.T.CAPTURE_REQUEST)))
 
     def _tf_static(self, _query: zenoh.Query) -> bytes:
         if self._last_pose is None:

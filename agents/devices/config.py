@@ -74,8 +74,12 @@ class RobotAgentConfig(_AgentConfig):
             return make_robot(SimUR5eConfig(hardware=hardware, sim=self.sim()))
         from hw.ur5e import UR5eConfig
 
-        try:
-            return make_robot(UR5eConfig(**self.ur5e))
+        if "tcp" in self.ur5e:
+            raise ConfigError("[ur5e] tcp: the TCP sent to the controller is the cell's "
+                              "[shovel.flange_T_tool] (the one the planner and the safety guard use; "
+                              "`celebi-agent calibrate tcp` measures it): remove it here")
+        try:  # the controller's own TCP speed limits and planes then apply to the shovel's tip
+            return make_robot(UR5eConfig(**self.ur5e, tcp=hardware.cell.shovel.flange_T_tool))
         except TypeError as e:
             raise ConfigError(f"[ur5e] {e}") from None
 
@@ -95,13 +99,28 @@ class CameraAgentConfig(_AgentConfig):
             from sim_mocks import SimDepthCameraConfig
 
             return make_camera(SimDepthCameraConfig(hardware=hardware, sim=self.sim()))
+        settings = self.zivid if self.driver == "zivid" else self.realsense
+        if "pose" in settings:
+            raise ConfigError(f"[{self.driver}] pose: the camera's pose is the cell's [camera.base_T_camera] "
+                              "(`celebi-agent calibrate hand-eye` measures it into the cell file the agents "
+                              "read, --cell): remove it here")
+        settings = {**settings, "pose": camera_pose(hardware.cell)}
         if self.driver == "zivid":
             from hw.cameras.zivid import ZividCameraConfig
 
-            return make_camera(ZividCameraConfig(**self.zivid))
+            return make_camera(ZividCameraConfig(**settings))
         from hw.cameras.realsense import RealSenseCameraConfig
 
-        return make_camera(RealSenseCameraConfig(**self.realsense))
+        return make_camera(RealSenseCameraConfig(**settings))
+
+
+def camera_pose(cell):
+    """The camera's pose as every camera driver of an agent reports it: the cell's mount, and whether
+    it was calibrated (`celebi.cell.Cell.camera_pose_source`)."""
+    from hw.protocols import CameraPose
+
+    return CameraPose(source=cell.camera_pose_source(), parent_frame="base",
+                      parent_T_camera=cell.camera.base_T_camera)
 
 
 AGENT_CONFIGS: dict[str, type[RobotAgentConfig] | type[CameraAgentConfig]] = {

@@ -52,6 +52,16 @@ class Measurement:
     msg: object
 
 
+@dataclass(frozen=True)
+class CameraImage:
+    """A decoded camera/image reply: grey pixels (H, W) uint8, `hw.protocols.CameraIntrinsics`."""
+
+    pixels: np.ndarray
+    intrinsics: object
+    pose_source: str
+    timestamp_s: float
+
+
 class CelebiClient:
     """A Zenoh session with a liveliness token; close it (or use ``with``)."""
 
@@ -304,6 +314,14 @@ class CelebiClient:
             filled_fraction=cap.filled_fraction,
             msg=cap,
         )
+
+    def image(self, timeout_s: float = 60.0) -> CameraImage:
+        """A grey image of the camera (hand-eye calibration) with its intrinsics, wherever the tool is."""
+        req = m.make(m.T.CAPTURE_REQUEST, header=m.header(), request_id=uuid.uuid4().hex[:12], nx=1, ny=1,
+                     cell_size_m=0.01, client_key=self.token_key)
+        msg = self._query("camera/image", m.serialize(req), m.T.CALIBRATION_IMAGE, timeout_s, again=True)
+        return CameraImage(m.image_pixels(msg.image), m.info_intrinsics(msg.info), msg.pose_source,
+                           m.stamp_s(msg.header.stamp))
 
     # ------------------------------------------------------------------ execution
 

@@ -31,6 +31,7 @@ class T:
     and the ROS 2 types it uses. Code names a type only through this table (keys.toml's types are
     checked against it, tests/agents/test_messages.py)."""
 
+    CALIBRATION_IMAGE = "celebi_msgs/msg/CalibrationImage"
     CAPTURE = "celebi_msgs/msg/Capture"
     CAPTURE_REQUEST = "celebi_msgs/msg/CaptureRequest"
     EXECUTE_ACK = "celebi_msgs/msg/ExecuteAck"
@@ -54,6 +55,7 @@ class T:
     TRANSFORM = "geometry_msgs/msg/Transform"
     TRANSFORM_STAMPED = "geometry_msgs/msg/TransformStamped"
     VECTOR3 = "geometry_msgs/msg/Vector3"
+    CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
     IMAGE = "sensor_msgs/msg/Image"
     JOINT_STATE = "sensor_msgs/msg/JointState"
     POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
@@ -285,6 +287,44 @@ def image_heights(msg) -> np.ndarray:
     if msg.encoding != "32FC1":
         raise MessageError(f"height map image must be 32FC1, got {msg.encoding!r}")
     return np.frombuffer(bytes(msg.data), dtype=np.float32).reshape(msg.height, msg.width).T.astype(float)
+
+
+def mono_image(pixels: np.ndarray, frame_id: str, t_s: float | None = None):
+    """``sensor_msgs/msg/Image`` (mono8) of a grey image (H, W) uint8."""
+    px = np.ascontiguousarray(np.asarray(pixels, dtype=np.uint8))
+    h, w = px.shape
+    return make(T.IMAGE, header=header(frame_id, t_s), height=h, width=w, encoding="mono8", is_bigendian=0,
+                step=w, data=px.reshape(-1))
+
+
+def image_pixels(msg) -> np.ndarray:
+    """The (H, W) uint8 array of a mono8 image written by `mono_image`."""
+    if msg.encoding != "mono8" or msg.step != msg.width or len(msg.data) != msg.height * msg.width:
+        raise MessageError(f"image must be mono8 of {msg.height}×{msg.width} with step {msg.width}, got "
+                           f"{msg.encoding!r}, step {msg.step}, {len(msg.data)} bytes")
+    return np.frombuffer(bytes(msg.data), dtype=np.uint8).reshape(msg.height, msg.width).copy()
+
+
+def camera_info(intrinsics, frame_id: str, t_s: float | None = None):
+    """``sensor_msgs/msg/CameraInfo`` of `hw.protocols.CameraIntrinsics` (plumb_bob distortion)."""
+    k = intrinsics
+    K = np.array([k.fx_px, 0.0, k.cx_px, 0.0, k.fy_px, k.cy_px, 0.0, 0.0, 1.0])
+    P = np.array([k.fx_px, 0.0, k.cx_px, 0.0, 0.0, k.fy_px, k.cy_px, 0.0, 0.0, 0.0, 1.0, 0.0])
+    return make(T.CAMERA_INFO, header=header(frame_id, t_s), height=k.height_px, width=k.width_px,
+                distortion_model="plumb_bob", d=np.asarray(k.distortion, dtype=float), k=K,
+                r=np.eye(3).reshape(-1), p=P)
+
+
+def info_intrinsics(msg):
+    """`hw.protocols.CameraIntrinsics` of a ``CameraInfo``."""
+    from hw.protocols import CameraIntrinsics
+
+    K = np.asarray(msg.k, dtype=float)
+    if not (np.all(np.isfinite(K)) and K[0] > 0 and K[4] > 0 and msg.width > 0 and msg.height > 0):
+        raise MessageError(f"camera info must have positive focal lengths and size, got k={K.tolist()}, "
+                           f"{msg.width}×{msg.height}")
+    return CameraIntrinsics(float(K[0]), float(K[4]), float(K[2]), float(K[5]), int(msg.width),
+                            int(msg.height), tuple(float(x) for x in msg.d))
 
 
 def features_msg(features, kind: str):

@@ -141,7 +141,7 @@ def access_control(identity: str, prefix: str, clients: tuple[str, ...], observe
             # commands and the clients' tokens (the dead-man switch) only from authorised clients
             _rule("command", ["ingress"], ["query"],
                   [f"{p}/robot/execute", f"{p}/robot/stop", f"{p}/robot/reserve", f"{p}/camera/capture",
-                   f"{p}/camera/reserve"]),
+                   f"{p}/camera/image", f"{p}/camera/reserve"]),
             _rule("client-tokens", ["ingress"], ["liveliness_token", "reply"], [f"{p}/clients/**"]),
             _rule("watch-clients", ["egress"], ["declare_liveliness_subscriber", "liveliness_query"],
                   [f"{p}/clients/**"]),
