@@ -41,13 +41,22 @@ class SimContainerConfig(ConfigModel):
 
     ``size`` (m) is also the simulation domain; particles are kept below ``size[2]``.
     ``boundary``: "sticky" (soil touching a wall stops), "slip" (only the normal component is
-    removed) or "friction" (Coulomb friction with coefficient ``friction``). ``size`` and
-    ``friction`` come from the cell unless the scene sets them.
+    removed) or "friction" (Coulomb friction with coefficient ``friction`` on the walls and the lid,
+    ``floor_friction`` on the floor; None: the walls' value, so that changing ``friction`` moves
+    both). ``size``, ``friction`` and ``floor_friction`` come from the cell unless the scene sets
+    them. The coefficients are run-time parameters with gradients (`Simulator.set_friction`,
+    `SimGradients.friction`): changing them compiles nothing.
     """
 
     size: PositiveVec3
     boundary: Literal["sticky", "slip", "friction"] = "friction"
     friction: NonNegFloat
+    floor_friction: NonNegFloat | None = None
+
+    @property
+    def floor_coefficient(self) -> float:
+        """The floor's Coulomb coefficient: ``floor_friction``, or the walls' where it is None."""
+        return self.friction if self.floor_friction is None else self.floor_friction
 
 
 class SoilConfig(ConfigModel):
@@ -190,7 +199,8 @@ class SceneConfig(ConfigModel):
         if not isinstance(data, dict):
             return data
         cell = load_cell(data.get("cell", DEFAULT_CELL))
-        container = _fill(data.get("container"), size=cell.container.size, friction=cell.container.friction)
+        container = _fill(data.get("container"), size=cell.container.size, friction=cell.container.friction,
+                          floor_friction=cell.container.floor_friction)
         tool = _fill(data.get("tool"), **{k: getattr(cell.shovel, k) for k in SHOVEL_GEOMETRY})
         return {**data, "container": container, "tool": tool, "soil": _soil_box(data.get("soil"), container)}
 

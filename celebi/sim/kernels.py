@@ -52,6 +52,8 @@ from celebi.sim.materials.base import DENSITY, POISSON, YOUNGS
 from celebi.sim.shovel import NORMAL_EPS, ShovelGeometry
 from celebi.sim.svd import make_svd
 
+#: the container's Coulomb coefficients, which are run-time parameters (`MPMKernels.wall_mu`, ...)
+FRICTION_FIELDS = ("friction", "floor_friction")
 GRID_PAD = 3  # cells of grid beyond each container wall: room for the B-spline stencil
 MASS_EPS = 1e-12  # (kg) node masses are floored at this before momentum is divided by them
 WALL_TOL_CELLS = 1e-3  # (cells) a grid node this close to a wall is on it
@@ -91,11 +93,13 @@ class MPMKernels:
     @staticmethod
     def compiled_scene(scene: SceneConfig) -> dict:
         """The part of ``scene`` that the constructor below compiles in (keep the two in step): all
-        of it but the tool's pose, the soil's sampling and the solver's run-time options, which the
-        simulator sets at run time. The material stays whole: its functions may close over its
-        values. `kernel_pool` reuses kernels across simulators by this."""
+        of it but the tool's pose, the Coulomb frictions (fields, `set_friction`), the soil's sampling
+        and the solver's run-time options, which the simulator sets at run time. The material stays
+        whole: its functions may close over its values. `kernel_pool` reuses kernels across simulators
+        by this."""
         data = scene.model_dump(mode="json")
-        data["tool"] = {k: v for k, v in data["tool"].items() if k not in ("position", "rotvec")}
+        data["tool"] = {k: v for k, v in data["tool"].items() if k not in ("position", "rotvec", "friction")}
+        data["container"] = {k: v for k, v in data["container"].items() if k not in FRICTION_FIELDS}
         data.pop("soil")
         data["solver"] = {k: data["solver"][k] for k in ("replay_window", "sleep")}
         return data
@@ -120,10 +124,8 @@ class MPMKernels:
         self.tool_centre = tuple((a + b) / 2 for a, b in zip(lo, hi, strict=True))  # tool frame, m
         self.tool_half = tuple((b - a) / 2 for a, b in zip(lo, hi, strict=True))
         self.gravity = scene.time.gravity
-        self.tool_mu = scene.tool.friction
         self.skin = scene.tool.contact_skin * self.dx
         self.band = max(self.skin, 0.05 * self.dx)  # width of the fade-out beyond the skin
-        self.wall_mu = scene.container.friction
         self.boundary = scene.container.boundary
         self.svd = make_svd(dtype)
         self.svd_eps = 1e-12 if dtype == ti.f64 else 1e-6
@@ -160,6 +162,11 @@ class MPMKernels:
         self.p_end = ti.Vector.field(3, f, needs_grad=True)  # ... and at its end
         self.R_end = ti.Matrix.field(3, 3, f, needs_grad=True)
         self.params = ti.field(f)  # material parameters, in `Material.parameter_names` order
+        # Coulomb coefficients soil–tool, soil–wall (and lid), soil–floor: scalar fields, so that a new
+        # value needs no compiling and the derived contact adjoints sum dL/dμ per thread (as the poses')
+        self.tool_mu = ti.field(f, needs_grad=True)
+        self.wall_mu = ti.field(f, needs_grad=True)
+        self.floor_mu = ti.field(f, needs_grad=True)
         # ... and each particle's copy of them, which `material_kernel`'s derived adjoint reads: the
         # parameter gradients (the material's and `p2g_adjoint`'s density term) land in the particle's
         # own row (summed by `Simulator.backward`), not in one shared accumulator that every thread's
@@ -199,6 +206,7 @@ class MPMKernels:
         fb.dense(ti.i, 2).place(self.slab_loop)
         fb.dense(ti.i, n_sub + 1).place(self.tool_p, self.tool_R)
         fb.place(self.p_start, self.R_start, self.p_end, self.R_end)
+        fb.place(self.tool_mu, self.wall_mu, self.floor_mu)
         fb.dense(ti.i, self.n_params).place(self.params)
         fb.dense(ti.i, N).place(self.particle_params)
         fb.place(self.p_vol, self.max_speed2, self.min_dist)
@@ -231,7 +239,7 @@ class MPMKernels:
         grad_particle = 2 * self.N * STATE_WIDTH + self.N * (9 + 9 + 3 + 3 + 3 + 3 + 9 + 3 + self.n_params)
         nodes = int(np.prod(self.grid_shape))
         grid = nodes * 14
-        tool = (self.n_sub + 3) * 12
+        tool = (self.n_sub + 3) * 12 + 3  # poses, and the three friction coefficients
         lists = 4 * (4 * self.N + 5 * nodes + 5 + (self.N + 1) * self.n_slabs)  # int32 lists and flags
         return per * (2 * (grad_particle + grid + tool) + 9 * self.N) + lists
 
@@ -319,11 +327,14 @@ class MPMKernels:
             elif ti.static(self.boundary == "slip"):
                 v[a] = ti.select(lo or hi, 0.0, v[a])
             else:
+                mu = self.wall_mu[None]
+                if ti.static(a == 2):  # the floor has its own coefficient (the lid keeps the walls')
+                    mu = ti.select(on_lo, self.floor_mu[None], mu)
                 vn = ti.abs(v[a])
                 vt = v
                 vt[a] = 0.0
                 vt_norm = ti.sqrt(vt.dot(vt) + 1e-20)
-                vt = vt * ti.max(0.0, 1.0 - self.wall_mu * vn / vt_norm)
+                vt = vt * ti.max(0.0, 1.0 - mu * vn / vt_norm)
                 v = ti.select(lo or hi, vt, v)
         return v
 
@@ -486,7 +497,7 @@ class MPMKernels:
         n = g / ti.sqrt(g.dot(g) + NORMAL_EPS)
         vc = self.tool_velocity(xi)
         contact = ti.min(ti.max((self.skin + self.band - d) / self.band, 0.0), 1.0)
-        return v + contact * (vc + self.coulomb(v - vc, n, self.tool_mu) - v)
+        return v + contact * (vc + self.coulomb(v - vc, n, self.tool_mu[None]) - v)
 
     @ti.func
     def node_near_tool(self, xi):
@@ -525,7 +536,7 @@ class MPMKernels:
         n = g / ti.sqrt(g.dot(g) + NORMAL_EPS)
         vc = self.tool_velocity(x_pred)
         contact = ti.min(ti.max(-d / (PENETRATION_RAMP * self.dx), 0.0), 1.0)
-        new_v += contact * (vc + self.coulomb(new_v - vc, n, self.tool_mu) - new_v)
+        new_v += contact * (vc + self.coulomb(new_v - vc, n, self.tool_mu[None]) - new_v)
         d2, g2 = self.tool_distance(xp + self.dt * new_v, self.p_end[None], self.R_end[None])
         # a Newton step onto the surface (exact on faces, first-order where the plates blend)
         return new_v + ti.select(d2 < 0.0, -d2 / self.dt, 0.0) * g2 / (g2.dot(g2) + NORMAL_EPS)

@@ -61,7 +61,10 @@ class SimGradients:
     ``controls`` (T×6, per control row), ``initial_pose`` (6: position then rotation vector),
     ``material`` (per unit of each parameter of the scene's material, e.g. per degree of friction
     angle; the keys are `Material.parameter_names`),
-    ``initial_x`` / ``initial_v`` (N×3, the particle state at the start of the run).
+    ``initial_x`` / ``initial_v`` (N×3, the particle state at the start of the run),
+    ``friction`` (per unit of each Coulomb coefficient, keys `FRICTIONS`: ``"tool"`` soil–tool,
+    ``"wall"`` soil–wall and lid, ``"floor"`` soil–floor; zero where the container's law is not
+    ``"friction"``).
     """
 
     controls: np.ndarray
@@ -69,6 +72,11 @@ class SimGradients:
     material: dict[str, float]
     initial_x: np.ndarray
     initial_v: np.ndarray
+    friction: dict[str, float] = field(default_factory=dict)
+
+
+#: the Coulomb coefficients a simulator takes at run time (`Simulator.set_friction`), in this order
+FRICTIONS = ("tool", "wall", "floor")
 
 
 @dataclass
@@ -161,6 +169,7 @@ class Simulator:
         self._window: ReplaySlots | None = None  # the replay window, from the first replay on
         self._closed = False
         self.set_material(self.scene.material)
+        self._write_friction()
         self.reset(progress=progress)
 
     # ------------------------------------------------------------------ set-up
@@ -223,6 +232,46 @@ class Simulator:
         k.p_vol[None] = self._particle_volume
         self._rest_source = None
         self._tape = None
+
+    @property
+    def friction(self) -> dict[str, float]:
+        """The Coulomb coefficients in use, keyed by `FRICTIONS`."""
+        c = self.scene.container
+        return {"tool": self.scene.tool.friction, "wall": c.friction, "floor": c.floor_coefficient}
+
+    def set_friction(self, tool: float | None = None, wall: float | None = None,
+                     floor: float | None = None) -> None:
+        """Change Coulomb coefficients (None: keep): soil–``tool``, soil–``wall`` (and the lid) and
+        soil–``floor``. Run-time parameters (no compiling), with gradients in `SimGradients.friction`.
+
+        Each coefficient is its own parameter: ``wall`` leaves the floor as it is, even where the
+        scene's floor followed the walls. As with `set_material`, the next `reset` settles the soil
+        again (the walls and the floor hold it as it settles)."""
+        self._live()
+        values = {"tool": tool, "wall": wall, "floor": floor}
+        for name, value in values.items():
+            if value is not None and not (math.isfinite(value) and value >= 0.0):
+                raise ConfigError(f"set_friction: {name} must be a finite Coulomb coefficient >= 0, "
+                                  f"got {value}")
+        container = {}
+        if wall is not None:
+            container["friction"] = float(wall)
+            if floor is None and self.scene.container.floor_friction is None:
+                container["floor_friction"] = self.scene.container.floor_coefficient  # the floor stays
+        if floor is not None:
+            container["floor_friction"] = float(floor)
+        sections = {"container": container} if container else {}
+        if tool is not None:
+            sections["tool"] = {"friction": float(tool)}
+        if sections:
+            self.scene = with_overrides(self.scene, **sections)
+            self._write_friction()
+            self._rest_source = None
+            self._tape = None
+
+    def _write_friction(self) -> None:
+        k, mu = self.k, self.friction
+        k.tool_mu[None], k.wall_mu[None], k.floor_mu[None] = mu["tool"], mu["wall"], mu["floor"]
 
     def reset(
         self, particles: np.ndarray | None = None, tool_pose: Pose | None = None, progress: bool = False
@@ -472,7 +521,7 @@ class Simulator:
                 )
             seeds.append(g)
         # Seed the adjoint of the final state in frame 0's gradients (replays overwrite values only).
-        for fld in (k.x, k.v, k.C, k.F, k.Jp, k.particle_params, k.tool_p, k.tool_R):
+        for fld in (k.x, k.v, k.C, k.F, k.Jp, k.particle_params, k.tool_p, k.tool_R, *self._mu_fields):
             fld.grad.fill(0.0)
         for fld, g in ((k.x, seeds[0]), (k.v, seeds[1])):
             frames = np.zeros((2, self.n_particles, 3), dtype=self._np_dtype)
@@ -522,6 +571,7 @@ class Simulator:
             material=material,
             initial_x=initial_x,
             initial_v=initial_v,
+            friction={name: float(f.grad[None]) for name, f in zip(FRICTIONS, self._mu_fields, strict=True)},
         )
         for name, value in [
             ("controls", g_controls),
@@ -531,6 +581,11 @@ class Simulator:
             if not np.all(np.isfinite(value)):
                 raise SimulationError(f"backward produced non-finite gradients for {name}")
         return grads
+
+    @property
+    def _mu_fields(self) -> tuple:
+        """The kernels' friction fields, in `FRICTIONS` order."""
+        return self.k.tool_mu, self.k.wall_mu, self.k.floor_mu
 
     def _step_poses(self, tape: _Tape, step: int) -> tuple[np.ndarray, np.ndarray]:
         lo, n = step * self.k.n_sub, self.k.n_sub

@@ -228,3 +228,30 @@ def test_sparser_checkpoints_and_a_tape_give_the_same_gradients_and_replay_only_
     assert replayed[3, 0] == 2 * 2 * 20 + 7 * (10 + 20), "without a tape every step is replayed"
     assert replayed[1, 7] == 0 and window_mb[1, 7] == 0.0, "a run kept whole needs no replay window"
     assert window_mb[3, 5] > 0.0, "the first replay allocates the window"
+
+
+def test_friction_gradients_match_finite_differences(recorded):
+    """The tool's, the walls' and the floor's Coulomb coefficients, each apart (the floor set
+    off the walls' value), against central differences of the same push. They are run-time
+    fields: changing them reuses the compiled kernels."""
+    sim, u, loss, _ = recorded
+    c = np.random.default_rng(0).normal(size=(sim.n_particles, 3))  # the readout of `loss`
+    start = {"tool": 0.6, "wall": 0.5, "floor": 0.4}
+    kernels = sim.k
+    try:
+        sim.set_friction(**start)
+        assert sim.k is kernels
+        sim.reset()
+        sim.run(u, requires_grad=True)
+        grads = sim.backward(grad_x=c).friction
+        h = 1e-5
+        for name, value in start.items():
+            sim.set_friction(**{name: value + h})
+            lp = loss()
+            sim.set_friction(**{name: value - h})
+            lm = loss()
+            sim.set_friction(**{name: value})
+            assert abs(grads[name]) > 1e-7, f"dL/dμ_{name} = {grads[name]}: the push should feel it"
+            assert_close((lp - lm) / (2 * h), grads[name], f"dL/dμ_{name}")
+    finally:
+        sim.set_friction(tool=0.5, wall=0.5, floor=0.5)

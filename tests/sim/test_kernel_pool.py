@@ -51,7 +51,8 @@ def test_the_layout_key_holds_what_the_kernels_compile_in_and_nothing_else():
     precision = RUNTIME["precision"]
     key = kernel_pool.layout_key(scene, 800, precision, 0)
     same = {
-        "tool": {"position": [0.03, 0.02, 0.05], "rotvec": [0.0, 0.1, 0.0]},
+        "tool": {"position": [0.03, 0.02, 0.05], "rotvec": [0.0, 0.1, 0.0], "friction": 0.3},
+        "container": {"friction": 0.2, "floor_friction": 0.9},  # run-time fields (`Simulator.set_friction`)
         "soil": {"seed": 7},
         "solver": {"checkpoint_every": 3, "tape_memory_mb": 0.0, "free_air_skip": True},
     }
@@ -62,7 +63,7 @@ def test_the_layout_key_holds_what_the_kernels_compile_in_and_nothing_else():
         "time": {"substeps": 25},
         "solver": {"replay_window": 5},
         "material": {"friction_angle_deg": 35.0},
-        "tool": {"friction": 0.3},
+        "container": {"boundary": "slip"},
     }
     for section, values in different.items():
         assert kernel_pool.layout_key(with_overrides(scene, **{section: values}), 800, precision, 0) != key
