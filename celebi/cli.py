@@ -41,6 +41,8 @@ COMMANDS: dict[str, tuple[str | None, str]] = {
     "causal": ("celebi.causal.cli:causal_command", "Compute (or show) a task's causal map."),
     "optimise": ("celebi.experiments.cli:optimise_command", "Optimise a skill on a task."),
     "experiment": ("celebi.experiments.cli:experiment_command", "The paper's tasks × seeds × methods."),
+    "identify": ("celebi.identify.cli:identify_app",
+                 "Identify the soil (friction angle, frictions) from executions: fit, study."),
 }
 
 #: group → {command: "module:function"}: commands a module above the group adds to it

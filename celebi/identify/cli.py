@@ -1,0 +1,150 @@
+"""`celebi identify ...`: fit the model's soil to recorded executions; regenerate the study's numbers.
+
+    celebi identify fit runs/exec/push-0.npz runs/exec/push-1.npz --scene my_scene.toml \\
+        --parameters friction_angle_deg,tool_friction --iterations 20 --out runs/identify-lab
+    celebi identify study --out runs/identify-study --json docs/data/identification_study.json
+
+The execution format is `celebi.identify.execution`'s (``.npz``). ``fit`` writes ``result.json``
+(the `IdentificationResult`), ``iterations.csv`` (one row per iteration, also written as the fit
+goes), ``maps.png`` (measured vs simulated height maps before and after the fit), ``profiles.png``
+(each parameter's loss profile) and ``history.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from celebi.config_io import parse_list
+from celebi.errors import ConfigError, exit_codes
+from celebi.report import new_run_folder
+
+identify_app = typer.Typer(help="Identify the soil from executions: fit, study.", no_args_is_help=True)
+
+ArchOption = Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")]
+PrecisionOption = Annotated[str, typer.Option(help="f32 (default) or f64.")]
+
+
+def _config(parameters: str | None, iterations: int, learning_rate: float, samplings: int,
+            profile_points: int, prior_weight_mm: float, seed: int, particles: int | None = None):
+    from celebi.config_io import validate_config
+    from celebi.identify.fit import IdentifyConfig
+
+    data = {"iterations": iterations, "learning_rate": learning_rate, "samplings": samplings,
+            "profile_points": profile_points, "prior_weight_m": prior_weight_mm * 1e-3, "seed": seed,
+            "n_particles": particles}
+    if parameters:
+        data["parameters"] = tuple(parse_list(parameters))
+    return validate_config(IdentifyConfig, data, "identification settings")
+
+
+def _runtime(arch: str, precision: str, deterministic: bool) -> dict:
+    if precision not in ("f32", "f64"):
+        raise ConfigError(f"--precision must be f32 or f64, got {precision!r}")
+    if arch not in ("auto", "cpu", "cuda"):
+        raise ConfigError(f"--arch must be auto, cpu or cuda, got {arch!r}")
+    return {"arch": arch, "precision": precision, "deterministic": deterministic}
+
+
+@identify_app.command("fit")
+@exit_codes()
+def fit_command(
+    executions: Annotated[list[Path], typer.Argument(
+        help="Execution files (.npz, celebi.identify.execution).")],
+    scene: Annotated[Path | None, typer.Option(
+        help="Model scene TOML (default: the packaged default scene).")] = None,
+    parameters: Annotated[str | None, typer.Option(
+        help="Comma-separated parameters to fit (default: friction_angle_deg,tool_friction,wall_friction,"
+             "floor_friction; also youngs_modulus, density).")] = None,
+    iterations: Annotated[int, typer.Option(help="Gradient steps.")] = 15,
+    learning_rate: Annotated[float, typer.Option(help="Step size, normalised units (Adam).")] = 0.1,
+    samplings: Annotated[int, typer.Option(help="Reconstructions of each start soil averaged (K).")] = 1,
+    profile_points: Annotated[int, typer.Option(
+        help="Points of each parameter's loss profile (0: none).")] = 5,
+    prior_weight_mm: Annotated[float, typer.Option(help="The prior's penalty at one σ (mm of loss).")] = 0.02,
+    seed: Annotated[int, typer.Option(help="Seed of the reconstructions.")] = 0,
+    particles: Annotated[int | None, typer.Option(
+        help="The model's particle count (default: the scene's sampling under the first start surface; "
+             "a count compiles its own kernels).")] = None,
+    out: Annotated[Path | None, typer.Option(
+        help="Output folder (default: a new runs/identify-<time>).")] = None,
+    arch: ArchOption = "auto",
+    precision: PrecisionOption = "f32",
+    deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
+) -> None:
+    """Fit the model's soil to executions; write the result, the fit per iteration and the plots."""
+    from celebi.identify.execution import load_execution
+    from celebi.identify.fit import Identification
+    from celebi.identify.plots import save_history_png, save_maps_png, save_profiles_png
+    from celebi.sim import load_scene
+
+    config = _config(parameters, iterations, learning_rate, samplings, profile_points, prior_weight_mm, seed,
+                     particles)
+    runtime = _runtime(arch, precision, deterministic)
+    loaded = [load_execution(p) for p in executions]
+    model_scene = load_scene(scene)
+    out = out if out is not None else new_run_folder("identify")
+    out.mkdir(parents=True, exist_ok=True)
+    live = out / "iterations.jsonl"
+    live.write_text("")
+
+    def on_iteration(record) -> None:  # the fit as it goes: a JSON line per iteration
+        with live.open("a") as f:
+            f.write(json.dumps(record.model_dump(mode="json")) + "\n")
+
+    fit = Identification(loaded, model_scene, config, runtime=runtime)
+    result = fit.run(progress=True, on_iteration=on_iteration)
+    result.save_json(out / "result.json")
+    result.save_csv(out / "iterations.csv")
+    save_maps_png(out / "maps.png", loaded, fit.maps_start, fit.maps_fit, result)
+    save_profiles_png(out / "profiles.png", result)
+    save_history_png(out / "history.png", result)
+    for name in result.parameters:
+        rep = result.reports[name]
+        width = "not determined" if rep.half_width is None else f"±{rep.half_width:.3g} {rep.unit}"
+        typer.echo(f"{name}: {rep.start:.4g} → {rep.value:.4g} {rep.unit} ({width})")
+    floor = "" if result.floor_m is None else f", floor {result.floor_m * 1e3:.3f} mm"
+    typer.echo(f"L1 {result.loss_start_m * 1e3:.3f} → {result.loss_fit_m * 1e3:.3f} mm{floor}, loss noise "
+               f"{result.loss_noise_m * 1e3:.3f} mm; wrote {out}")
+
+
+@identify_app.command("study")
+@exit_codes()
+def study_command(
+    out: Annotated[Path | None, typer.Option(
+        help="Folder for executions and fits (default: runs/...).")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Also write the numbers here (e.g. "
+                                                   "docs/data/identification_study.json).")] = None,
+    iterations: Annotated[int, typer.Option(help="Gradient steps of each fit.")] = 15,
+    samplings: Annotated[int, typer.Option(help="Reconstructions of each start soil averaged (K).")] = 1,
+    several: Annotated[int, typer.Option(help="Executions of the several-execution fit (1-3).")] = 3,
+    arch: ArchOption = "auto",
+    precision: PrecisionOption = "f32",
+    deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
+) -> None:
+    """Known soil in a simulated world, fitted back from one push and from several; a held-out push
+    predicted before and after, beside the floor of the world's true soil (docs/identification.md)."""
+    from celebi.identify.study import PUSHES, run_study
+
+    if not 1 <= several <= len(PUSHES) - 1:
+        raise ConfigError(f"--several must lie in [1, {len(PUSHES) - 1}], got {several}")
+    config = _config(None, iterations, 0.1, samplings, 5, 0.02, 0)
+    out = out if out is not None else new_run_folder("identify-study")
+    out.mkdir(parents=True, exist_ok=True)
+    numbers = run_study(config, several=several, out=out, runtime=_runtime(arch, precision, deterministic),
+                        progress=True)
+    text = json.dumps(numbers, indent=2)
+    (out / "study.json").write_text(text)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(text + "\n")
+    for label, fit in numbers["fits"].items():
+        errs = ", ".join(f"{n} {e:+.3g}" for n, e in fit["errors"].items())
+        typer.echo(f"fit on {label} ({len(fit['executions'])}): errors {errs}")
+    h = numbers["held_out"]
+    typer.echo(f"held-out {h['execution']}: L1 {h['before_fit_m'] * 1e3:.3f} mm before, "
+               + ", ".join(f"{k} {v * 1e3:.3f} mm" for k, v in h.items() if k.startswith("after"))
+               + f"; true soil {h['floor_true_soil_m'] * 1e3:.3f} mm; wrote {out}")

@@ -1,0 +1,110 @@
+"""An execution replayed on the model: its start soils, its controls, and the loss of its mean map.
+
+The model's start soil is rebuilt from the measured ``heights_before`` the way the loop's model
+rebuilds it (`celebi.perception.reconstruct.reconstruct_fixed_count`, at the simulator's particle
+count, since another count recompiles every kernel), ``samplings`` ways; the tool follows the
+executed path (`celebi.sim.kinematics.controls_from_poses`). The loss is the task yardstick's: the
+mean L1 (m) between the measured ``heights_after`` and the **mean** of the K simulated surfaces
+(`SoilSurface.of_scene`, the definition every loss of Celebi reads), so the sampling noise averages
+out of the number the fit descends. Its gradient with respect to every soil parameter chains
+dL/dh̄ → dL/dx (the surface's VJP) → the simulator's reverse pass (`SimGradients.material`,
+`SimGradients.friction`); with K > 1 the draws are run forward first (dL/dh̄ needs the mean), then
+again on the tape and reversed, as `celebi.tasks.rollout.expected_rollout` does.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from celebi.errors import ConfigError
+from celebi.geometry import Pose
+from celebi.identify.execution import Execution
+from celebi.identify.parameters import gradient_of
+from celebi.perception.loss import l1_loss
+from celebi.perception.reconstruct import particles_from_height_map, reconstruct_fixed_count
+from celebi.perception.surface import SoilSurface
+from celebi.sim.kinematics import controls_from_poses
+
+#: the seeds of an execution's K reconstructions are seed + SEED_STRIDE · k
+SEED_STRIDE = 1000
+
+
+def natural_count(execution: Execution, scene, seed: int = 0) -> int:
+    """Particles the scene's sampling puts under ``execution``'s measured start surface."""
+    return len(particles_from_height_map(execution.heights_before, execution.grid, dx=scene.grid.dx,
+                                         particles_per_cell=scene.soil.particles_per_cell,
+                                         jitter=scene.soil.jitter, seed=seed))
+
+
+@dataclass
+class Evaluation:
+    """One execution on the model at some parameters: the mean L1 ``loss`` (m), the K simulated
+    maps, and with a gradient dL/d(parameter) in physical units."""
+
+    loss: float
+    maps: np.ndarray
+    gradient: dict[str, float] | None = None
+
+    @property
+    def mean_map(self) -> np.ndarray:
+        return self.maps.mean(axis=0)
+
+
+class ExecutionModel:
+    """``execution`` on a simulator of ``scene`` with ``n_particles`` particles, read ``samplings``
+    ways (reconstructions from seeds ``seed + 1000 k``)."""
+
+    def __init__(self, execution: Execution, scene, n_particles: int, samplings: int = 1, seed: int = 0):
+        if abs(execution.dt_s - scene.time.dt) > 1e-9:
+            raise ConfigError(f"execution {execution.name!r}: its tool poses are {execution.dt_s} s apart "
+                              f"but the model steps {scene.time.dt} s (time.dt); resample the path at the "
+                              "model's step")
+        size = scene.container.size
+        (x0, y0), (ex, ey) = execution.grid.origin, execution.grid.extent
+        if x0 < -1e-9 or y0 < -1e-9 or x0 + ex > size[0] + 1e-9 or y0 + ey > size[1] + 1e-9:
+            raise ConfigError(f"execution {execution.name!r}: its height-map grid ({x0}..{x0 + ex}, "
+                              f"{y0}..{y0 + ey}) m lies outside the model's container {size[:2]} m")
+        if samplings < 1:
+            raise ConfigError(f"samplings must be >= 1, got {samplings}")
+        self.execution, self.scene = execution, scene
+        self.surface = SoilSurface.of_scene(scene, execution.grid)
+        self.starts = [reconstruct_fixed_count(execution.heights_before, execution.grid, scene, n_particles,
+                                               seed + SEED_STRIDE * k) for k in range(samplings)]
+        self.pose0 = Pose.from_matrix(execution.tool_poses[0])
+        self.controls = controls_from_poses(execution.tool_poses)
+
+    def simulate(self, sim, start: np.ndarray, requires_grad: bool = False) -> np.ndarray:
+        """The final particles of the executed path from soil ``start`` (settled under ``sim``'s soil)."""
+        sim.reset(particles=start, tool_pose=self.pose0)
+        return np.asarray(sim.run(self.controls, requires_grad=requires_grad).x, dtype=np.float64)
+
+    def evaluate(self, sim, with_grad: bool = False, names: tuple[str, ...] = (),
+                 starts: list[np.ndarray] | None = None) -> Evaluation:
+        """The loss of the mean simulated map against the measured one (and dL/d``names``)."""
+        starts = self.starts if starts is None else starts
+        single = with_grad and len(starts) == 1
+        maps, vjps = [], []
+        for start in starts:
+            x = self.simulate(sim, start, requires_grad=single)
+            if single:
+                h, vjp = self.surface.heights_and_vjp(x)
+                vjps.append(vjp)
+            else:
+                h = self.surface.heights(x)
+            maps.append(h)
+        maps = np.stack(maps)
+        loss, dL_dh = l1_loss(maps.mean(axis=0), self.execution.heights_after)
+        if not with_grad:
+            return Evaluation(loss, maps)
+        gradient = dict.fromkeys(names, 0.0)
+        for start in starts:
+            if single:
+                vjp = vjps[0]
+            else:  # again, on the tape this time
+                _, vjp = self.surface.heights_and_vjp(self.simulate(sim, start, requires_grad=True))
+            grads = sim.backward(vjp(dL_dh / len(starts)))
+            for name in names:
+                gradient[name] += gradient_of(grads, name)
+        return Evaluation(loss, maps, gradient)

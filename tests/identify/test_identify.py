@@ -1,0 +1,146 @@
+"""Soil identification on a small scene (float64, one thread): a known friction angle is recovered
+from the model's default, a held-out push is predicted better after the fit, and the files and
+settings fail with messages that name the problem.
+
+Run one: pytest tests/identify/test_identify.py -k recovers
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from celebi.errors import ConfigError
+from celebi.identify import IdentificationResult, IdentifyConfig, load_execution, save_execution
+from celebi.identify.synthetic import Push
+
+RUNTIME = dict(arch="cpu", precision="f64", deterministic=True)
+#: a 10 × 4 cm container with 2.5 cm of soil at 4 particles per 1 cm cell (384 particles)
+SCENE = {
+    "container": {"size": [0.10, 0.04, 0.06]},
+    "soil": {"box_min": [0, 0, 0], "box_max": [0.10, 0.04, 0.025], "particles_per_cell": 4, "seed": 3},
+    "grid": {"dx": 0.01},
+    "tool": {"blade_width": 0.02, "blade_length": 0.04, "thickness": 0.004, "wall_height": 0.01,
+             "position": [0.02, 0.02, 0.045]},
+}
+WORLD_PHI, MODEL_PHI = 36.0, 30.0
+FIT_PUSH = Push(x_start_m=0.02, y_m=0.02, depth_m=0.012, length_m=0.04)
+HELD_OUT_PUSH = Push(x_start_m=0.015, y_m=0.02, depth_m=0.008, length_m=0.05, tilt_deg=20.0)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    """A world of φ = 36° (its own sampling of the soil) records two pushes; the model (φ = 30°, the
+    scene's default, its soil reconstructed from the measured start at the world's particle count,
+    so one compiled layout serves both) fits φ to the first."""
+    from celebi.identify.fit import Identification
+    from celebi.identify.synthetic import simulate_execution
+    from celebi.perception.grid import default_grid
+    from celebi.sim import Simulator, scene_from_dict
+
+    scene = scene_from_dict(SCENE)
+    sim = Simulator(scene, **RUNTIME)
+    grid = default_grid(scene.container.size[:2])
+    sim.set_material({"friction_angle_deg": WORLD_PHI})
+    executions = [simulate_execution(sim, FIT_PUSH, grid, "fit"),
+                  simulate_execution(sim, HELD_OUT_PUSH, grid, "held-out")]
+    sim.set_material({"friction_angle_deg": MODEL_PHI})
+    config = IdentifyConfig(parameters=("friction_angle_deg",), iterations=7, learning_rate=0.15,
+                            profile_points=3, noise_samplings=1)
+    fit = Identification(executions[:1], scene, config, sim=sim)
+    result = fit.run()
+    yield sim, scene, fit, result, executions
+    sim.close()
+
+
+def test_recovers_the_friction_angle_and_predicts_a_held_out_push_better(fitted, tmp_path):
+    from celebi.identify.model import ExecutionModel
+    from celebi.identify.plots import save_history_png, save_maps_png, save_profiles_png
+
+    sim, scene, fit, result, executions = fitted
+    phi = result.values["friction_angle_deg"]
+    assert abs(phi - WORLD_PHI) <= 3.0, f"fitted φ = {phi:.2f}°, the world's {WORLD_PHI}° (from {MODEL_PHI}°)"
+    assert result.loss_fit_m < result.loss_start_m
+    held = ExecutionModel(executions[1], scene, sim.n_particles)
+    losses = {}
+    for label, value in (("before", MODEL_PHI), ("after", phi)):
+        sim.set_material({"friction_angle_deg": value})
+        losses[label] = held.evaluate(sim).loss
+    assert losses["after"] < losses["before"], f"held-out L1 {losses} (m): the fit should predict it better"
+    # the result is a JSON document, its iterations a table, and the figures draw from it
+    back = IdentificationResult.load_json(result.save_json(tmp_path / "result.json"))
+    assert back.values == result.values and len(back.iterations) == 7
+    rows = (result.save_csv(tmp_path / "iterations.csv")).read_text().splitlines()
+    assert rows[0].startswith("iteration,loss_m,prior_m,friction_angle_deg") and len(rows) == 8
+    report = result.reports["friction_angle_deg"]
+    assert len(report.profile) == 3 and report.curvature_m is not None and result.loss_noise_m > 0
+    for save, args in ((save_maps_png, (executions[:1], fit.maps_start, fit.maps_fit, result)),
+                       (save_profiles_png, (result,)), (save_history_png, (result,))):
+        assert save(tmp_path / f"{save.__name__}.png", *args).stat().st_size > 1000
+
+
+def test_the_command_fits_execution_files_and_writes_its_report(fitted, tmp_path):
+    """``celebi identify fit`` on files of the executions, in this process (the kernels of the
+    fixture's simulator, closed, serve the command's: no compiling)."""
+    from typer.testing import CliRunner
+
+    from celebi.cli import app
+
+    sim, _, _, _, executions = fitted
+    paths = [save_execution(tmp_path / f"{e.name}.npz", e) for e in executions[:1]]
+    (tmp_path / "scene.toml").write_text(_toml(SCENE))
+    sim.close()  # its kernels go to the pool
+    out = tmp_path / "out"
+    args = ["identify", "fit", *map(str, paths), "--scene", str(tmp_path / "scene.toml"),
+            "--parameters", "friction_angle_deg", "--iterations", "2", "--profile-points", "0",
+            "--particles", str(sim.n_particles), "--arch", "cpu", "--precision", "f64", "--deterministic",
+            "--out", str(out)]
+    run = CliRunner().invoke(app, args)
+    assert run.exit_code == 0, run.output
+    assert "friction_angle_deg: 30 →" in run.output
+    written = ("result.json", "iterations.csv", "iterations.jsonl", "maps.png", "profiles.png", "history.png")
+    for name in written:
+        assert (out / name).is_file(), name
+    assert len((out / "iterations.jsonl").read_text().splitlines()) == 2
+    assert json.loads((out / "result.json").read_text())["parameters"] == ["friction_angle_deg"]
+
+
+def _toml(data: dict) -> str:
+    lines = []
+    for section, values in data.items():
+        lines.append(f"[{section}]")
+        lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
+    return "\n".join(lines) + "\n"
+
+
+def test_execution_files_round_trip_and_bad_ones_name_the_problem(tmp_path):
+    from celebi.identify import Execution
+    from celebi.perception.grid import HeightMapGrid
+
+    grid = HeightMapGrid((0.0, 0.0), 0.005, (4, 3))
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, 0, 3] = [0.01, 0.011, 0.012]
+    ex = Execution("a", grid, np.full((4, 3), 0.02), np.full((4, 3), 0.021), poses, 0.01, {"theta": [0.1]})
+    back = load_execution(save_execution(tmp_path / "a.npz", ex))
+    assert back.grid == grid and back.meta == {"theta": [0.1]}
+    np.testing.assert_array_equal(back.tool_poses, poses)
+    np.savez(tmp_path / "bad.npz", heights_before=np.zeros((4, 3)))
+    with pytest.raises(ConfigError, match="lacks .*heights_after"):
+        load_execution(tmp_path / "bad.npz")
+    with pytest.raises(ConfigError, match="heights_after has shape"):
+        Execution("b", grid, np.zeros((4, 3)), np.zeros((3, 3)), poses, 0.01)
+    with pytest.raises(ConfigError, match="tool_poses must be rigid"):
+        Execution("c", grid, np.zeros((4, 3)), np.zeros((4, 3)), poses * 2.0, 0.01)
+
+
+def test_settings_reject_unknown_parameters_and_bad_bounds():
+    with pytest.raises(ValueError, match="unknown parameter 'cohesion'"):
+        IdentifyConfig(parameters=("cohesion",))
+    with pytest.raises(ValueError, match=r"bounds.tool_friction: a Coulomb coefficient is >= 0"):
+        IdentifyConfig(bounds={"tool_friction": (-0.1, 0.5)})
+    with pytest.raises(ValueError, match=r"bounds.friction_angle_deg must be finite with lo < hi"):
+        IdentifyConfig(bounds={"friction_angle_deg": (40.0, 30.0)})
+    with pytest.raises(ValueError, match="noise_samplings"):
+        IdentifyConfig(samplings=4, noise_samplings=2)
