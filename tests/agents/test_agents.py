@@ -254,6 +254,19 @@ def test_a_bare_skill_is_measured_against_the_surface_before_it_without_a_loss(a
     assert np.isnan(msg.loss_m) and msg.task == "" and len(msg.target_features.names) == 0
     extra = dict(zip(msg.names, msg.values, strict=True))
     assert extra["reference_m"] == pytest.approx(features["reference_m"])
+    # the same bag as an execution for soil identification: the maps the client got, the path it dug
+    from agents.recorded_executions import executions_from_bag
+    from celebi.skills import default_skill_config, make_skill
+
+    (execution,) = executions_from_bag(bag, default_grid(), dt_s=0.01)
+    np.testing.assert_allclose(execution.heights_before, before, atol=1e-6)
+    np.testing.assert_allclose(execution.heights_after, after, atol=1e-6)
+    path = make_skill(default_skill_config("excavate")).waypoints(np.array([0, -0.5, 0, 0, 0.0])).poses
+    start, end = execution.tool_poses[0], execution.tool_poses[-1]
+    assert np.linalg.norm(start[:3, 3] - path[0].position) < 0.003   # from the skill's first waypoint …
+    assert np.linalg.norm(end[:3, 3] - path[-1].position) < 0.003    # … to its last, as executed
+    duration = execution.steps * execution.dt_s
+    assert 0.5 * summary["execution"]["duration_s"] < duration <= summary["execution"]["duration_s"] + 0.05
     for bad, words in (
         (("--skill", "excavate", "--task", "excavate-1"), "either --task"),
         (("--skill", "dig"), "'excavate' or 'level'"),
