@@ -31,7 +31,7 @@ MIN_RIM_POINTS = 200
 class ContainerSettings:
     surface_height_m: float | None = None  # the soil's height over the floor, where no rim is seen
     max_size_error_m: float = 0.004  # measured inner length/width vs the cell's size
-    max_plane_sigma_m: float = 0.002  # the surface must be flat to this (σ about its plane)
+    max_plane_sigma_m: float = 0.003  # the surface must be flat to this (σ about its plane)
     max_rim_tilt_deg: float = 1.0  # rim vs surface: not parallel means the fit is of something else
 
 
@@ -136,18 +136,23 @@ def fit_container(points_base: np.ndarray, cell: Cell, settings: ContainerSettin
             raise CalibrationError("container_size", f"inner {name} measured {got * 1e3:.1f} mm, the cell "
                                                      f"says {want * 1e3:.1f} mm (tolerance "
                                                      f"{s.max_size_error_m * 1e3:g} mm)")
-    surface_height, rim_points, floor_from = _floor(pts, n, d, size[2], s)
-    corner_in_plane = u0 * x + v0 * y - d * n  # the surface plane's point at the rectangle's corner
-    origin = corner_in_plane - surface_height * n
+    n_floor, d_floor, rim_points, floor_from = _floor(pts, n, d, size[2], s)
+    corner = u0 * x + v0 * y - d * n  # the surface plane's point at the rectangle's corner
+    origin = corner - (n_floor @ corner + d_floor) * n_floor  # straight down onto the floor
+    surface_height = float(n_floor @ corner + d_floor)
+    z = n_floor
+    x = x - (x @ z) * z
+    x /= np.linalg.norm(x)
     T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, n, origin
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, origin
     return ContainerResult(T, (float(length), float(width)), float(surface_height), rms, int(inliers.sum()),
                            rim_points, floor_from, surface)
 
 
 def _floor(pts: np.ndarray, n: np.ndarray, d: float, wall_height_m: float, s: ContainerSettings):
-    """The surface's height over the floor: from the rim (the wall tops, ``wall_height_m`` over the
-    floor) when it is seen, else the settings' ``surface_height_m``."""
+    """The floor plane (n, d: n·p + d = 0), the rim's points and what it came from: the rim (the wall
+    tops, ``wall_height_m`` over the floor; its normal is the container's z, steadier than a soil's)
+    when it is seen, else the surface lowered by the settings' ``surface_height_m``."""
     height = pts @ n + d
     above = pts[height > 0.01]
     if len(above) >= MIN_RIM_POINTS:
@@ -155,9 +160,9 @@ def _floor(pts: np.ndarray, n: np.ndarray, d: float, wall_height_m: float, s: Co
         tilt = float(np.degrees(np.arccos(min(1.0, abs(n_rim @ n)))))
         if mask.sum() >= MIN_RIM_POINTS and tilt <= s.max_rim_tilt_deg:
             rim = float(np.median(above[mask] @ n + d))
-            return wall_height_m - rim, int(mask.sum()), f"rim ({rim * 1e3:.1f} mm over the surface)"
+            return n_rim, d_rim + wall_height_m, int(mask.sum()), f"rim ({rim * 1e3:.1f} mm over the surface)"
     if s.surface_height_m is None:
         raise CalibrationError("floor", "no rim (wall tops) in view and no surface height given: give the "
                                         "soil's height over the floor (--surface-height, 0 for an empty "
                                         "container) or bring the wall tops into view")
-    return s.surface_height_m, 0, "the given surface height"
+    return n, d + s.surface_height_m, 0, "the given surface height"

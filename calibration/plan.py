@@ -35,10 +35,11 @@ _HAND_EYE_PATTERN = (
 
 
 def hand_eye_poses(cell: Cell, n: int = 12, tilt_deg: float = 20.0, yaw_deg: float = 25.0,
-                   height_m: tuple[float, float] = (0.16, 0.21), span_m: tuple[float, float] = (0.08, 0.04),
+                   height_m: tuple[float, float] = (0.14, 0.17), span_m: tuple[float, float] = (0.08, 0.04),
                    ) -> list[Pose]:
     """``n`` (3 to 12) tool poses ``container_T_tool`` for hand-eye views: tip heights in ``height_m``
-    over the floor, within ``span_m`` (x, y) of the container's centre."""
+    over the floor (the shovel clear of the wall tops, the wrists clear of the camera mount above),
+    within ``span_m`` (x, y) of the container's centre."""
     if not 3 <= n <= len(_HAND_EYE_PATTERN):
         raise ConfigError(f"hand-eye views must be in [3, {len(_HAND_EYE_PATTERN)}], got {n}")
     if not (0 < tilt_deg <= 40 and 0 <= yaw_deg <= 90):

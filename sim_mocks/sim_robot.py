@@ -4,7 +4,9 @@ It implements :class:`hw.protocols.Robot` exactly as the ur-rtde driver does (li
 precondition decorators, the same errors), so the robot agent cannot tell them apart. Each
 joint sample is held for its 2 ms period on an absolute clock; every simulator step (10 ms) the
 tool pose of the sample reached, from forward kinematics of the cell's UR5e model, is streamed
-to the world process (`sim_mocks.world`), which moves its shovel along it. A stop, an abort and
+to the world process (`sim_mocks.world`), which moves its shovel along it — in the cell's *true*
+container frame (`sim_mocks.truth`), as a real container that stands elsewhere than its cell file
+says gets dug where the arm really goes. A stop, an abort and
 a protective stop decelerate along the path (`sim_mocks.stopping`), as a UR does, before
 ``execute`` returns. Faults from the config: latency before motion, a protective stop or an
 abrupt process crash after N samples.
@@ -37,6 +39,7 @@ from hw.protocols import (
 from hw.trajectory import JointTrajectory
 from sim_mocks.config import SimConfig
 from sim_mocks.stopping import controlled_stop
+from sim_mocks.truth import true_frames
 from sim_mocks.world import WorldClient, spawn_world
 
 logger = logging.getLogger(__name__)
@@ -60,7 +63,10 @@ class SimUR5e(Robot):
     def __init__(self, config: SimUR5eConfig):
         self.config = config
         cell = config.hardware.cell
-        self._kin = CellKinematics(load_model(cell.shovel.flange_T_tool), cell.container.base_T_container)
+        # the world's container is the true one (sim_mocks.truth): a container that is not where the cell
+        # says it is gets dug where the arm really goes
+        true_container = true_frames(config.sim.truth, cell).base_T_container
+        self._kin = CellKinematics(load_model(cell.shovel.flange_T_tool), true_container)
         self._q = np.array(config.sim.robot.start_q_rad, dtype=float)
         self._qd = np.zeros(6)
         self._lock = threading.Lock()

@@ -13,13 +13,24 @@ import pytest
 
 from agents.sim_cell import start_sim_cell
 
+#: a simulated cell whose true frames are the cell's own (the packaged sim miscalibrates it, as a real
+#: cell is before calibration; these tests measure the agents, not the calibration)
+EXACT_TRUTH = """
+[truth]
+camera_error = { position = [0.0, 0.0, 0.0], rotvec = [0.0, 0.0, 0.0] }
+container_error = { position = [0.0, 0.0, 0.0], rotvec = [0.0, 0.0, 0.0] }
+board_error = { position = [0.0, 0.0, 0.0], rotvec = [0.0, 0.0, 0.0] }
+"""
 
-def module_cell(tmp_path_factory, request, sim_extra: str = ""):
+
+def module_cell(tmp_path_factory, request, sim_extra: str = "", exact: bool = True):
     """The module's cell (its prefix and folder named after the module), with ``sim_extra`` laid over
-    the simulated hardware's defaults (e.g. injected faults); no camera preview."""
+    the simulated hardware's defaults (e.g. injected faults), its true frames the cell's own unless
+    not ``exact``; no camera preview."""
     name = request.module.__name__.rsplit(".", 1)[-1].replace("_", "-")
     folder = tmp_path_factory.mktemp(name)
-    return start_sim_cell(folder, f"celebi/{name}", camera_extra="preview_rate_hz = 0.0", sim_extra=sim_extra)
+    extra = sim_extra + (EXACT_TRUTH if exact else "")
+    return start_sim_cell(folder, f"celebi/{name}", camera_extra="preview_rate_hz = 0.0", sim_extra=extra)
 
 
 @pytest.fixture(scope="module")

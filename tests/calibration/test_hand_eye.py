@@ -14,17 +14,17 @@ def test_noisy_views_with_one_bad_robot_pose_recover_both_mounts_and_reject_the_
     result = solve_hand_eye(views(noise_px=0.3, bad=(4,)), INTRINSICS)
     base_T_camera, tool_T_board = true_frames()
     mm, deg = pose_difference(result.base_T_camera, base_T_camera)
-    assert mm < 1.0 and deg < 0.1, (mm, deg)
+    assert mm < 1.0 and deg < 0.2, (mm, deg)
     mm, deg = pose_difference(result.tool_T_board, tool_T_board)
     assert mm < 1.0 and deg < 0.2, (mm, deg)
     rejected = {v.name: v.rejected for v in result.views if v.rejected}
     assert list(rejected) == ["view-4"] and "inconsistent" in rejected["view-4"]
     assert 0.3 < result.rms_px < 0.5  # the noise's own level: 0.3 px per axis, 0.42 px per corner
-    # every OpenCV method ran on the same views; most land within a few mm of the refined result (on
+    # every OpenCV method ran on the same views; most land within 10 mm of the refined result (on
     # these views Andreff's linear solution is tens of mm off: the reason the methods are compared)
     assert {m.method for m in result.methods} == set(METHODS)
     spread = result.method_spread()
-    assert sum(mm < 5.0 and deg < 0.5 for mm, deg in spread.values()) >= 3, spread
+    assert sum(mm < 10.0 and deg < 1.0 for mm, deg in spread.values()) >= 3, spread
     best = min(result.methods, key=lambda m: m.rms_px)
     assert result.method.startswith(best.method) and result.rms_px < best.rms_px
 

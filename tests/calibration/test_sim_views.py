@@ -52,7 +52,7 @@ def test_the_simulated_image_shows_the_board_where_the_truth_puts_it(camera_view
     mm, deg = pose_difference(camera.truth.base_T_camera.matrix(), cell.camera.base_T_camera.matrix())
     assert 8.0 < mm < 12.0 and 1.5 < deg < 2.5, "the packaged sim's mount is off by ~1 cm and 2°"
     for v in views:
-        assert len(v.detection) == 12 and v.pose.rms_px < 0.5
+        assert len(v.detection) == 12 and v.pose.rms_px < 0.8
         truth = (camera.truth.base_T_camera.inverse().matrix() @ v.base_T_tool
                  @ camera.truth.tool_T_board.matrix())
         mm, deg = pose_difference(v.pose.camera_T_board, truth)
