@@ -185,6 +185,8 @@ def run_hand_eye(run: CalibrationRun, n_views: int = 12, settings: HandEyeSettin
                                                    f"the cell's nominal one (at most {limit_mm:g} mm, "
                                                    f"{limit_deg:g}°): wrong board, cell or camera")
     except CalibrationError as e:
+        if skipped:
+            e.args = (f"{e}; poses not reached: {skipped}",)
         run.finish("hand_eye", summary, e)
         raise
     used = result.used
