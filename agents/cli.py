@@ -272,6 +272,48 @@ def demo(
     run_demo(out, task, rounds, echo=typer.echo, method=method)
 
 
+@app.command()
+@zenoh_command(**CLIENT_DEFAULTS)
+def stop(
+    zenoh: ZenohSettings,
+    reason: Annotated[str, typer.Option("--reason", help="Logged by the robot agent.")
+                      ] = "stop from the command line",
+    prefix: Prefix = DEFAULT_PREFIX,
+    wait_s: WaitS = 5.0,
+) -> None:
+    """Stop the robot now (whoever runs it: any client may stop it) and print its status after."""
+    from agents.transport.client import CelebiClient
+
+    with CelebiClient(zenoh, prefix) as client:
+        client.wait_for(("robot",), timeout_s=wait_s)
+        typer.echo(_status_line(client.stop(reason=reason)))
+
+
+@app.command()
+@zenoh_command(**CLIENT_DEFAULTS)
+def status(
+    zenoh: ZenohSettings,
+    prefix: Prefix = DEFAULT_PREFIX,
+    wait_s: WaitS = 5.0,
+) -> None:
+    """Which agents are alive, and the robot's status (connected, ready, executing, stops, owner, joints)."""
+    from agents.transport.client import CelebiClient
+
+    with CelebiClient(zenoh, prefix) as client:
+        client.wait_for(("robot",), timeout_s=wait_s)
+        typer.echo(f"agents alive: {', '.join(sorted(client.agents()))}")
+        typer.echo(_status_line(client.robot_status()))
+
+
+def _status_line(st) -> str:
+    q = ", ".join(f"{v:.4f}" for v in st.q)
+    flags = [name for name in ("connected", "ready", "executing", "protective_stop", "emergency_stop")
+             if getattr(st, name)]
+    owner = f"; held by {st.owner} ({st.owner_lease_left_s:.0f} s left)" if st.owner else ""
+    running = f"; running {st.request_id}" if st.executing and st.request_id else ""
+    return f"robot: {' '.join(flags) or 'not connected'}{running}{owner}; q = [{q}] rad; {st.detail}"
+
+
 credentials_app = typer.Typer(help="A secure cell's identities: certificates and Zenoh configurations.",
                                no_args_is_help=True)
 app.add_typer(credentials_app, name="credentials")

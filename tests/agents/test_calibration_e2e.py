@@ -43,7 +43,7 @@ def _surface_error_m(client, world: WorldClient, grid: HeightMapGrid) -> float:
     return float(np.mean(np.abs(measured - true)[inside]))
 
 
-@pytest.mark.slow  # ~2 min: agents start, 8 board views, a cloud, 5 pivot poses, a camera restart
+@pytest.mark.slow  # ~80 s: agents start, status and stop, 8 board views, a cloud, 5 pivot poses, a restart
 def test_calibrating_the_default_simulated_cell_recovers_its_true_frames_and_fixes_the_height_map(tmp_path):
     file, reports = tmp_path / "lab-cell.toml", tmp_path / "reports"
     cell_before = load_cell()
@@ -56,6 +56,12 @@ def test_calibrating_the_default_simulated_cell_recovers_its_true_frames_and_fix
         try:
             with cell.client() as client:
                 before = _surface_error_m(client, world, grid)
+
+            status = _cli("status", *cell.cli_args())
+            assert status.returncode == 0 and "agents alive: camera, robot" in status.stdout, status.stderr
+            assert "robot: connected ready" in status.stdout
+            stopped = _cli("stop", "--reason", "bring-up check", *cell.cli_args())
+            assert stopped.returncode == 0 and "robot: connected ready" in stopped.stdout, stopped.stderr
 
             refused = _cli("calibrate", "container", "--file", str(file), "--out", str(reports / "c0"),
                            *cell.cli_args())
