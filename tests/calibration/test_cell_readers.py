@@ -1,0 +1,55 @@
+"""The calibration file is the one place the frames live: the agents' devices take them from it."""
+
+from __future__ import annotations
+
+import pytest
+
+from agents.devices.config import CameraAgentConfig, RobotAgentConfig
+from calibration import write_calibration
+from celebi.errors import ConfigError
+from celebi.geometry import Pose
+from hw.safety import SafetyGuard
+
+
+@pytest.fixture
+def calibrated(tmp_path):
+    path = tmp_path / "lab-cell.toml"
+    write_calibration(path, "hand_eye", Pose((0.43, 0.01, 0.61), (3.1, 0.02, 0.0)),
+                      {"method": "park", "residuals": {"reprojection_rms_px": 0.2}, "views": 10})
+    write_calibration(path, "tcp", Pose((0.001, 0.0, 0.181), (3.141592653589793, 0.0, 0.0)),
+                      {"method": "pivot", "residuals": {"rms_m": 2e-4}, "views": 6})
+    write_calibration(path, "container", Pose((0.302, -0.061, 0.001), (0.0, 0.0, 0.004)),
+                      {"method": "ransac", "residuals": {"plane_sigma_m": 1e-3}, "views": 1})
+    return path
+
+
+@pytest.mark.parametrize("driver", ["realsense", "zivid"])
+def test_a_real_camera_reports_the_calibrated_mount_and_refuses_its_own_copy(calibrated, driver):
+    agent = CameraAgentConfig(driver=driver, cell=str(calibrated))
+    hardware = agent.hardware()
+    pose = agent.device(hardware).config.pose
+    mount = Pose((0.43, 0.01, 0.61), (3.1, 0.02, 0.0))
+    assert pose.parent_T_camera == hardware.cell.camera.base_T_camera == mount
+    assert pose.parent_frame == "base" and pose.source.startswith("hand-eye calibration")
+    assert "(park)" in pose.source
+    own_pose = {driver: {"pose": {"source": "configured"}}}
+    own = CameraAgentConfig(driver=driver, cell=str(calibrated), **own_pose)
+    with pytest.raises(ConfigError, match=rf"\[{driver}\] pose: the camera's pose is the cell's"):
+        own.device(hardware)
+
+
+def test_a_nominal_cells_camera_says_it_is_nominal_not_uncalibrated():
+    agent = CameraAgentConfig(driver="realsense")
+    pose = agent.device(agent.hardware()).config.pose
+    assert pose.parent_T_camera is not None and pose.source.startswith("configured (the cell's nominal")
+
+
+def test_the_ur5e_sends_the_cells_tcp_and_the_guard_plans_in_the_calibrated_container(calibrated):
+    agent = RobotAgentConfig(cell=str(calibrated))
+    hardware = agent.hardware()
+    assert agent.device(hardware).config.tcp == Pose((0.001, 0.0, 0.181), (3.141592653589793, 0.0, 0.0))
+    with pytest.raises(ConfigError, match=r"\[ur5e\] tcp: the TCP sent to the controller is the cell's"):
+        RobotAgentConfig(cell=str(calibrated), ur5e={"host": "h", "tcp": {"position": [0, 0, 0.2]}}).device(
+            hardware)
+    assert SafetyGuard(hardware).config.cell.container.base_T_container == Pose((0.302, -0.061, 0.001),
+                                                                                (0.0, 0.0, 0.004))
