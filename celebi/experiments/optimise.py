@@ -3,18 +3,20 @@
 The methods and their rules are `celebi.optim.methods` (one table, one ask-and-tell object per
 method; docs/optimisation.md): ``rmsprop-0.1``, ``rmsprop-0.01`` (Eq. 2, fixed α, G = identity),
 ``causal`` (α and G from the causal guidance and the task's causal map), ``cma-es`` (at the same
-number of rollouts), and ``<gradient method>+smoothed`` (the same rule on the smoothed gradient of
-`celebi.tasks.estimators`; an epoch then costs one gradient and 2K forward rollouts, all counted in
-``rollouts``). This module is the driver every user shares — `celebi optimise`, `celebi
-experiment` and the closed loop (`run_epochs`): each epoch it asks the optimiser for Θ, rolls it
-out (`celebi.tasks.rollout`, with the gradient for the gradient methods) and tells it the result.
+simulator cost: `celebi.experiments.budget`), and ``<gradient method>+smoothed`` (the same rule on
+the smoothed gradient of `celebi.tasks.estimators`; an epoch then costs one gradient and 2K
+forward rollouts, all counted in ``rollouts``). This module is the driver every user shares —
+`celebi optimise`, `celebi experiment` and the closed loop (`run_epochs`): each epoch it asks the
+optimiser for Θ, rolls it out (`celebi.tasks.rollout`, with the gradient for the gradient methods)
+and tells it the result.
 
 An epoch is one rollout, or with ``settings.samplings = K`` an expected rollout over the seed's K
 environment draws (`celebi.tasks.rollout.expected_rollout`): the loss, features and gradient of the
 mean height map, its floor and the spread of the K losses recorded beside it. Its record holds the
 loss and features of the Θ rolled out, the best loss so far, Θ, the gradient, the step sizes and
 signs used, the levelling phase, the wall time, the CPU time of the process (all its threads: on a
-shared machine the figure that says what the run costs alone) and the rollouts used so far. The
+shared machine the figure that says what the run costs alone), the rollouts used so far and their
+cost in forward-rollout equivalents (``cost_fre``, machine-independent: `celebi.experiments.budget`). The
 seed fixes Θ0 (`initial_theta`) and the environment sample (`celebi.tasks.environment`), the same
 for every method; the environment is held fixed through a run, so the loss a method sees is a
 deterministic function of Θ and the comparison measures the optimisers, not the noise.
@@ -31,6 +33,7 @@ import numpy as np
 
 from celebi.config_io import validate_config
 from celebi.errors import ConfigError
+from celebi.experiments.budget import DEFAULT_GRADIENT_COST_RATIO, check_ratio, cma_evaluations, epoch_cost
 from celebi.optim.guidance import ExcavationGuidanceConfig, LevellingGuidanceConfig
 from celebi.optim.methods import (
     COMPARISON,
@@ -47,8 +50,8 @@ from celebi.tasks.environment import EnvironmentNoise, environment_draws
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
 from celebi.tasks.rollout import read_starts
 
-__all__ = ["COMPARISON", "GRADIENT_METHODS", "METHODS", "EpochRecord", "RunSettings", "causal_guide",
-           "initial_theta", "optimise", "run_epochs"]
+__all__ = ["COMPARISON", "GRADIENT_METHODS", "METHODS", "EpochRecord", "MethodRun", "RunSettings",
+           "causal_guide", "initial_theta", "optimise", "run_epochs", "run_method"]
 
 
 def initial_theta(n_params: int, seed: int) -> np.ndarray:
@@ -77,6 +80,7 @@ class EpochRecord:
     reasons: list[str] = field(default_factory=list)
     floor_m: float | None = None
     loss_spread_m: float | None = None
+    cost_fre: float | None = None
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -93,23 +97,27 @@ class RunSettings:
     cma_sigma0: float = 0.5
     estimator: GradientEstimator = field(default_factory=lambda: GradientEstimator(method="smoothed"))
     samplings: int = 1
+    gradient_cost_ratio: float = DEFAULT_GRADIENT_COST_RATIO
 
     CONFIGS = ("noise", "excavation", "levelling", "estimator")
 
     def __post_init__(self) -> None:
         if not 1 <= int(self.samplings) <= 64:
             raise ConfigError(f"samplings must lie in [1, 64], got {self.samplings}")
+        self.gradient_cost_ratio = check_ratio(self.gradient_cost_ratio)
 
     def to_dict(self) -> dict:
         """Everything but the epochs, as plain data (what an experiment records with its runs)."""
         return {name: getattr(self, name).model_dump(mode="json") for name in self.CONFIGS} | {
-            "cma_sigma0": self.cma_sigma0, "samplings": int(self.samplings)}
+            "cma_sigma0": self.cma_sigma0, "samplings": int(self.samplings),
+            "gradient_cost_ratio": float(self.gradient_cost_ratio)}
 
     @classmethod
     def from_dict(cls, epochs: int, data: dict) -> RunSettings:
         """The settings `to_dict` recorded (a run is made with what its experiment recorded)."""
         types = get_type_hints(cls)
         return cls(epochs=epochs, cma_sigma0=data["cma_sigma0"], samplings=int(data.get("samplings", 1)),
+                   gradient_cost_ratio=data.get("gradient_cost_ratio", DEFAULT_GRADIENT_COST_RATIO),
                    **{name: validate_config(types[name], data[name], f"run setting {name}")
                       for name in cls.CONFIGS})
 
@@ -120,12 +128,13 @@ def _features(result) -> dict:
         k: v for k, v in f.items() if isinstance(v, bool)})
 
 
-def _record(epoch, result, best, t0, rollouts, **extra) -> EpochRecord:
+def _record(epoch, result, best, t0, rollouts, cost_fre, **extra) -> EpochRecord:
     wall0, cpu0 = t0
     return EpochRecord(epoch=epoch, loss_m=float(result.loss), best_loss_m=float(best),
                        theta=[float(t) for t in result.theta], features=_features(result),
                        wall_time_s=time.perf_counter() - wall0, cpu_time_s=time.process_time() - cpu0,
-                       rollouts=rollouts, floor_m=result.floor_m, loss_spread_m=result.loss_spread_m, **extra)
+                       rollouts=rollouts, floor_m=result.floor_m, loss_spread_m=result.loss_spread_m,
+                       cost_fre=float(cost_fre), **extra)
 
 
 def causal_guide(task: Task, causal_map, settings: RunSettings | None = None,
@@ -140,41 +149,55 @@ def causal_guide(task: Task, causal_map, settings: RunSettings | None = None,
 
 def run_epochs(task: Task, optimiser: Optimiser, sim, epochs: int, *, envs=(None,), starts=None,
                estimator: GradientEstimator | None = None, rng: np.random.Generator | None = None,
-               on_epoch=None) -> list[EpochRecord]:
+               on_epoch=None, gradient_cost_ratio: float = DEFAULT_GRADIENT_COST_RATIO) -> list[EpochRecord]:
     """``epochs`` ask-roll-out-tell steps of ``optimiser`` on ``task`` from the draws ``envs`` (and
     their start soils ``starts``, default the task's); one record per epoch.
 
     A gradient method's epoch is one gradient estimate (``estimator``; default reverse mode) at
-    the Θ it asks; CMA-ES's one forward expected rollout."""
+    the Θ it asks; CMA-ES's one forward expected rollout. Each record carries the cost so far in
+    forward-rollout equivalents, a gradient rollout at ``gradient_cost_ratio``."""
     estimator = estimator or GradientEstimator()
     rng = rng if rng is not None else np.random.default_rng(0)
     envs = list(envs)
-    t0, records = (time.perf_counter(), time.process_time()), []
+    t0, records, spent = (time.perf_counter(), time.process_time()), [], 0.0
     for epoch in range(1, epochs + 1):
         (theta,) = optimiser.ask(1)
         if optimiser.method.needs_gradient:
             estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs, starts=starts)
             result, grad = estimate.result, estimate.grad
             cost = result.samplings + estimate.forward_rollouts
+            spent += epoch_cost(True, result.samplings, gradient_cost_ratio, estimate.forward_rollouts)
         else:
             result = expected_rollout(task, theta, envs, sim=sim, starts=starts)
             grad, cost = None, result.samplings
+            spent += epoch_cost(False, result.samplings, gradient_cost_ratio)
         step = optimiser.tell([Evaluation(theta, float(result.loss), grad, result.features)], cost=cost)
         extra = {}
         if grad is not None:
             extra = dict(grad=grad.tolist(), lr=None if step.lr is None else [float(a) for a in step.lr],
                          signs=None if step.signs is None else [int(v) for v in step.signs], phase=step.phase,
                          reasons=list(step.reasons))
-        rec = _record(epoch, result, optimiser.best.loss, t0, optimiser.cost, **extra)
+        rec = _record(epoch, result, optimiser.best.loss, t0, optimiser.cost, spent, **extra)
         records.append(rec)
         if on_epoch is not None:
             on_epoch(rec)
     return records
 
 
-def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | None = None, causal_map=None,
-             on_epoch=None) -> list[EpochRecord]:
-    """Run ``method`` on ``task`` from the seed's Θ0 and environment for ``settings.epochs`` rollouts."""
+@dataclass
+class MethodRun:
+    """A finished run: its records and the optimiser (its recommendation, best and state)."""
+
+    records: list[EpochRecord]
+    optimiser: Optimiser
+
+
+def run_method(task: Task, method: str, seed: int, sim, settings: RunSettings | None = None,
+               causal_map=None, on_epoch=None) -> MethodRun:
+    """Run ``method`` on ``task`` from the seed's Θ0 and environment at the budget of
+    ``settings.epochs`` gradient epochs: a gradient method runs that many epochs, CMA-ES as many
+    forward rollouts as they cost (`celebi.experiments.budget.cma_evaluations`), planned so that it
+    learns from every one."""
     m = method_row(method)
     settings = settings or RunSettings()
     if settings.epochs < 1:
@@ -188,9 +211,19 @@ def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | No
         if task.kind == "level":  # Table I compares with the settled start state
             initial = task.features(read_starts(task, sim, envs).mean(axis=0))
         guide = causal_guide(task, causal_map, settings, initial)
+    epochs = settings.epochs
+    if not m.needs_gradient:
+        epochs = cma_evaluations(settings.epochs, settings.samplings, settings.gradient_cost_ratio)
     optimiser = make_optimiser(method, initial_theta(task.skill.n_params, seed), seed=seed, guide=guide,
-                      cma_sigma0=settings.cma_sigma0)
+                               cma_sigma0=settings.cma_sigma0, evaluations=epochs)
     estimator = settings.estimator if m.smoothed else GradientEstimator()
     rng = np.random.default_rng([int(seed), 11])  # the smoothed estimator's directions
-    return run_epochs(task, optimiser, sim, settings.epochs, envs=envs, estimator=estimator, rng=rng,
-                      on_epoch=on_epoch)
+    records = run_epochs(task, optimiser, sim, epochs, envs=envs, estimator=estimator, rng=rng,
+                         on_epoch=on_epoch, gradient_cost_ratio=settings.gradient_cost_ratio)
+    return MethodRun(records, optimiser)
+
+
+def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | None = None, causal_map=None,
+             on_epoch=None) -> list[EpochRecord]:
+    """The records of `run_method`."""
+    return run_method(task, method, seed, sim, settings, causal_map, on_epoch).records

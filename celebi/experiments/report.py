@@ -1,14 +1,29 @@
-"""Summary table and figures of an experiment folder (see `celebi.experiments.runner`).
+"""The comparison's tables and figures, made from an experiment folder's data alone.
 
-Curves: a gradient method's epoch j is the loss at its j-th Θ; CMA-ES's is the best loss among
-its first j rollouts (its candidates are samples, not a trajectory), and the best-so-far curve
-of every method is kept beside it. **Epochs to converge** of a run: the first epoch from which
-its best-so-far loss stays within max(0.1 mm, 5 % of its total decrease) of its final best loss
-— the epoch after which the run gains no more than that. The final loss of a run is its best
-loss (the Θ one would execute); the last epoch's loss is reported too for the gradient methods.
-Beside the final loss stands its **floor** (`celebi.perception.floor`): the mean |Δh| two readings
-of the best epoch's height map would differ by — differences between methods smaller than it
-rank nothing.
+Everything here reads only the folder `celebi.experiments.runner` writes (experiment.json and the
+run JSONs), so a reader with a fresh clone regenerates docs/optimisation.md's comparison from the
+committed results (`celebi experiment report DIR --docs docs/optimisation.md`, the blocks between
+``<!-- begin comparison-... -->`` markers) and a test checks that the committed tables are what
+the committed data makes.
+
+What is reported, and why (issue 30):
+
+- **The loss reached** is the final Θ's loss read on fresh environment draws no run optimised on
+  (`celebi.experiments.evaluate`), not the best training rollout (the luckiest reading of one
+  draw); the best Θ's evaluated loss and the training best stand beside it, and the evaluation's
+  floor beside every number. Methods are ranked by it.
+- **Statistics** (`celebi.experiments.stats`): sample std (ddof 1), a 95 % t interval, and a
+  paired Wilcoxon signed-rank test of causal guidance against each baseline per task.
+- **Convergence** (`celebi.experiments.convergence`): the cost to reach a threshold common to all
+  methods of a task and seed; a run that never reaches it has not converged.
+- **Compute** (`celebi.experiments.budget`): forward-rollout equivalents (FRE) per run, the causal
+  map's in full and amortised, and the gradient-cost ratio the runs' own CPU times give.
+- **Seeds** are reported in two groups: those the rules were designed on and the held-out seeds
+  experiment.json named before the runs.
+
+Curves: x is the cost in gradient-epoch equivalents (FRE / one gradient epoch's FRE) or in FRE;
+a gradient method's curve is the loss of its j-th Θ, CMA-ES's the best so far (its candidates are
+samples, not a trajectory), and every method's best so far is drawn in the cost figure.
 """
 
 from __future__ import annotations
@@ -23,9 +38,18 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from celebi.experiments.budget import DEFAULT_GRADIENT_COST_RATIO, epoch_cost  # noqa: E402
+from celebi.experiments.convergence import (  # noqa: E402
+    ConvergenceConfig,
+    common_threshold,
+    reached,
+    shared_start,
+)
 from celebi.experiments.optimise import METHODS  # noqa: E402
+from celebi.experiments.stats import ALPHA, describe, paired_test  # noqa: E402
 
 COLORS = {"causal": "tab:red", "rmsprop-0.1": "tab:blue", "rmsprop-0.01": "tab:green", "cma-es": "tab:purple"}
+BASELINES = ("rmsprop-0.1", "rmsprop-0.01", "cma-es")
 
 
 def style(method: str) -> dict:
@@ -44,6 +68,11 @@ def load_runs(out: str | Path) -> list[dict]:
     return runs
 
 
+def load_experiment(out: str | Path) -> dict:
+    path = Path(out) / "experiment.json"
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
 def paired_runs(runs: list[dict]) -> list[dict]:
     """The runs of the seeds every method of their task has finished.
 
@@ -59,171 +88,355 @@ def paired_runs(runs: list[dict]) -> list[dict]:
     return [r for r in runs if done[(r["task"], r["seed"])] == methods[r["task"]]]
 
 
+def _ratio(run: dict) -> float:
+    settings = run.get("settings", {}).get("run", {})
+    return float(settings.get("gradient_cost_ratio", DEFAULT_GRADIENT_COST_RATIO))
+
+
+def _samplings(run: dict) -> int:
+    return int(run.get("settings", {}).get("run", {}).get("samplings", 1))
+
+
+def epoch_equivalents(run: dict) -> np.ndarray:
+    """Each record's cost in gradient epochs (FRE / one plain gradient epoch's FRE)."""
+    unit = epoch_cost(True, _samplings(run), _ratio(run))
+    return np.array([r["cost_fre"] / unit if r.get("cost_fre") is not None else r["epoch"]
+                     for r in run["records"]])
+
+
 def curve(run: dict) -> np.ndarray:
     key = "best_loss_m" if run["method"] == "cma-es" else "loss_m"
     return np.array([r[key] for r in run["records"]])
 
 
-def epochs_to_converge(best: np.ndarray) -> int:
-    best = np.minimum.accumulate(np.asarray(best, float))
-    tol = max(1e-4, 0.05 * (best[0] - best[-1]))
-    within = best <= best[-1] + tol
-    # first epoch from which every later epoch is within the tolerance (best is monotone)
-    return int(np.argmax(within)) + 1
+def seed_group(seed: int, held_out: set[int]) -> str:
+    return "held-out" if seed in held_out else "design"
 
 
-def _best_floor(run: dict) -> float:
-    """The floor of the run's best epoch's reading (NaN where the run recorded none)."""
-    best = min(run["records"], key=lambda x: x["loss_m"])
-    floor = best.get("floor_m")
-    return math.nan if floor is None else float(floor)
+def _seed_text(seeds: list[int]) -> str:
+    seeds = sorted(seeds)
+    if seeds and seeds == list(range(seeds[0], seeds[-1] + 1)) and len(seeds) > 2:
+        return f"{seeds[0]}–{seeds[-1]}"
+    return ", ".join(map(str, seeds))
 
 
-def summarise(runs: list[dict]) -> list[dict]:
-    rows = []
+def _evaluated(run: dict, which: str = "final") -> float:
+    ev = run.get("evaluation")
+    return math.nan if ev is None else float(ev[which]["loss_m"])
+
+
+def _method_order(methods) -> list[str]:
+    order = {m: i for i, m in enumerate(METHODS)}
+    return sorted(set(methods), key=lambda m: order.get(m, 99))
+
+
+def _task_order(tasks) -> list[str]:
+    return sorted(set(tasks), key=lambda t: (not t.startswith("excavate"), t))
+
+
+def analyse(runs: list[dict], experiment: dict, config: ConvergenceConfig | None = None) -> dict:
+    """Rows per (task, seed group, method), paired tests, thresholds, cost: plain data, the summary."""
+    config = config or ConvergenceConfig()
+    held_out = {int(s) for s in experiment.get("held_out_seeds", [])}
+    runs = paired_runs(runs)
+    by_seed: dict[tuple[str, int], list[dict]] = {}
+    for r in runs:
+        by_seed.setdefault((r["task"], r["seed"]), []).append(r)
+    thresholds, reach = {}, {}
+    for (task, seed), rs in by_seed.items():
+        start, floor = shared_start(rs)
+        t = common_threshold(start, floor, config)
+        thresholds[f"{task}/{seed}"] = {"start_loss_m": start, "floor_m": floor, "threshold_m": t}
+        for r in rs:
+            reach[(task, seed, r["method"])] = reached(r, t)
+    rows, tests = [], []
     groups: dict[tuple[str, str], list[dict]] = {}
     for r in runs:
-        groups.setdefault((r["task"], r["method"]), []).append(r)
-    order = {m: i for i, m in enumerate(METHODS)}
-    for (task, method), rs in sorted(groups.items(), key=lambda kv: (kv[0][0], order.get(kv[0][1], 9))):
-        best = np.array([min(x["best_loss_m"] for x in r["records"]) for r in rs])
-        last = np.array([r["records"][-1]["loss_m"] for r in rs])
-        conv = np.array([epochs_to_converge([x["best_loss_m"] for x in r["records"]]) for r in rs])
-        first = np.array([r["records"][0]["loss_m"] for r in rs])
-        rows.append({
-            "task": task, "method": method, "seeds": len(rs),
-            "initial_loss_mm": float(first.mean() * 1e3),
-            "final_loss_mm_mean": float(best.mean() * 1e3), "final_loss_mm_std": float(best.std() * 1e3),
-            "last_loss_mm_mean": float(last.mean() * 1e3), "last_loss_mm_std": float(last.std() * 1e3),
-            "epochs_to_converge_mean": float(conv.mean()), "epochs_to_converge_std": float(conv.std()),
-            "rollouts_per_run": float(np.mean([r["records"][-1]["rollouts"] for r in rs])),
-            "wall_time_s_per_run": float(np.mean([r.get("wall_time_s", r["records"][-1]["wall_time_s"])
-                                                  for r in rs])),
-            "cpu_time_s_per_run": float(np.mean([r["records"][-1].get("cpu_time_s", np.nan) for r in rs])),
-            "floor_mm": float(np.mean([_best_floor(r) for r in rs]) * 1e3),
-            "samplings": int(rs[0].get("settings", {}).get("run", {}).get("samplings", 1)),
-        })
-    return rows
-
-
-def summary_markdown(rows: list[dict]) -> str:
-    lines = ["| task | method | seeds | initial (mm) | final best loss (mm), mean ± std | its floor (mm), "
-             "draws | last epoch (mm) | epochs to converge | rollouts / run | wall / CPU time per run (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+        groups.setdefault((r["task"], seed_group(r["seed"], held_out)), []).append(r)
+    for (task, group) in sorted(groups, key=lambda k: (_task_order([k[0]]), k[0], k[1] != "design")):
+        rs = groups[(task, group)]
+        seeds = sorted({r["seed"] for r in rs})
+        by_method = {m: sorted((r for r in rs if r["method"] == m), key=lambda r: r["seed"])
+                     for m in _method_order(r["method"] for r in rs)}
+        for method, mr in by_method.items():
+            hits = [reach[(task, r["seed"], method)] for r in mr]
+            measured = [thresholds[f"{task}/{r['seed']}"]["threshold_m"] is not None for r in mr]
+            costs = [h["cost_fre"] for h in hits if h is not None and h.get("cost_fre") is not None]
+            map_cost = [r.get("causal_map_cost") for r in mr if r.get("causal_map_cost")]
+            rows.append({
+                "task": task, "group": group, "seeds": seeds, "method": method, "runs": len(mr),
+                "start_loss_m": float(np.mean([r["records"][0]["loss_m"] for r in mr])),
+                "evaluated_final_m": describe([_evaluated(r) for r in mr]),
+                "evaluated_best_m": describe([_evaluated(r, "best") for r in mr]),
+                "evaluated_floor_m": _mean([(r.get("evaluation") or {}).get("final", {}).get("floor_m")
+                                            for r in mr]),
+                "evaluation_draws": int(mr[0].get("evaluation", {}).get("draws", 0)),
+                "training_best_m": describe([min(x["best_loss_m"] for x in r["records"]) for r in mr]),
+                "training_floor_m": _mean([r["records"][0].get("floor_m") for r in mr]),
+                "reached": sum(h is not None for h in hits), "threshold_measured": sum(measured),
+                "median_cost_to_reach_fre": float(np.median(costs)) if costs else None,
+                "cost_fre_per_run": float(np.mean([r["records"][-1].get("cost_fre") or math.nan
+                                                   for r in mr])),
+                "rollouts_per_run": float(np.mean([r["records"][-1]["rollouts"] for r in mr])),
+                "epochs_per_run": float(np.mean([len(r["records"]) for r in mr])),
+                "map_fre_full": map_cost[0]["full_fre"] if map_cost else None,
+                "map_fre_amortised": map_cost[0]["amortised_fre"] if map_cost else None,
+                "cpu_time_s_per_run": _mean([r.get("sim_cpu_time_s", r["records"][-1].get("cpu_time_s"))
+                                             for r in mr]),
+                "cpu_time_s_per_epoch": _mean([cpu_per_epoch(r) for r in mr]),
+            })
+        if "causal" in by_method:
+            a = [_evaluated(r) for r in by_method["causal"]]
+            for base in BASELINES:
+                if base in by_method:
+                    b = [_evaluated(r) for r in by_method[base]]
+                    tests.append({"task": task, "group": group, "against": base, **paired_test(a, b)})
+    ranking = {}
     for r in rows:
-        last = f"{r['last_loss_mm_mean']:.2f} ± {r['last_loss_mm_std']:.2f}"
-        last = "—" if r["method"] == "cma-es" else last
-        lines.append(
-            f"| {r['task']} | {r['method']} | {r['seeds']} | {r['initial_loss_mm']:.2f} | "
-            f"**{r['final_loss_mm_mean']:.2f}** ± {r['final_loss_mm_std']:.2f} | "
-            f"{_mm(r.get('floor_mm'))}, {r.get('samplings', 1)} | {last} | "
-            f"{r['epochs_to_converge_mean']:.1f} ± {r['epochs_to_converge_std']:.1f} | "
-            f"{r['rollouts_per_run']:.0f} | {r['wall_time_s_per_run']:.0f} / {r['cpu_time_s_per_run']:.0f} |")
+        ranking.setdefault(f"{r['task']}/{r['group']}", []).append(r)
+    ranking = {k: [r["method"] for r in sorted(v, key=lambda r: r["evaluated_final_m"]["mean"])]
+               for k, v in ranking.items()}
+    return {"rows": rows, "tests": tests, "ranking": ranking, "thresholds": thresholds,
+            "convergence": config.model_dump(), "runs": len(runs), "measured_gradient_cost_ratio":
+            measured_ratio(rows), "alpha": ALPHA}
+
+
+def cpu_per_epoch(run: dict) -> float | None:
+    """The median CPU seconds of one epoch (robust to the first epoch's kernel compilation)."""
+    cpu = [r.get("cpu_time_s") for r in run["records"]]
+    if any(c is None for c in cpu):
+        return None
+    return float(np.median(np.diff([0.0, *cpu])))
+
+
+def _mean(values) -> float | None:
+    x = [float(v) for v in values if v is not None and math.isfinite(float(v))]
+    return float(np.mean(x)) if x else None
+
+
+def measured_ratio(rows: list[dict]) -> float | None:
+    """CPU s per plain gradient epoch over CPU s per CMA-ES rollout (K = 1 runs): the ratio the data
+    itself gives, to set beside the one the budget assumed."""
+    plain = ("causal", "rmsprop-0.1", "rmsprop-0.01")
+    grad = [r["cpu_time_s_per_epoch"] for r in rows if r["method"] in plain]
+    fwd = [r["cpu_time_s_per_epoch"] for r in rows if r["method"] == "cma-es"]
+    grad, fwd = _mean(grad), _mean(fwd)
+    return None if not grad or not fwd else grad / fwd
+
+
+def _mm(value, digits: int = 2) -> str:
+    return "—" if value is None or not math.isfinite(value) else f"{value * 1e3:.{digits}f}"
+
+
+def _stat(d: dict) -> str:
+    if d["n"] == 0:
+        return "—"
+    if d["n"] == 1:
+        return f"{_mm(d['mean'])} (one seed)"
+    lo, hi = d["ci95"]
+    return f"{_mm(d['mean'])} ± {_mm(d['std'])} [{_mm(lo)}, {_mm(hi)}]"
+
+
+def settings_markdown(summary: dict, experiment: dict) -> str:
+    """What the data is: profile, physics, commit, tasks, seeds, budget, evaluation, threshold."""
+    run = experiment.get("run", {})
+    git = experiment.get("git", {})
+    ratio = run.get("gradient_cost_ratio", DEFAULT_GRADIENT_COST_RATIO)
+    k = run.get("samplings", 1)
+    epochs = experiment.get("epochs")
+    budget = None if epochs is None else epochs * epoch_cost(True, k, ratio)
+    modified = git.get("modified_files") or []
+    measured = summary.get("measured_gradient_cost_ratio")
+    lines = [
+        f"- data: `{summary.get('folder', '')}` — {summary['runs']} complete runs; profile "
+        f"`{experiment.get('profile')}`, physics fingerprint `{experiment.get('fingerprint')}`, method "
+        f"fingerprint `{experiment.get('methods_fingerprint')}`, commit `{(git.get('commit') or '?')[:10]}`"
+        + (f" with {len(modified)} tracked files modified ({', '.join(modified)})" if modified else
+           " (clean tree)") + ".",
+        f"- tasks {', '.join(experiment.get('tasks', []))}; seeds {_seed_text(experiment.get('seeds', []))} "
+        f"(held out, decided before they ran: {_seed_text(experiment.get('held_out_seeds', []))}); "
+        f"{epochs} gradient epochs of K = {k} draw(s).",
+        f"- budget per method and run: {budget:g} forward-rollout equivalents (FRE) — a gradient rollout "
+        f"counted as {ratio:g} FRE" + (f" (the runs' own CPU times give {measured:.2f})" if measured else "")
+        + f"; CMA-ES gets {int(budget // k) if budget else '?'} forward rollouts.",
+        f"- evaluated on {experiment.get('evaluation', {}).get('draws', '?')} fresh environment draws per "
+        f"Θ (seeds 20,000 + seed); convergence threshold: {summary['convergence']['fraction']:g} × the "
+        f"shared starting loss, at least its floor; significance: Wilcoxon signed-rank, two-sided, "
+        f"p < {summary['alpha']:g}.",
+    ]
     return "\n".join(lines)
 
 
-def _mm(value) -> str:
-    return "not measured" if value is None or not math.isfinite(value) else f"{value:.2f}"
+def table_markdown(summary: dict) -> str:
+    """The main table: evaluated final loss (the ranking), evaluated best, training best, floors,
+    threshold reached, per task and seed group."""
+    lines = ["| task | seeds | method | evaluated loss of the final Θ (mm), mean ± std [95 % CI] | "
+             "evaluated loss of the best Θ (mm) | its floor (mm), draws | training best, one draw (mm) | "
+             "its floor (mm) | reached the threshold | median cost to reach (FRE) |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for r in summary["rows"]:
+        ranking = summary["ranking"][f"{r['task']}/{r['group']}"]
+        name = f"**{r['method']}**" if ranking and ranking[0] == r["method"] else r["method"]
+        seeds = f"{r['group']} {_seed_text(r['seeds'])}"
+        reach = (f"{r['reached']}/{r['runs']}" if r["threshold_measured"] else "no threshold")
+        to_reach = r["median_cost_to_reach_fre"]
+        lines.append(
+            f"| {r['task']} | {seeds} | {name} | {_stat(r['evaluated_final_m'])} | "
+            f"{_mm(r['evaluated_best_m']['mean'])} | {_mm(r['evaluated_floor_m'])}, "
+            f"{r['evaluation_draws']} | {_mm(r['training_best_m']['mean'])} | {_mm(r['training_floor_m'])} | "
+            f"{reach} | {'—' if to_reach is None else f'{to_reach:.0f}'} |")
+    return "\n".join(lines)
 
 
-def ranking(rows: list[dict]) -> dict[str, list[str]]:
-    """Methods per task from lowest to highest mean final loss."""
-    by_task: dict[str, list[dict]] = {}
-    for r in rows:
-        by_task.setdefault(r["task"], []).append(r)
-    return {t: [r["method"] for r in sorted(rs, key=lambda r: r["final_loss_mm_mean"])]
-            for t, rs in by_task.items()}
+def tests_markdown(summary: dict) -> str:
+    """Causal guidance against each baseline, paired over the seeds, on the evaluated final loss."""
+    lines = ["| task | seeds | causal − baseline | pairs | median difference (mm) | p | verdict |",
+             "|---|---|---|---|---|---|---|"]
+    for t in summary["tests"]:
+        if t["p"] is None:
+            verdict = "no test (no difference)"
+        elif not t["reachable"]:
+            verdict = f"not significant (n = {t['n']} cannot reach p < {summary['alpha']:g})"
+        elif t["significant"]:
+            verdict = f"significant: causal {'lower' if t['median_diff'] < 0 else 'higher'}"
+        else:
+            verdict = "not significant"
+        p = "—" if t["p"] is None else f"{t['p']:.3f}"
+        lines.append(f"| {t['task']} | {t['group']} | causal − {t['against']} | {t['n']} | "
+                     f"{_mm(t['median_diff'])} | {p} | {verdict} |")
+    return "\n".join(lines)
 
 
-def plot_loss_curves(runs: list[dict], path: Path) -> Path:
-    """Fig. 5a: loss per epoch, mean ± std over seeds, one panel per task."""
-    tasks = sorted({r["task"] for r in runs}, key=lambda t: (not t.startswith("excavate"), t))
+def cost_markdown(summary: dict) -> str:
+    """What each run spent: FRE, rollouts, epochs, the causal map's FRE, CPU time."""
+    lines = ["| task | seeds | method | epochs | rollouts | FRE spent | + causal map FRE, amortised / full | "
+             "CPU s per run | CPU s per epoch |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in summary["rows"]:
+        cmap = "—" if r["map_fre_full"] is None else f"{r['map_fre_amortised']:g} / {r['map_fre_full']:g}"
+        cpu = r["cpu_time_s_per_run"]
+        per = r["cpu_time_s_per_epoch"]
+        lines.append(f"| {r['task']} | {r['group']} | {r['method']} | {r['epochs_per_run']:.0f} | "
+                     f"{r['rollouts_per_run']:.0f} | {r['cost_fre_per_run']:.0f} | {cmap} | "
+                     f"{'—' if cpu is None else f'{cpu:.0f}'} | {'—' if per is None else f'{per:.2f}'} |")
+    return "\n".join(lines)
+
+
+def blocks(summary: dict, experiment: dict) -> dict[str, str]:
+    """The generated blocks of docs/optimisation.md, by name."""
+    return {"comparison-settings": settings_markdown(summary, experiment),
+            "comparison-table": table_markdown(summary),
+            "comparison-tests": tests_markdown(summary),
+            "comparison-cost": cost_markdown(summary)}
+
+
+def _panels(tasks: list[str]):
     cols = min(4, len(tasks))
     rows_n = math.ceil(len(tasks) / cols)
-    fig, axes = plt.subplots(rows_n, cols, figsize=(3.6 * cols, 2.9 * rows_n), squeeze=False)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(3.8 * cols, 3.0 * rows_n), squeeze=False)
+    for ax in list(axes.flat)[len(tasks):]:
+        ax.axis("off")
+    return fig, axes
+
+
+def plot_loss_curves(runs: list[dict], path: Path, *, by: str = "epochs") -> Path:
+    """Loss, mean ± std (ddof 1) over seeds, one panel per task: against the cost in gradient epochs
+    (``by="epochs"``; the method's own curve) or in FRE (``by="cost"``; best so far, causal guidance
+    also shifted right by its map's amortised FRE, dotted)."""
+    tasks = _task_order(r["task"] for r in runs)
+    fig, axes = _panels(tasks)
     for ax, task in zip(axes.flat, tasks, strict=False):
         for method in METHODS:
             rs = [r for r in runs if r["task"] == task and r["method"] == method]
             if not rs:
                 continue
             n = min(len(r["records"]) for r in rs)
-            c = np.array([curve(r)[:n] for r in rs]) * 1e3
-            x = np.arange(1, n + 1)
-            label = method + (" (best so far)" if method == "cma-es" else "")
-            ax.plot(x, c.mean(0), label=label, lw=1.5, **style(method))
-            ax.fill_between(x, c.mean(0) - c.std(0), c.mean(0) + c.std(0), color=style(method)["color"],
-                            alpha=0.15)
+            if by == "epochs":
+                ys = np.array([curve(r)[:n] for r in rs]) * 1e3
+                x = epoch_equivalents(rs[0])[:n]
+            else:
+                ys = np.array([[x["best_loss_m"] for x in r["records"][:n]] for r in rs]) * 1e3
+                x = np.array([x.get("cost_fre") or x["epoch"] for x in rs[0]["records"][:n]])
+            mean = ys.mean(0)
+            std = ys.std(0, ddof=1) if len(ys) > 1 else np.zeros_like(mean)
+            label = method + (" (best so far)" if method == "cma-es" and by == "epochs" else "")
+            ax.plot(x, mean, label=label, lw=1.5, **style(method))
+            ax.fill_between(x, mean - std, mean + std, color=style(method)["color"], alpha=0.15)
+            shift = rs[0].get("causal_map_cost")
+            if by == "cost" and shift:
+                ax.plot(x + shift["amortised_fre"], mean, color=style(method)["color"], ls=":", lw=1.2,
+                        label=f"{method} + map ({shift['amortised_fre']:g} FRE)")
         ax.set_title(task, fontsize=9)
-        ax.set_xlabel("epoch (rollouts)")
-        ax.set_ylabel("L1 loss (mm)")
+        ax.set_xlabel("cost (gradient epochs)" if by == "epochs" else "cost (forward-rollout equivalents)")
+        ax.set_ylabel("L1 loss (mm)" if by == "epochs" else "best loss so far (mm)")
         ax.grid(alpha=0.3)
-    for ax in list(axes.flat)[len(tasks):]:
-        ax.axis("off")
     axes.flat[0].legend(fontsize=7)
-    fig.suptitle("Loss per epoch, mean ± std over seeds (Fig. 5a)", fontsize=10)
+    what = "loss per gradient epoch of cost" if by == "epochs" else "best loss against simulator cost"
+    fig.suptitle(f"Training loss (one draw), {what}, mean ± std over seeds", fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
 
-def plot_features(runs: list[dict], task: str, path: Path) -> Path | None:
-    """Fig. 5b: each feature of the Θ rolled out per epoch against its target, mean ± std over seeds."""
-    rs = [r for r in runs if r["task"] == task]
-    if not rs:
-        return None
-    names = [k for k, v in rs[0]["records"][0]["features"].items() if not isinstance(v, bool)]
-    target = rs[0]["target_features"]
-    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.0), squeeze=False)
-    for ax, name in zip(axes[0], names, strict=True):
-        scale, unit = (1e4, "cm²") if name.endswith("_m2") else (1e3, "mm")
-        for method in METHODS:
-            mr = [r for r in rs if r["method"] == method]
-            if not mr:
+def plot_evaluated(summary: dict, path: Path) -> Path:
+    """The evaluated final loss per task, seed group and method: mean and 95 % interval, floor dashed."""
+    keys = list(dict.fromkeys(f"{r['task']}/{r['group']}" for r in summary["rows"]))
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.6 * len(keys)), 3.2))
+    methods = _method_order(r["method"] for r in summary["rows"])
+    width = 0.8 / max(1, len(methods))
+    for j, method in enumerate(methods):
+        for i, key in enumerate(keys):
+            row = next((r for r in summary["rows"] if f"{r['task']}/{r['group']}" == key
+                        and r["method"] == method), None)
+            if row is None:
                 continue
-            n = min(len(r["records"]) for r in mr)
-            v = np.array([[np.nan if x["features"][name] is None else x["features"][name]
-                           for x in r["records"][:n]] for r in mr]) * scale
-            x = np.arange(1, n + 1)
-            with np.errstate(invalid="ignore"):
-                mean, std = np.nanmean(v, 0), np.nanstd(v, 0)
-            ax.plot(x, mean, label=method, lw=1.3, **style(method))
-            ax.fill_between(x, mean - std, mean + std, color=style(method)["color"], alpha=0.12)
-        if target.get(name) is not None:
-            ax.axhline(target[name] * scale, color="k", ls="--", lw=1, label="target")
-        ax.set_title(name, fontsize=9)
-        ax.set_xlabel("epoch")
-        ax.set_ylabel(unit)
-        ax.grid(alpha=0.3)
-    axes[0, 0].legend(fontsize=7)
-    fig.suptitle(f"{task}: features against their targets, mean ± std over seeds (Fig. 5b)", fontsize=10)
+            d = row["evaluated_final_m"]
+            lo, hi = d["ci95"]
+            err = None if not math.isfinite(lo) else [[(d["mean"] - lo) * 1e3], [(hi - d["mean"]) * 1e3]]
+            ax.bar(i + (j - (len(methods) - 1) / 2) * width, d["mean"] * 1e3, width, yerr=err, capsize=2,
+                   color=style(method)["color"], label=method if i == 0 else None)
+            if row["evaluated_floor_m"] is not None:
+                x0 = i - 0.4
+                ax.plot([x0, x0 + 0.8], [row["evaluated_floor_m"] * 1e3] * 2, "k--", lw=0.8,
+                        label="floor" if i == 0 and j == 0 else None)
+    ax.set_xticks(range(len(keys)), keys, fontsize=7)
+    ax.set_ylabel("evaluated loss (mm)")
+    ax.legend(fontsize=7)
+    ax.set_title("Final Θ on fresh draws: mean and 95 % interval over seeds", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
 
-def write_report(out: str | Path) -> dict:
-    """summary.md, summary.json and figures/ (Fig. 5a, 5b per excavation task, Fig. 6 maps)."""
-    import warnings
+def update_doc(doc: str | Path, named: dict[str, str]) -> Path:
+    """Replace the blocks ``<!-- begin NAME -->`` … ``<!-- end NAME -->`` of ``doc`` that exist."""
+    from celebi.report import update_benchmarks_doc
 
-    from celebi.causal.maps import CausalMap
-    from celebi.causal.plots import save_heatmap_png
+    doc = Path(doc)
+    text = doc.read_text()
+    for name, markdown in named.items():
+        if f"<!-- begin {name} -->" in text:
+            update_benchmarks_doc(name, markdown, doc)
+    return doc
 
+
+def write_report(out: str | Path, doc: str | Path | None = None,
+                 config: ConvergenceConfig | None = None) -> dict:
+    """summary.json, summary.md and figures/ from the folder's data; with ``doc``, its generated blocks."""
     out = Path(out)
+    experiment = load_experiment(out)
     runs = paired_runs(load_runs(out))
-    figures = out / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
-    rows = summarise(runs)
-    result = {"rows": rows, "ranking": ranking(rows), "runs": len(runs)}
-    (out / "summary.json").write_text(json.dumps(result, indent=1))
-    (out / "summary.md").write_text(summary_markdown(rows) + "\n")
+    summary = analyse(runs, experiment, config) | {"folder": out.as_posix()}
+    named = blocks(summary, experiment)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    (out / "summary.md").write_text("\n\n".join(named.values()) + "\n")
     if runs:
-        plot_loss_curves(runs, figures / "fig5a_loss.png")
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)   # epochs where no seed has the feature
-            for task in sorted({r["task"] for r in runs}):
-                plot_features(runs, task, figures / f"fig5b_features_{task}.png")
-    for path in sorted((out / "causal").glob("*.json")):
-        save_heatmap_png(CausalMap.load(path), figures / f"fig6_{path.stem}.png")
-    return result
+        figures = out / "figures"
+        figures.mkdir(parents=True, exist_ok=True)
+        plot_loss_curves(runs, figures / "loss_epochs.png", by="epochs")
+        plot_loss_curves(runs, figures / "loss_cost.png", by="cost")
+        plot_evaluated(summary, figures / "evaluated.png")
+    if doc is not None:
+        update_doc(doc, named)
+    return summary

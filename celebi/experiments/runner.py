@@ -2,10 +2,14 @@
 
 Layout of an experiment folder::
 
-    OUT/experiment.json                     what was asked (profile, tasks, seeds, methods, epochs)
+    OUT/experiment.json                     what was asked (profile, tasks, seeds, methods, epochs),
+                                            the held-out seeds, the git commit and the physics
+                                            fingerprint the runs were made at
     OUT/causal/<task>.json (+ _map.png, _response.png)  the causal maps used, computed once before
                                             the runs (and cached in $CELEBI_CACHE/causal)
-    OUT/runs/<task>/<method>/seed-<S>.json  one run: settings, one record per epoch, "complete"
+    OUT/runs/<task>/<method>/seed-<S>.json  one run: settings, one record per epoch, "complete", the
+                                            method's state, its causal map's cost, and the final and
+                                            best Θ read on fresh draws (`celebi.experiments.evaluate`)
     OUT/runs/<task>/<method>/seed-<S>.csv   the same per epoch, one row each
     OUT/summary.{md,json}, OUT/figures/     written by `celebi.experiments.report`
 
@@ -21,6 +25,7 @@ import csv
 import hashlib
 import json
 import os
+import subprocess
 import time
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -32,11 +37,15 @@ from tqdm import tqdm
 
 from celebi.causal.ace import AceConfig
 from celebi.errors import ConfigError
-from celebi.experiments.optimise import COMPARISON, METHODS, RunSettings, optimise
+from celebi.experiments.budget import DEFAULT_GRADIENT_COST_RATIO, map_cost
+from celebi.experiments.evaluate import EvaluationConfig, evaluate_run
+from celebi.experiments.optimise import COMPARISON, METHODS, RunSettings, run_method
 from celebi.tasks.profiles import Profile, load_profile
 from celebi.tasks.sources import CELEBI, update_with_files
 
 ALL_TASKS = tuple(f"excavate-{k}" for k in range(1, 5)) + tuple(f"level-{k}" for k in range(1, 5))
+#: the seeds no rule was designed on (seeds 0–4 were seen while the rules were made): reported apart
+HELD_OUT_SEEDS = tuple(range(5, 15))
 _SIMULATORS: dict[tuple, object] = {}
 
 
@@ -63,12 +72,35 @@ def method_fingerprint() -> str:
     return h.hexdigest()[:12]
 
 
-def _settings_dict(profile: Profile, epochs: int, ace: AceConfig, samplings: int) -> dict:
+def _settings_dict(profile: Profile, epochs: int, ace: AceConfig, samplings: int,
+                   gradient_cost_ratio: float = DEFAULT_GRADIENT_COST_RATIO,
+                   evaluation: EvaluationConfig | None = None) -> dict:
     """What a finished run must have been run with to be kept: the profile's physics and tasks, the
-    optimiser and guidance code and their configs (a changed rule reruns, never reuses, a run)."""
+    optimiser and guidance code and their configs, the budget's cost ratio and the evaluation (a
+    changed rule reruns, never reuses, a run)."""
+    run = RunSettings(epochs=epochs, samplings=samplings, gradient_cost_ratio=gradient_cost_ratio)
     return {"profile": profile.name, "fingerprint": profile.fingerprint(), "epochs": epochs,
-            "ace": ace.model_dump(), "methods_fingerprint": method_fingerprint(),
-            "run": RunSettings(epochs=epochs, samplings=samplings).to_dict()}
+            "ace": ace.model_dump(), "methods_fingerprint": method_fingerprint(), "run": run.to_dict(),
+            "evaluation": (evaluation or EvaluationConfig()).model_dump()}
+
+
+def git_state() -> dict:
+    """The commit the runs were made at and the tracked files that differed from it (a reader can
+    tell whether the physics of the data is that commit's)."""
+    def git(*args: str) -> str:
+        try:
+            return subprocess.run(["git", *args], cwd=CELEBI.parent, capture_output=True, text=True,
+                                  timeout=30, check=False).stdout
+        except (OSError, subprocess.SubprocessError):
+            return ""
+    dirty = [line[3:] for line in git("status", "--porcelain", "--untracked-files=no").splitlines() if line]
+    return {"commit": git("rev-parse", "HEAD").strip() or None, "modified_files": dirty}
+
+
+def tasks_sharing_map(task: str) -> int:
+    """How many of the eight tasks share ``task``'s causal map: excavate-1…4 start from one state
+    (one map, docs/optimisation.md §2), each levelling task from its own."""
+    return 4 if task.startswith("excavate") else 1
 
 
 def is_finished(spec: RunSpec, out: Path, settings: dict) -> bool:
@@ -159,8 +191,17 @@ def run_one(task_dir: str, spec: RunSpec, out: str, settings: dict) -> dict:
         write_run(path, spec, settings, records, complete=False)
 
     run_settings = RunSettings.from_dict(settings["epochs"], settings["run"])
-    optimise(task, spec.method, spec.seed, sim, run_settings, causal_map=cmap, on_epoch=on_epoch)
-    meta = {"wall_time_s": time.perf_counter() - t0, "causal_map": None if cmap is None else cmap.key,
+    done = run_method(task, spec.method, spec.seed, sim, run_settings, causal_map=cmap, on_epoch=on_epoch)
+    wall_s = time.perf_counter() - t0
+    opt = done.optimiser
+    evaluation = evaluate_run(task, opt.recommendation(), opt.best.theta, spec.seed, sim,
+                              EvaluationConfig(**settings["evaluation"]), run_settings.noise)
+    meta = {"wall_time_s": wall_s, "sim_cpu_time_s": records[-1]["cpu_time_s"],
+            "physics_fingerprint": settings["fingerprint"],
+            "causal_map": None if cmap is None else cmap.key,
+            "causal_map_cost": (None if cmap is None
+                                else map_cost(cmap.rollouts, tasks_sharing_map(spec.task))),
+            "method_state": opt.state(), "evaluation": evaluation,
             "target_features": task.target_features().to_dict(), "n_particles": sim.n_particles}
     write_run(path, spec, settings, records, complete=True, meta=meta)
     return {"spec": [spec.task, spec.method, spec.seed], **records[-1]}
@@ -213,11 +254,16 @@ def _executor(kind: str, workers: int) -> Callable[[Callable, list[tuple]], Iter
 def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str] = ALL_TASKS,
                    seeds: Iterable[int] = range(5), methods: Iterable[str] = COMPARISON,
                    epochs: int | None = None, ace: AceConfig | None = None, executor: str = "local",
-                   workers: int = 1, progress: bool = True, samplings: int | None = None) -> list[RunSpec]:
+                   workers: int = 1, progress: bool = True, samplings: int | None = None,
+                   gradient_cost_ratio: float = DEFAULT_GRADIENT_COST_RATIO,
+                   evaluation: EvaluationConfig | None = None,
+                   held_out: Iterable[int] = HELD_OUT_SEEDS) -> list[RunSpec]:
     """Run every (task, method, seed) not finished yet; returns the specs that were run now.
 
     ``samplings`` (default: the profile's): the environment draws each epoch's expected rollout
-    averages over (1: one rollout per epoch)."""
+    averages over (1: one rollout per epoch). ``gradient_cost_ratio``: a gradient rollout's cost in
+    forward rollouts, which sets CMA-ES's budget (`celebi.experiments.budget`). ``held_out``: the
+    seeds the report keeps apart from the others (recorded in experiment.json before any run)."""
     prof = load_profile(profile)
     tasks, seeds, methods = list(tasks), [int(s) for s in seeds], list(methods)
     for t in tasks:
@@ -234,9 +280,10 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     task_dir = str(prof.ensure_tasks())
-    settings = _settings_dict(prof, epochs, ace, samplings or prof.samplings)
+    settings = _settings_dict(prof, epochs, ace, samplings or prof.samplings, gradient_cost_ratio, evaluation)
     (out / "experiment.json").write_text(json.dumps(
-        {"task_dir": task_dir, "tasks": tasks, "seeds": seeds, "methods": methods, **settings}, indent=1))
+        {"task_dir": task_dir, "tasks": tasks, "seeds": seeds, "methods": methods,
+         "held_out_seeds": sorted(int(s) for s in held_out), "git": git_state(), **settings}, indent=1))
     # seeds before methods: an interrupted experiment leaves whole seed-by-seed comparisons
     specs = [RunSpec(t, m, s) for t in tasks for s in seeds for m in methods]
     pending = [s for s in specs if not is_finished(s, out, settings)]

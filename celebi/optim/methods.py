@@ -18,10 +18,13 @@ batch of environments or a budget counted in rollouts is the caller's choice, no
   answers the one Θ the next step starts from); ``causal`` takes α and G from a `CausalGuide`.
   A ``+smoothed`` variant is the same rule: the caller passes the smoothed gradient
   (`celebi.tasks.estimators`), which is what `Method.smoothed` tells it.
-- ``cma-es`` (`CMAESOptimiser`): the `cma` package's strategy; the first Θ asked is Θ0 itself (so
-  every method's first rollout is the same), then each generation's candidates in order; a
-  generation is told once all its candidates are; a budget that ends mid-generation leaves it untold
-  (its candidates still count and can be the best).
+- ``cma-es`` (`CMAESOptimiser`): the `cma` package's strategy; Θ0 is injected as the first
+  candidate of the first generation (so every method's first rollout is the same, and CMA-ES
+  learns from it), then each generation's candidates in order; a generation is told once all its
+  candidates are. Given its budget (``evaluations``), the generations are sized so that every
+  rollout is told: a remainder of at least μ candidates is a last, smaller generation, a smaller
+  one joins the last full generation (`generation_sizes`). Why: a rollout the method paid for and
+  did not learn from is compute the comparison charged it for nothing (issue 30).
 """
 
 from __future__ import annotations
@@ -175,6 +178,10 @@ class Optimiser:
         """The Θ to execute after the last step."""
         raise NotImplementedError
 
+    def state(self) -> dict:
+        """A summary of the method's internal state, for the run's record (plain data)."""
+        return {}
+
 
 class GradientOptimiser(Optimiser):
     """Eq. 2 on RMSprop (β 0.9): the method's fixed α, or α and G from the causal guide."""
@@ -207,55 +214,102 @@ class GradientOptimiser(Optimiser):
     def recommendation(self) -> np.ndarray:
         return self.theta.copy()
 
+    def state(self) -> dict:
+        v = self.rmsprop.v
+        return {"theta": [float(t) for t in self.theta], "lr": self.method.lr,
+                "rmsprop_v": None if v is None else [float(x) for x in np.atleast_1d(v)]}
+
+
+def generation_sizes(evaluations: int, popsize: int, mu: int) -> list[int]:
+    """Generation sizes that spend exactly ``evaluations`` candidates and tell every one of them.
+
+    Full generations of ``popsize``; a remainder r ≥ μ is one more generation of r (`cma` takes a
+    generation of any size ≥ μ, its parents); r < μ joins the last full generation (λ + r). A budget
+    under μ is one generation that cannot be told (too few candidates to select μ parents from)."""
+    if evaluations < 1:
+        raise ConfigError(f"evaluations must be >= 1 rollout, got {evaluations}")
+    sizes = [popsize] * (evaluations // popsize)
+    rest = evaluations - popsize * len(sizes)
+    if rest >= mu or (rest and not sizes):
+        sizes.append(rest)
+    elif rest:
+        sizes[-1] += rest
+    return sizes
+
 
 class CMAESOptimiser(Optimiser):
-    """CMA-ES (`celebi.optim.cmaes`) on Θ ∈ [−1, 1]^n, asked one candidate at a time."""
+    """CMA-ES (`celebi.optim.cmaes`) on Θ ∈ [−1, 1]^n, asked one candidate at a time.
+
+    ``evaluations``: the rollouts it will be given (its budget); the generations are then planned
+    to tell every one (`generation_sizes`). Without it every generation has the package's size and
+    a budget that ends mid-generation leaves that generation untold."""
 
     def __init__(self, method: Method, theta0, seed: int, sigma0: float = 0.5,
-                 popsize: int | None = None) -> None:
+                 popsize: int | None = None, evaluations: int | None = None) -> None:
         from celebi.optim.cmaes import strategy
 
         super().__init__(method)
         theta0 = _theta(theta0)
         self.theta0 = np.clip(theta0, -1.0, 1.0)
         self.es = strategy(theta0, seed, sigma0, popsize)
+        self.es.inject([self.theta0], force=True)   # Θ0 is the first generation's first candidate
+        self.evaluations = None if evaluations is None else int(evaluations)
+        self._sizes = (None if evaluations is None
+                       else generation_sizes(self.evaluations, self.es.popsize, self.es.sp.weights.mu))
         self._generation: list = []   # the candidates of the running generation, as cma gave them
         self._asked = 0               # how many of them were asked
         self._losses: list[float] = []
-        self._started = False         # Θ0 asked
+        self._first = True            # the next candidate is the injected Θ0
+        self.told = 0                 # candidates told to cma so far
+
+    def _next_generation_size(self) -> int:
+        if self._sizes is None:
+            return self.es.popsize
+        generation = self.es.countiter
+        if generation >= len(self._sizes):
+            raise ConfigError(f"cma-es was asked for more than its {self.evaluations} evaluations")
+        return self._sizes[generation]
 
     def ask(self, n: int = 1) -> list[np.ndarray]:
         _check_n(n)
-        if not self._started:
-            self._started = True
-            return [self.theta0.copy()]
         if self._asked == len(self._generation):
-            self._generation, self._asked, self._losses = self.es.ask(), 0, []
+            self._generation, self._asked, self._losses = self.es.ask(self._next_generation_size()), 0, []
         chunk = self._generation[self._asked: self._asked + n]
-        self._asked += len(chunk)
-        return [np.clip(np.asarray(x, float), -1.0, 1.0) for x in chunk]
+        start, self._asked = self._asked, self._asked + len(chunk)
+        out = [np.clip(np.asarray(x, float), -1.0, 1.0) for x in chunk]
+        if self._first and start == 0:      # cma returns the injected Θ0 unchanged: roll out Θ0 itself
+            out[0], self._first = self.theta0.copy(), False
+        return out
 
     def _tell(self, evaluations: list[Evaluation]) -> Step:
-        if not self._generation:  # Θ0: not part of any generation
-            return Step()
         self._losses.extend(float(e.loss) for e in evaluations)
         if len(self._losses) > self._asked:
             raise ConfigError(f"told {len(self._losses)} losses for {self._asked} candidates asked")
-        if len(self._losses) == len(self._generation):
+        if len(self._losses) == len(self._generation) and len(self._losses) >= self.es.sp.weights.mu:
             self.es.tell(self._generation, list(self._losses))
+            self.told += len(self._losses)
             self._generation, self._asked, self._losses = [], 0, []
         return Step()
 
     def recommendation(self) -> np.ndarray:
         return (self.theta0 if self.best is None else np.asarray(self.best.theta, float)).copy()
 
+    def state(self) -> dict:
+        return {"generations_told": int(self.es.countiter), "evaluations_told": int(self.told),
+                "evaluations_untold": len(self._losses),  # evaluated, their generation not complete
+                "popsize": int(self.es.popsize), "mu": int(self.es.sp.weights.mu),
+                "generation_sizes": self._sizes, "sigma": float(self.es.sigma),
+                "mean": [float(v) for v in np.clip(self.es.mean, -1.0, 1.0)]}
+
 
 def make_optimiser(name: str, theta0, *, seed: int = 0, guide: CausalGuide | None = None,
-                   cma_sigma0: float = 0.5, allowed: Sequence[str] = METHODS) -> Optimiser:
-    """The optimiser of method ``name`` from Θ0 (``seed``: CMA-ES's; ``guide``: the causal method's)."""
+                   cma_sigma0: float = 0.5, allowed: Sequence[str] = METHODS,
+                   evaluations: int | None = None) -> Optimiser:
+    """The optimiser of method ``name`` from Θ0 (``seed``: CMA-ES's; ``guide``: the causal method's;
+    ``evaluations``: CMA-ES's budget in rollouts, so that it can tell every one)."""
     m = method(name, allowed)
     if m.rule == "cma-es":
-        return CMAESOptimiser(m, theta0, seed, cma_sigma0)
+        return CMAESOptimiser(m, theta0, seed, cma_sigma0, evaluations=evaluations)
     return GradientOptimiser(m, theta0, guide)
 
 
@@ -272,4 +326,5 @@ def _check_n(n: int) -> None:
 
 
 __all__ = ["COMPARISON", "GRADIENT_METHODS", "METHODS", "METHOD_TABLE", "CausalGuide", "CMAESOptimiser",
-           "Evaluation", "GradientOptimiser", "Method", "Optimiser", "Step", "make_optimiser", "method"]
+           "Evaluation", "GradientOptimiser", "Method", "Optimiser", "Step", "generation_sizes",
+           "make_optimiser", "method"]

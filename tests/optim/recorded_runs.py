@@ -1,11 +1,13 @@
 """Short optimisation runs of every method, recorded so that a change to the optimiser's code can be
 checked bit for bit (tests/optim/test_recorded_runs.py): the tiny profile's excavate-1 and level-1,
-seed 1, 3 epochs (CMA-ES 12: its first generation told, the next asked), on a deterministic
+seed 1, a budget of 3 gradient epochs (CMA-ES: the 12 forward rollouts it buys at the cost ratio 4,
+Θ0 in its first generation of 8 and a last one of 4, all told), on a deterministic
 float64 simulator (one CPU thread, compiled as the suite compiles float64:
 ``TI_ADVANCED_OPTIMIZATION=0``), the causal map estimated on the same simulator.
 
 Record again (only when a change of the results is intended, and say so in the commit):
-``.venv/bin/python -m tests.optim.recorded_runs``.
+``.venv/bin/python -m tests.optim.recorded_runs [METHOD ...]`` (the methods named: only their
+entries are recorded again, the others kept).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ TINY = Path(__file__).parents[1] / "experiments" / "tiny" / "tiny.toml"
 RECORDED = Path(__file__).with_name("data") / "recorded_runs.json"
 TASKS = ("excavate-1", "level-1")
 SEED = 1
-EPOCHS = {"cma-es": 12}  # every other method: 3
+EPOCHS = 3  # the budget, in gradient epochs, of every method
 ACE = AceConfig(betas=[-1.0, 0.0, 1.0], samples=2)
 
 
@@ -43,7 +45,7 @@ def run_all(maps_dir: Path, methods=None) -> dict:
         cmap = causal_map(task, sim=sim, config=ACE, directory=maps_dir, progress=False)
         out[name] = {}
         for method in methods or METHODS:
-            records = optimise(task, method, SEED, sim, RunSettings(epochs=EPOCHS.get(method, 3)),
+            records = optimise(task, method, SEED, sim, RunSettings(epochs=EPOCHS),
                                causal_map=cmap if method.startswith("causal") else None)
             out[name][method] = [{"loss": float(r.loss_m).hex(), "theta": [float(t).hex() for t in r.theta],
                                   "rollouts": r.rollouts} for r in records]
@@ -56,6 +58,13 @@ if __name__ == "__main__":
 
     os.environ.setdefault("TI_ADVANCED_OPTIMIZATION", "0")  # the suite's float64 build (tests/conftest.py)
 
+    import sys
+
+    methods = sys.argv[1:] or None
     with tempfile.TemporaryDirectory() as d:
-        RECORDED.write_text(json.dumps(run_all(Path(d)), indent=1) + "\n")
+        now = run_all(Path(d), methods)
+    if methods:  # only these methods' entries change
+        kept = json.loads(RECORDED.read_text())
+        now = {t: kept[t] | now[t] for t in kept}
+    RECORDED.write_text(json.dumps(now, indent=1) + "\n")
     print(f"wrote {RECORDED}")
