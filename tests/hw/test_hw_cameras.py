@@ -6,12 +6,19 @@ import sys
 
 import numpy as np
 import pytest
+from fakes import pyrealsense2 as fake_rs
 
 from celebi.cell import load_cell
 from celebi.geometry import Pose
 from hw.cameras.realsense import RealSenseCamera, RealSenseCameraConfig
 from hw.cameras.zivid import ZividCamera, ZividCameraConfig
-from hw.errors import ConfigError, ConnectionLostError, DeviceNotConnectedError, MissingDriverError
+from hw.errors import (
+    ConfigError,
+    ConnectionLostError,
+    DeviceNotConnectedError,
+    HardwareError,
+    MissingDriverError,
+)
 from hw.protocols import CameraPose, PointCloud
 
 
@@ -115,3 +122,33 @@ def test_zivid_wrong_serial_and_failed_capture(zivid_device):
 def test_zivid_settings_file_must_exist(tmp_path):
     with pytest.raises(ConfigError, match="settings_path"):
         ZividCameraConfig(settings_path=tmp_path / "missing.yml")
+
+
+def test_realsense_image_is_the_left_infrared_imager_without_the_projectors_dots(monkeypatch):
+    """The board in a RealSense's infrared image is found where the depth frame's intrinsics put it,
+    with the projector switched off for the image and on again after (its dots would hide the board)."""
+    from calibration import board_pose, detect_board
+    from calibration.hand_eye import pose_difference
+    from calibration.plan import hand_eye_poses
+    from sim_mocks import SimDepthCamera, SimDepthCameraConfig, load_sim_config
+
+    sim = load_sim_config()
+    sim = sim.model_copy(update={"camera": sim.camera.model_copy(update=dict(
+        width_px=640, height_px=480, fx_px=420.0, fy_px=420.0, image_noise=1.0))})
+    scene = SimDepthCamera(SimDepthCameraConfig(sim=sim))  # renders what the imager sees
+    container_T_tool = hand_eye_poses(scene.config.hardware.cell, 3)[1].matrix()
+    dev = fake_rs.FakeRealSenseDevice(depth_mm=np.full((480, 640), 500, dtype=np.uint16),
+                                      infrared=scene.render_image(container_T_tool, np.random.default_rng(0)))
+    monkeypatch.setitem(sys.modules, "pyrealsense2", fake_rs.make_module(dev))
+    with RealSenseCamera(RealSenseCameraConfig(width=640, height=480, warmup_frames=0)) as cam:
+        assert dev.infrared_started
+        image = cam.capture_image()
+        assert dev.emitter == 1.0, "the projector is on again for the depth captures"
+    assert image.frame_id == "realsense_depth" and image.intrinsics.matrix()[0, 0] == 420.0
+    det = detect_board(image.pixels, scene.config.hardware.cell.board)
+    pose = board_pose(det, image.intrinsics)
+    truth = np.linalg.inv(scene._container_T_camera()) @ scene._container_T_board(container_T_tool)
+    assert len(det) == 12 and pose_difference(pose.camera_T_board, truth)[0] < 2.0
+    no_ir = RealSenseCamera(RealSenseCameraConfig(width=640, height=480, warmup_frames=0, infrared=False))
+    with no_ir, pytest.raises(HardwareError, match="infrared = false"):
+        no_ir.capture_image()

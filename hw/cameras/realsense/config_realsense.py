@@ -27,3 +27,8 @@ class RealSenseCameraConfig(ConfigModel):
     timeout_ms: Annotated[int, Field(ge=1, le=600_000)] = 2000
     frame_id: str = "realsense_depth"
     pose: CameraPose = CameraPose()
+    # The left infrared imager (stream 1) beside depth: on a D4xx it is the depth frame's own viewpoint,
+    # so its image and intrinsics are the point clouds' (what hand-eye calibration needs, `capture_image`)
+    infrared: bool = True
+    # frames dropped after the IR projector is switched off for an image (its dots fade out meanwhile)
+    emitter_off_frames: Annotated[int, Field(ge=0, le=100)] = 3

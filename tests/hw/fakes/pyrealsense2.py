@@ -2,6 +2,9 @@
 
 Invalid depth (0) deprojects to (0, 0, 0), like the real ``rs.pointcloud``; ``get_vertices()``
 returns a structured float32 triple per pixel, which is what ``np.asanyarray(BufData)`` gives.
+The left infrared imager (stream ``infrared``, index 1, y8) shares the depth stream's viewpoint and
+intrinsics, as on a D4xx; with the IR projector on (``option.emitter_enabled``) its image carries
+the projector's dot pattern, which the emitter's first frames off still show.
 """
 
 from __future__ import annotations
@@ -25,6 +28,11 @@ class FakeRealSenseDevice:
     frames_delivered: int = 0
     started_with: dict = field(default_factory=dict)
     stopped: bool = False
+    infrared: np.ndarray | None = None  # (H, W) uint8: the scene as the left imager sees it
+    emitter: float = 1.0
+    frames_since_emitter_off: int = 0
+    emitter_settle_frames: int = 2  # frames after switching the projector off that still show its dots
+    infrared_started: bool = False
 
     def intrinsics(self) -> tuple[float, float, float, float]:
         h, w = self.depth_mm.shape
@@ -37,10 +45,15 @@ def make_module(dev: FakeRealSenseDevice) -> types.ModuleType:
     class stream(enum.Enum):  # noqa: N801 (vendor API)
         depth = 1
         color = 2
+        infrared = 3
 
     class format(enum.Enum):  # noqa: N801, A001
         z16 = 1
         bgr8 = 2
+        y8 = 3
+
+    class option(enum.Enum):  # noqa: N801
+        emitter_enabled = 1
 
     class config:  # noqa: N801
         def __init__(self):
@@ -49,20 +62,47 @@ def make_module(dev: FakeRealSenseDevice) -> types.ModuleType:
         def enable_device(self, serial: str) -> None:
             self.serial = serial
 
-        def enable_stream(self, stream_type, width, height, fmt, framerate) -> None:
-            self.streams.append((stream_type, width, height, fmt, framerate))
+        def enable_stream(self, stream_type, *args) -> None:
+            index, (width, height, fmt, framerate) = (args[0], args[1:]) if len(args) == 5 else (0, args)
+            self.streams.append((stream_type, index, width, height, fmt, framerate))
 
     class _sensor:
         def get_depth_scale(self) -> float:
             return dev.depth_scale
 
+        def set_option(self, opt, value: float) -> None:
+            if opt is option.emitter_enabled:
+                if dev.emitter and not value:
+                    dev.frames_since_emitter_off = 0
+                dev.emitter = float(value)
+
+        def get_option(self, opt) -> float:
+            return dev.emitter
+
     class _device:
         def first_depth_sensor(self):
             return _sensor()
 
+    class intrinsics:  # noqa: N801
+        def __init__(self):
+            h, w = dev.depth_mm.shape
+            self.fx, self.fy, self.ppx, self.ppy = dev.intrinsics()
+            self.width, self.height, self.coeffs = w, h, [0.0] * 5
+
+    class _video_profile:
+        def get_intrinsics(self):
+            return intrinsics()
+
+    class _stream_profile:
+        def as_video_stream_profile(self):
+            return _video_profile()
+
     class pipeline_profile:  # noqa: N801
         def get_device(self):
             return _device()
+
+        def get_stream(self, stream_type, index: int = 0):
+            return _stream_profile()
 
     class depth_frame:  # noqa: N801
         def __init__(self, image: np.ndarray, number: int):
@@ -74,26 +114,45 @@ def make_module(dev: FakeRealSenseDevice) -> types.ModuleType:
         def get_timestamp(self) -> float:
             return 1000.0 + self.number * 1000.0 / 30  # ms
 
+    class video_frame:  # noqa: N801
+        def __init__(self, image: np.ndarray):
+            self.image = image
+
+        def __bool__(self) -> bool:
+            return True
+
+        def get_data(self):
+            return self.image
+
     class composite_frame:  # noqa: N801
-        def __init__(self, depth):
-            self._depth = depth
+        def __init__(self, depth, infrared=None):
+            self._depth, self._infrared = depth, infrared
 
         def get_depth_frame(self):
             return self._depth
 
+        def get_infrared_frame(self, index: int = 0):
+            return self._infrared
+
     class pipeline:  # noqa: N801
         def __init__(self):
-            self._running = False
+            self._running, self._infrared = False, False
 
         def start(self, cfg: config | None = None) -> pipeline_profile:
             if not dev.present:
                 raise RuntimeError("No device connected")
             if cfg is not None and cfg.serial not in (None, dev.serial_number):
                 raise RuntimeError(f"Couldn't resolve requests: no device with serial {cfg.serial}")
-            ((stype, w, h, fmt, fps),) = cfg.streams
+            depth = [s for s in cfg.streams if s[0] is stream.depth]
+            ir = [s for s in cfg.streams if s[0] is stream.infrared]
+            ((_, _, w, h, fmt, fps),) = depth
             if (h, w) != dev.depth_mm.shape or fmt is not format.z16:
                 raise RuntimeError("Couldn't resolve requests")
+            if ir and (ir[0][1] != 1 or ir[0][2:4] != (w, h) or ir[0][4] is not format.y8):
+                raise RuntimeError("Couldn't resolve requests")
+            self._infrared = bool(ir)
             dev.started_with = {"width": w, "height": h, "fps": fps, "serial": cfg.serial}
+            dev.infrared_started = bool(ir)
             self._running = True
             return pipeline_profile()
 
@@ -103,7 +162,17 @@ def make_module(dev: FakeRealSenseDevice) -> types.ModuleType:
             if dev.frames_until_timeout is not None and dev.frames_delivered >= dev.frames_until_timeout:
                 raise RuntimeError(f"Frame didn't arrive within {timeout_ms}")
             dev.frames_delivered += 1
-            return composite_frame(depth_frame(dev.depth_mm.copy(), dev.frames_delivered))
+            infrared = None
+            if self._infrared:
+                image = dev.infrared if dev.infrared is not None else np.zeros(dev.depth_mm.shape, np.uint8)
+                dots = dev.emitter or dev.frames_since_emitter_off < dev.emitter_settle_frames
+                if dots:  # the projector's pattern over the scene: bright dots, a fifth of the pixels
+                    image = image.copy()
+                    rng = np.random.default_rng(dev.frames_delivered)
+                    image[rng.random(image.shape) < 0.2] = 255
+                dev.frames_since_emitter_off += 1
+                infrared = video_frame(image)
+            return composite_frame(depth_frame(dev.depth_mm.copy(), dev.frames_delivered), infrared)
 
         def stop(self) -> None:
             if not self._running:
@@ -139,6 +208,9 @@ def make_module(dev: FakeRealSenseDevice) -> types.ModuleType:
         points,
         depth_frame,
         composite_frame,
+        video_frame,
+        option,
+        intrinsics,
     ):
         setattr(rs, obj.__name__, obj)
     return rs
