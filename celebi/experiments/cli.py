@@ -66,31 +66,79 @@ def optimise_command(
     typer.echo(f"wrote {path}, {path.with_suffix('.csv').name}, {png.name}")
 
 
+experiment_command = typer.Typer(
+    add_completion=False, invoke_without_command=True,
+    help="Run the comparison (tasks × seeds × methods, resumable) or, with `report DIR`, rebuild its "
+         "tables and figures from the data.")
+
+
+@experiment_command.callback()
 @exit_codes()
-def experiment_command(
+def experiment_run(
+    ctx: typer.Context,
     out: OutOption = RUNS_DIR / "experiment",
     profile: ProfileOption = DEFAULT_PROFILE,
     tasks: Annotated[str, typer.Option(help="Comma-separated tasks (default: all eight).")]
     = ",".join(f"{k}-{i}" for k in ("excavate", "level") for i in range(1, 5)),
-    seeds: Annotated[str, typer.Option(help="Seeds, e.g. 0-4 or 0,3.")] = "0-4",
+    seeds: Annotated[str, typer.Option(help="Seeds, e.g. 0-4 or 0,3 (the full comparison: 0-14).")] = "0-4",
+    held_out: Annotated[str, typer.Option(
+        help="The seeds reported apart, as not seen while the rules were designed.")] = "5-14",
     methods: Annotated[str, typer.Option(help="Comma-separated methods.")]
     = "causal,rmsprop-0.1,rmsprop-0.01,cma-es",
-    epochs: Annotated[int | None, typer.Option(help="Rollouts per run (default: the profile's).")] = None,
+    epochs: Annotated[int | None, typer.Option(
+        help="The budget, in gradient epochs (default: the profile's); CMA-ES gets its cost in rollouts.")]
+    = None,
+    gradient_cost_ratio: Annotated[float, typer.Option(
+        help="A gradient rollout's cost in forward rollouts (sets CMA-ES's budget).")] = 4.0,
+    eval_draws: Annotated[int, typer.Option(
+        help="Fresh environment draws each run's final and best Θ are read on.")] = 4,
     executor: Annotated[str, typer.Option(help="local (process pool), ray or ray:ADDRESS.")] = "local",
     workers: Annotated[int, typer.Option(help="Local pool size.")] = 1,
     report_only: Annotated[bool, typer.Option(help="Only rewrite summary and figures.")] = False,
     samplings: Annotated[int | None, typer.Option(
         help="Environment draws per epoch (default: the profile's).")] = None,
+    docs: Annotated[Path | None, typer.Option(
+        help="Also rewrite this document's generated comparison blocks (docs/optimisation.md).")] = None,
 ) -> None:
     """Run the comparison (tasks × seeds × methods; finished runs are kept), then write the
-    summary table (OUT/summary.md, .json) and the figures (OUT/figures: Fig. 5a, 5b, 6)."""
+    summary (OUT/summary.md, .json) and the figures (OUT/figures)."""
+    if ctx.invoked_subcommand is not None:
+        return
+    from celebi.config_io import validate_config
+    from celebi.experiments.evaluate import EvaluationConfig
     from celebi.experiments.report import write_report
     from celebi.experiments.runner import run_experiment
 
     if not report_only:
+        evaluation = validate_config(EvaluationConfig, {"draws": eval_draws}, "--eval-draws")
         run_experiment(out, profile=profile, tasks=parse_list(tasks), seeds=_int_list(seeds, "--seeds"),
                        methods=parse_list(methods), epochs=epochs, executor=executor, workers=workers,
-                       samplings=samplings)
-    result = write_report(out)
+                       samplings=samplings, gradient_cost_ratio=gradient_cost_ratio, evaluation=evaluation,
+                       held_out=_int_list(held_out, "--held-out"))
+    result = write_report(out, docs)
     typer.echo((out / "summary.md").read_text())
     typer.echo(f"{result['runs']} complete runs; figures in {out / 'figures'}")
+
+
+@experiment_command.command("report")
+@exit_codes()
+def experiment_report(
+    folder: Annotated[Path, typer.Argument(help="An experiment folder (e.g. docs/results/comparison-cpu).")],
+    docs: Annotated[Path | None, typer.Option(
+        help="Rewrite this document's generated comparison blocks.")] = Path("docs/optimisation.md"),
+    fraction: Annotated[float, typer.Option(
+        help="Convergence threshold as a fraction of the shared starting loss.")] = 0.7,
+) -> None:
+    """Rebuild the comparison's tables (summary.md/.json, the document's blocks) and figures from the
+    folder's data alone."""
+    from celebi.config_io import validate_config
+    from celebi.experiments.convergence import ConvergenceConfig
+    from celebi.experiments.report import write_report
+
+    if not (folder / "experiment.json").is_file():
+        raise ConfigError(f"FOLDER must be an experiment folder with experiment.json, got {folder}")
+    config = validate_config(ConvergenceConfig, {"fraction": fraction}, "--fraction")
+    result = write_report(folder, docs, config)
+    typer.echo((folder / "summary.md").read_text())
+    typer.echo(f"{result['runs']} complete runs; figures in {folder / 'figures'}"
+               + (f"; blocks of {docs} rewritten" if docs else ""))

@@ -170,7 +170,7 @@ def analyse(runs: list[dict], experiment: dict, config: ConvergenceConfig | None
                 "evaluated_best_m": describe([_evaluated(r, "best") for r in mr]),
                 "evaluated_floor_m": _mean([(r.get("evaluation") or {}).get("final", {}).get("floor_m")
                                             for r in mr]),
-                "evaluation_draws": int(mr[0].get("evaluation", {}).get("draws", 0)),
+                "evaluation_draws": int((mr[0].get("evaluation") or {}).get("draws", 0)),
                 "training_best_m": describe([min(x["best_loss_m"] for x in r["records"]) for r in mr]),
                 "training_floor_m": _mean([r["records"][0].get("floor_m") for r in mr]),
                 "reached": sum(h is not None for h in hits), "threshold_measured": sum(measured),
@@ -288,7 +288,7 @@ def table_markdown(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def tests_markdown(summary: dict) -> str:
+def significance_markdown(summary: dict) -> str:
     """Causal guidance against each baseline, paired over the seeds, on the evaluated final loss."""
     lines = ["| task | seeds | causal − baseline | pairs | median difference (mm) | p | verdict |",
              "|---|---|---|---|---|---|---|"]
@@ -325,7 +325,7 @@ def blocks(summary: dict, experiment: dict) -> dict[str, str]:
     """The generated blocks of docs/optimisation.md, by name."""
     return {"comparison-settings": settings_markdown(summary, experiment),
             "comparison-table": table_markdown(summary),
-            "comparison-tests": tests_markdown(summary),
+            "comparison-tests": significance_markdown(summary),
             "comparison-cost": cost_markdown(summary)}
 
 
@@ -411,14 +411,28 @@ def plot_evaluated(summary: dict, path: Path) -> Path:
 
 def update_doc(doc: str | Path, named: dict[str, str]) -> Path:
     """Replace the blocks ``<!-- begin NAME -->`` … ``<!-- end NAME -->`` of ``doc`` that exist."""
+    from celebi.errors import ConfigError
     from celebi.report import update_benchmarks_doc
 
     doc = Path(doc)
+    if not doc.is_file():
+        raise ConfigError(f"--docs must be an existing markdown file, got {doc}")
     text = doc.read_text()
     for name, markdown in named.items():
         if f"<!-- begin {name} -->" in text:
             update_benchmarks_doc(name, markdown, doc)
     return doc
+
+
+def folder_name(out: Path) -> str:
+    """The folder as the tables name it: relative to the repository when inside it (the same text on
+    every clone), else as given."""
+    from celebi.tasks.sources import CELEBI
+
+    try:
+        return Path(out).resolve().relative_to(CELEBI.parent.resolve()).as_posix()
+    except ValueError:
+        return Path(out).as_posix()
 
 
 def write_report(out: str | Path, doc: str | Path | None = None,
@@ -427,7 +441,7 @@ def write_report(out: str | Path, doc: str | Path | None = None,
     out = Path(out)
     experiment = load_experiment(out)
     runs = paired_runs(load_runs(out))
-    summary = analyse(runs, experiment, config) | {"folder": out.as_posix()}
+    summary = analyse(runs, experiment, config) | {"folder": folder_name(out)}
     named = blocks(summary, experiment)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (out / "summary.md").write_text("\n\n".join(named.values()) + "\n")

@@ -1,6 +1,7 @@
 """The whole chain on a tiny scene: tasks generated at a profile, a causal map from real
 do-interventions, every method lowering the loss, and a resumed experiment that keeps its runs."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 from celebi.causal.ace import AceConfig
 from celebi.causal.interventions import causal_map
 from celebi.experiments.optimise import METHODS, RunSettings, initial_theta, optimise
+from celebi.experiments.report import write_report
 from celebi.experiments.runner import RunSpec, run_experiment, simulator_for
 from celebi.tasks.profiles import load_profile
 
@@ -81,6 +83,15 @@ def test_a_resumed_experiment_does_not_recompute_finished_runs(tiny, tmp_path):
     assert second == [RunSpec("excavate-1", "cma-es", 1)]
     assert kept.stat().st_mtime_ns == stamp
     assert run_experiment(out, **kw) == []
+    # the record a reader audits: the budget spent in full, the method's state, fresh-draw evaluation
+    run = json.loads(kept.read_text())
+    assert run["records"][-1]["cost_fre"] == 2 * 4.0 and len(run["records"]) == 8   # 2 epochs × ratio 4
+    assert run["method_state"]["evaluations_told"] == 8 and run["physics_fingerprint"]
+    assert run["evaluation"]["draws"] == 4 and run["evaluation"]["seed"] == 20_000
+    experiment = json.loads((out / "experiment.json").read_text())
+    assert experiment["held_out_seeds"] == list(range(5, 15)) and experiment["git"]["commit"]
+    summary = write_report(out)
+    assert summary["runs"] == 2 and (out / "figures" / "loss_cost.png").is_file()
 
 
 def test_an_experiment_reruns_its_runs_when_the_optimiser_code_changes(tiny, tmp_path, monkeypatch):
@@ -110,8 +121,8 @@ def test_a_run_is_made_with_the_settings_its_experiment_recorded(tiny, tmp_path,
     settings["run"]["cma_sigma0"] = 0.2
     settings["run"]["estimator"]["directions"] = 3
     seen = []
-    real = runner.optimise
-    monkeypatch.setattr(runner, "optimise", lambda *a, **k: seen.append(a[4]) or real(*a, **k))
+    real = runner.run_method
+    monkeypatch.setattr(runner, "run_method", lambda *a, **k: seen.append(a[4]) or real(*a, **k))
     runner.run_one(str(profile.task_dir()), RunSpec("excavate-1", "cma-es", 0), str(tmp_path), settings)
     (used,) = seen
     assert used.epochs == 1 and used.cma_sigma0 == 0.2 and used.estimator.directions == 3

@@ -1,18 +1,27 @@
-"""The comparison's summary on constructed runs: methods compared on the same seeds, the
-convergence epoch, the ranking."""
+"""The comparison's analysis on constructed runs: paired seeds, a convergence threshold common to all
+methods that a stalled run never reaches, the statistics, the ranking by the evaluated loss."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
+import pytest
 
-from celebi.experiments.report import epochs_to_converge, paired_runs, ranking, summarise
+from celebi.experiments.convergence import ConvergenceConfig, common_threshold, reached
+from celebi.experiments.report import analyse, paired_runs, significance_markdown
+from celebi.experiments.stats import describe, paired_test
 
 
-def _run(task: str, method: str, seed: int, losses: list[float]) -> dict:
+def _run(task: str, method: str, seed: int, losses: list[float], evaluated: float | None = None,
+         floor: float | None = 1e-4, per_epoch_fre: float = 4.0) -> dict:
     best = np.minimum.accumulate(losses)
-    records = [{"epoch": i + 1, "loss_m": loss, "best_loss_m": b, "rollouts": i + 1, "wall_time_s": 1.0,
-                "cpu_time_s": 1.0} for i, (loss, b) in enumerate(zip(losses, best, strict=True))]
-    return {"task": task, "method": method, "seed": seed, "records": records, "wall_time_s": 2.0}
+    records = [{"epoch": i + 1, "loss_m": loss, "best_loss_m": float(b), "rollouts": i + 1,
+                "cost_fre": per_epoch_fre * (i + 1), "cpu_time_s": 1.0 * (i + 1), "floor_m": floor}
+               for i, (loss, b) in enumerate(zip(losses, best, strict=True))]
+    ev = None if evaluated is None else {"draws": 4, "final": {"loss_m": evaluated, "floor_m": 2e-4},
+                                         "best": {"loss_m": evaluated}}
+    return {"task": task, "method": method, "seed": seed, "records": records, "evaluation": ev}
 
 
 def test_methods_are_compared_on_the_seeds_all_of_them_finished():
@@ -23,13 +32,52 @@ def test_methods_are_compared_on_the_seeds_all_of_them_finished():
     assert sorted((r["task"], r["method"], r["seed"]) for r in kept) == [
         ("excavate-1", "causal", 0), ("excavate-1", "causal", 1),
         ("excavate-1", "cma-es", 0), ("excavate-1", "cma-es", 1), ("level-1", "causal", 0)]
-    rows = {(r["task"], r["method"]): r for r in summarise(kept)}
-    assert rows[("excavate-1", "causal")]["seeds"] == 2
-    assert rows[("excavate-1", "causal")]["final_loss_mm_mean"] == 1.0
-    assert ranking(list(rows.values()))["excavate-1"] == ["causal", "cma-es"]
 
 
-def test_convergence_is_the_first_epoch_within_five_percent_of_the_whole_descent_of_the_end():
-    # descent 4 → 1 mm: within 0.15 mm of the final best from epoch 3 on
-    assert epochs_to_converge([4e-3, 2e-3, 1.1e-3, 1.05e-3, 1e-3]) == 3
-    assert epochs_to_converge([2e-3, 2e-3, 2e-3]) == 1          # no descent: converged at once
+def test_a_stalled_run_does_not_converge_and_the_threshold_is_common_to_all_methods():
+    start = 4e-3
+    descending = _run("excavate-1", "causal", 0, [start, 3.5e-3, 2.5e-3, 2.4e-3])
+    stalled = _run("excavate-1", "rmsprop-0.01", 0, [start, start, start, start])   # old rule: epoch 1
+    summary = analyse([descending, stalled], {})
+    t = summary["thresholds"]["excavate-1/0"]
+    assert t["threshold_m"] == pytest.approx(0.7 * start)              # one number for both methods
+    rows = {r["method"]: r for r in summary["rows"]}
+    assert rows["causal"]["reached"] == 1 and rows["causal"]["median_cost_to_reach_fre"] == 12.0
+    assert rows["rmsprop-0.01"]["reached"] == 0 and rows["rmsprop-0.01"]["median_cost_to_reach_fre"] is None
+
+
+def test_no_threshold_below_the_noise_floor():
+    config = ConvergenceConfig(fraction=0.7)
+    assert common_threshold(4e-3, 1e-3, config) == pytest.approx(2.8e-3)
+    assert common_threshold(4e-3, 3e-3, config) is None                # the floor is above 0.7 L0
+    run = _run("excavate-1", "causal", 0, [4e-3, 1e-3])
+    assert reached(run, None) is None                                  # nothing to reach: not measured
+
+
+def test_spread_is_the_sample_std_with_a_t_interval():
+    d = describe([1.0, 2.0, 3.0])
+    assert d["std"] == pytest.approx(1.0)                               # ddof 1 (ddof 0 gives 0.816)
+    assert d["ci95"] == pytest.approx([2 - 4.302653 / math.sqrt(3), 2 + 4.302653 / math.sqrt(3)], rel=1e-5)
+    assert math.isnan(describe([1.0])["std"])
+
+
+def test_the_paired_test_says_when_it_cannot_be_significant():
+    lower = np.linspace(1.0, 2.0, 10)
+    ten = paired_test(lower, lower + 0.5)
+    assert ten["significant"] and ten["p"] == pytest.approx(2 / 2 ** 10) and ten["median_diff"] == -0.5
+    five = paired_test(lower[:5], lower[:5] + 0.5)
+    assert five["p"] == pytest.approx(0.0625) and not five["significant"] and not five["reachable"]
+
+
+def test_methods_are_ranked_by_the_evaluated_loss_and_held_out_seeds_apart():
+    # causal's training best is the worst, its loss on fresh draws the best: the ranking follows the latter
+    runs = []
+    for s in range(6):
+        runs.append(_run("excavate-1", "causal", s, [4e-3, 2.0e-3], evaluated=1.5e-3 + 1e-5 * s))
+        runs.append(_run("excavate-1", "rmsprop-0.1", s, [4e-3, 1.5e-3], evaluated=2.0e-3 + 2e-5 * s))
+    summary = analyse(runs, {"held_out_seeds": [3, 4, 5]})
+    assert summary["ranking"] == {"excavate-1/design": ["causal", "rmsprop-0.1"],
+                                  "excavate-1/held-out": ["causal", "rmsprop-0.1"]}
+    groups = {(r["group"], r["method"]): r["seeds"] for r in summary["rows"]}
+    assert groups[("held-out", "causal")] == [3, 4, 5] and groups[("design", "causal")] == [0, 1, 2]
+    assert "cannot reach p < 0.05" in significance_markdown(summary)          # three pairs: never significant
