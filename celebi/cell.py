@@ -24,6 +24,7 @@ from celebi.config_io import (
     NonNegFloat,
     PositiveFloat,
     PositiveVec3,
+    Vec3,
     deep_merge,
     read_toml,
     validate_config,
@@ -75,6 +76,15 @@ class ShovelConfig(ConfigModel):
     thickness: PositiveFloat
     wall_height: NonNegFloat
     flange_T_tool: Pose
+    # what the arm carries on its flange (the shovel, its mount, a calibration board): the controller's
+    # payload, which its collision detection and dynamics depend on; centre of mass in the tool frame
+    mass_kg: Annotated[float, Field(ge=0.0, le=5.0, allow_inf_nan=False)] = 0.0
+    mass_centre_m: Vec3 = (0.0, 0.0, 0.0)
+
+    def payload(self) -> tuple[float, tuple[float, float, float]]:
+        """(mass kg, centre of mass in the flange frame m): what a UR controller's setPayload takes."""
+        com = self.flange_T_tool.apply(np.asarray(self.mass_centre_m))
+        return self.mass_kg, (float(com[0]), float(com[1]), float(com[2]))
 
     @model_validator(mode="after")
     def _plates_fit(self) -> ShovelConfig:

@@ -74,12 +74,15 @@ class RobotAgentConfig(_AgentConfig):
             return make_robot(SimUR5eConfig(hardware=hardware, sim=self.sim()))
         from hw.ur5e import UR5eConfig
 
-        if "tcp" in self.ur5e:
-            raise ConfigError("[ur5e] tcp: the TCP sent to the controller is the cell's "
-                              "[shovel.flange_T_tool] (the one the planner and the safety guard use; "
-                              "`celebi-agent calibrate tcp` measures it): remove it here")
+        for key, where in (("tcp", "[shovel.flange_T_tool] (the one the planner and the safety guard use; "
+                                   "`celebi-agent calibrate tcp` measures it)"),
+                           ("payload", "shovel mass_kg and mass_centre_m")):
+            if key in self.ur5e:
+                raise ConfigError(f"[ur5e] {key}: what is sent to the controller is the cell's {where}: "
+                                  "remove it here")
+        shovel = hardware.cell.shovel
         try:  # the controller's own TCP speed limits and planes then apply to the shovel's tip
-            return make_robot(UR5eConfig(**self.ur5e, tcp=hardware.cell.shovel.flange_T_tool))
+            return make_robot(UR5eConfig(**self.ur5e, tcp=shovel.flange_T_tool, payload=shovel.payload()))
         except TypeError as e:
             raise ConfigError(f"[ur5e] {e}") from None
 

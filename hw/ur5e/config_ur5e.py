@@ -38,6 +38,10 @@ class UR5eConfig(ConfigModel):
     # Sets the controller's TCP on connect, so its own safety limits (TCP speed, planes) apply to
     # the shovel tip (e.g. the cell's `shovel.flange_T_tool`); None leaves the pendant's TCP.
     tcp: Pose | None = None
+    # Sets the controller's payload on connect (mass kg, centre of mass in the flange frame m; e.g. the
+    # cell's `shovel.payload()`): its collision detection and dynamics depend on it. None: the pendant's.
+    payload: tuple[Annotated[FiniteFloat, Field(ge=0.0, le=5.0)],
+                   tuple[FiniteFloat, FiniteFloat, FiniteFloat]] | None = None
     # ur-rtde's watchdog (setWatchdog on connect): the controller stops the control script — and so
     # the robot — when the driver has not kicked it for 1/this s: while a motion streams the servo loop
     # kicks every cycle, otherwise a thread does; a hung agent therefore stops the robot.

@@ -100,6 +100,9 @@ class UR5e(Robot):
             ) from e
         if self.config.tcp is not None:
             self._control.setTcp([*self.config.tcp.position, *self.config.tcp.rotvec])
+        if self.config.payload is not None:
+            mass, cog = self.config.payload
+            self._control.setPayload(mass, list(cog))
         self._start_watchdog()
         logger.info("%s connected.", self)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from agents.devices.config import CameraAgentConfig, RobotAgentConfig
@@ -47,9 +48,14 @@ def test_a_nominal_cells_camera_says_it_is_nominal_not_uncalibrated():
 def test_the_ur5e_sends_the_cells_tcp_and_the_guard_plans_in_the_calibrated_container(calibrated):
     agent = RobotAgentConfig(cell=str(calibrated))
     hardware = agent.hardware()
-    assert agent.device(hardware).config.tcp == Pose((0.001, 0.0, 0.181), (3.141592653589793, 0.0, 0.0))
-    with pytest.raises(ConfigError, match=r"\[ur5e\] tcp: the TCP sent to the controller is the cell's"):
-        RobotAgentConfig(cell=str(calibrated), ur5e={"host": "h", "tcp": {"position": [0, 0, 0.2]}}).device(
-            hardware)
+    ur5e = agent.device(hardware).config
+    assert ur5e.tcp == Pose((0.001, 0.0, 0.181), (3.141592653589793, 0.0, 0.0))
+    # the payload: the cell's shovel mass, its centre of mass (tool frame) in the flange frame
+    mass, cog = ur5e.payload
+    assert mass == hardware.cell.shovel.mass_kg > 0
+    np.testing.assert_allclose(cog, ur5e.tcp.apply(hardware.cell.shovel.mass_centre_m), atol=1e-12)
+    for key in ("tcp", "payload"):
+        with pytest.raises(ConfigError, match=rf"\[ur5e\] {key}: what is sent to the controller"):
+            RobotAgentConfig(cell=str(calibrated), ur5e={"host": "h", key: 1}).device(hardware)
     assert SafetyGuard(hardware).config.cell.container.base_T_container == Pose((0.302, -0.061, 0.001),
                                                                                 (0.0, 0.0, 0.004))

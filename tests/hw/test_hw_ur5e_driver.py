@@ -48,11 +48,12 @@ def test_missing_sdk_names_the_package_and_extra(monkeypatch):
         UR5e(UR5eConfig(host="10.0.0.2")).connect()
 
 
-def test_connect_sets_tcp_and_close_releases_everything(ur_controller):
+def test_connect_sets_tcp_and_payload_and_close_releases_everything(ur_controller):
     tcp = Pose((0.0, 0.0, 0.18), (np.pi, 0.0, 0.0))
-    r = UR5e(UR5eConfig(host="h", tcp=tcp))
+    r = UR5e(UR5eConfig(host="h", tcp=tcp, payload=(0.35, (0.0, 0.0, 0.11))))
     r.connect()
     assert r.is_connected and ur_controller.tcp == pytest.approx([0, 0, 0.18, np.pi, 0, 0])
+    assert ur_controller.payload == (0.35, [0.0, 0.0, 0.11])
     with pytest.raises(DeviceAlreadyConnectedError):
         r.connect()
     r.close()

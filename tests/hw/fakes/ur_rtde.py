@@ -30,6 +30,7 @@ class FakeURController:
     servo_args: list[tuple] = field(default_factory=list)
     servo_times: list[float] = field(default_factory=list)
     tcp: list[float] | None = None
+    payload: tuple[float, list[float]] | None = None
     # Fault injection: after this many accepted servoJ calls.
     protective_stop_after_servo: int | None = None
     disconnect_after_servo: int | None = None
@@ -181,6 +182,11 @@ def make_modules(ctrl: FakeURController) -> dict[str, types.ModuleType]:
         def setTcp(self, tcp_offset) -> bool:  # noqa: N802
             ctrl.record("setTcp")
             ctrl.tcp = list(tcp_offset)
+            return True
+
+        def setPayload(self, mass: float, cog=()) -> bool:  # noqa: N802
+            ctrl.record("setPayload")
+            ctrl.payload = (float(mass), list(cog))
             return True
 
         def reuploadScript(self) -> bool:  # noqa: N802
