@@ -154,6 +154,7 @@ def run_hand_eye(run: CalibrationRun, n_views: int = 12, settings: HandEyeSettin
     views, skipped, intrinsics, shown = [], {}, None, None
     with CelebiClient(run.zenoh, run.prefix) as client:
         client.wait_for(timeout_s=run.wait_s)
+        client.check_same_cell()
         with client.reserved(lease_s=120.0):
             for i, pose in enumerate(_progress(hand_eye_poses(cell, n_views), "hand-eye views")):
                 name = f"view-{i:02d}"
@@ -259,6 +260,7 @@ def run_container(run: CalibrationRun, settings: ContainerSettings | None = None
         grid = HeightMapGrid.covering(cell.container.size[:2], 0.005)
         with CelebiClient(run.zenoh, run.prefix) as client:
             client.wait_for(timeout_s=run.wait_s)
+            client.check_same_cell()
             measurement = client.measure(grid)
         points = cell.camera.base_T_camera.apply(measurement.points_camera.astype(float))
         summary["points"] = len(points)
@@ -307,6 +309,7 @@ def run_tcp(run: CalibrationRun, planned: bool, n_poses: int = 6, point_m=None,
     flanges, skipped = [], {}
     with CelebiClient(run.zenoh, run.prefix) as client:
         client.wait_for(timeout_s=run.wait_s)
+        client.check_same_cell()
         if planned:
             with client.reserved(lease_s=120.0):
                 for i, pose in enumerate(_progress(pivot_poses(point, n_poses), "pivot poses")):

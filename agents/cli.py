@@ -301,8 +301,16 @@ def status(
 
     with CelebiClient(zenoh, prefix) as client:
         client.wait_for(("robot",), timeout_s=wait_s)
-        typer.echo(f"agents alive: {', '.join(sorted(client.agents()))}")
+        alive = sorted(client.agents())
+        typer.echo(f"agents alive: {', '.join(alive)}")
         typer.echo(_status_line(client.robot_status()))
+        cells = client.cells(kinds=tuple(alive))
+        for kind, c in cells.items():
+            calibrated = ", ".join(f"{k} {d}" for k, d in sorted(c["calibrated"].items()))
+            calibrated = calibrated or "nothing calibrated"
+            typer.echo(f"{kind} agent's cell: {c['digest']} ({calibrated})")
+        if len({c["digest"] for c in cells.values()}) > 1:
+            typer.echo("warning: the agents run different cells: start both on the same cell file (--cell)")
 
 
 def _status_line(st) -> str:
@@ -449,7 +457,7 @@ def calibrate_tcp(
 @calibrate_app.command("board")
 @exit_codes()
 def calibrate_board(
-    out: Annotated[Path, typer.Option("--out", help="The PNG to print.")] = Path("charuco-board.png"),
+    out: Annotated[Path, typer.Argument(help="The PNG to print.")] = Path("charuco-board.png"),
     cell: CalibrationCell = "default",
     dpi: Annotated[float, typer.Option("--dpi", min=72.0, max=2400.0, help="The printer's resolution.")
                    ] = 600.0,

@@ -166,6 +166,15 @@ class Cell(ConfigModel):
     board: CalibrationBoard
     calibration: dict[CalibrationName, CalibrationRecord] = Field(default_factory=dict)
 
+    def digest(self) -> str:
+        """16 hex digits of this cell's every value: two processes with the same digest run the same
+        frames, solids and calibration (the agents announce it, `celebi-agent status` compares)."""
+        import hashlib
+        import json
+
+        text = json.dumps(self.model_dump(mode="json"), sort_keys=True)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
     def camera_pose_source(self) -> str:
         """Where ``camera.base_T_camera`` comes from, for `hw.protocols.CameraPose.source`."""
         r = self.calibration.get("hand_eye")

@@ -84,8 +84,20 @@ class Agent:
     def start(self) -> None:
         m.generate_codecs(t for k in KEYS.values() for t in (k.msgtype, k.reply_type))
         self.declare()
+        self._spawn(answer_queries, self._queryable(f"{self.kind}/cell", 8), self._answer_cell)
         self._token = self.session.liveliness().declare_token(self.keys(f"agents/{self.kind}"))
         logger.info("%s agent up under %s", self.kind, self.keys.prefix)
+
+    def _answer_cell(self, _query: zenoh.Query) -> bytes:
+        """``<kind>/cell``: the digest of the cell this agent runs and what of it was calibrated, so a
+        client can check that the agents of a cell (on two PCs, say) run one calibration file."""
+        import json
+
+        cell = self.hardware.cell
+        calibrated = {k: r.date for k, r in cell.calibration.items()}
+        text = json.dumps({"digest": cell.digest(), "calibrated": calibrated,
+                           "camera_pose_source": cell.camera_pose_source()})
+        return m.serialize(m.make(m.T.STRING, data=text))
 
     def _declare(self, entity):
         self._declared.append(entity)

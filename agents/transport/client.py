@@ -180,6 +180,24 @@ class CelebiClient:
     def robot_status(self, timeout_s: float = 2.0):
         return self._query("robot/status", None, m.T.ROBOT_STATUS, timeout_s)
 
+    def cells(self, kinds=("robot", "camera"), timeout_s: float = 2.0) -> dict[str, dict]:
+        """Per agent: the cell it runs (``digest``, ``calibrated``: calibration → date, and
+        ``camera_pose_source``)."""
+        import json
+
+        return {k: json.loads(self._query(f"{k}/cell", None, m.T.STRING, timeout_s).data) for k in kinds}
+
+    def check_same_cell(self, timeout_s: float = 2.0) -> dict[str, dict]:
+        """`cells`, or an `AgentReplyError` when the robot and the camera agent run different cells
+        (different frames or calibrations: restart both on the same file)."""
+        cells = self.cells(timeout_s=timeout_s)
+        if len({c["digest"] for c in cells.values()}) > 1:
+            seen = ", ".join(f"the {k} agent {c['digest']} (calibrated: {sorted(c['calibrated']) or 'none'})"
+                             for k, c in cells.items())
+            raise AgentReplyError(f"the agents run different cells: {seen}; start both on the same cell "
+                                  "file (--cell)")
+        return cells
+
     def tf_static(self, agent: str, timeout_s: float = 2.0):
         return self._query(f"{agent}/tf_static", None, m.T.TF_MESSAGE, timeout_s)
 

@@ -61,6 +61,7 @@ class T:
     POINT_CLOUD2 = "sensor_msgs/msg/PointCloud2"
     POINT_FIELD = "sensor_msgs/msg/PointField"
     HEADER = "std_msgs/msg/Header"
+    STRING = "std_msgs/msg/String"
     TF_MESSAGE = "tf2_msgs/msg/TFMessage"
     JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
     JOINT_TRAJECTORY_POINT = "trajectory_msgs/msg/JointTrajectoryPoint"

@@ -137,7 +137,8 @@ def access_control(identity: str, prefix: str, clients: tuple[str, ...], observe
             # anyone of the cell may read it: subscribe, look up the agents, query status and frames
             _rule("read", ["ingress"], ["declare_subscriber", "declare_liveliness_subscriber",
                                         "liveliness_query"], [*own, f"{p}/agents/**"]),
-            _rule("status", ["ingress"], ["query"], [f"{p}/{kind}/status", f"{p}/{kind}/tf_static"]),
+            _rule("status", ["ingress"], ["query"], [f"{p}/{kind}/status", f"{p}/{kind}/tf_static",
+                                                     f"{p}/{kind}/cell"]),
             # commands and the clients' tokens (the dead-man switch) only from authorised clients
             _rule("command", ["ingress"], ["query"],
                   [f"{p}/robot/execute", f"{p}/robot/stop", f"{p}/robot/reserve", f"{p}/camera/capture",

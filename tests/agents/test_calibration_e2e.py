@@ -60,6 +60,9 @@ def test_calibrating_the_default_simulated_cell_recovers_its_true_frames_and_fix
             status = _cli("status", *cell.cli_args())
             assert status.returncode == 0 and "agents alive: camera, robot" in status.stdout, status.stderr
             assert "robot: connected ready" in status.stdout
+            digest = cell_before.digest()
+            assert f"robot agent's cell: {digest} (nothing calibrated)" in status.stdout
+            assert f"camera agent's cell: {digest}" in status.stdout and "warning" not in status.stdout
             stopped = _cli("stop", "--reason", "bring-up check", *cell.cli_args())
             assert stopped.returncode == 0 and "robot: connected ready" in stopped.stdout, stopped.stderr
 
@@ -109,6 +112,11 @@ def test_calibrating_the_default_simulated_cell_recovers_its_true_frames_and_fix
             with cell.client() as client:
                 after = _surface_error_m(client, world, grid)
                 assert client.capture(grid).pose_source.startswith("hand-eye calibration")
+                cells = client.cells()
+                assert cells["camera"]["digest"] == calibrated.digest() != cells["robot"]["digest"]
+                assert set(cells["camera"]["calibrated"]) == {"hand_eye", "container", "tcp"}
+            status = _cli("status", *cell.cli_args())
+            assert "warning: the agents run different cells" in status.stdout
         finally:
             world.close()
     assert before > 0.004, f"the miscalibrated cell's height map is visibly off: {before * 1e3:.2f} mm"

@@ -78,7 +78,7 @@ def test_the_calibration_file_is_a_cell_file_that_gathers_each_calibration(tmp_p
     write_calibration(path, "hand_eye", mount, {"method": "park", "residuals": {"rms_px": 0.21}, "views": 11})
     container = Pose((0.301, -0.058, 0.001), (0.0, 0.0, 0.003))
     cell = write_calibration(path, "container", container, {"method": "ransac", "residuals": {"rms_m": 4e-4}})
-    assert cell == load_cell(path)
+    assert cell == load_cell(path) and cell.digest() == load_cell(path).digest() != load_cell().digest()
     assert cell.camera.base_T_camera == mount and cell.container.base_T_container == container
     assert cell.shovel == load_cell().shovel, "what was not measured is the default cell's"
     record = cell.calibration["hand_eye"]

@@ -146,8 +146,9 @@ def test_config_is_the_commands_own_toml_and_the_hardware_file_has_its_own_flag(
 
 def test_cell_is_taken_wherever_no_task_names_the_cell():
     with_cell = {n for n, c in COMMANDS_BY_NAME.items() if option(c, "--cell")}
+    calibrations = {f"celebi-agent calibrate {c}" for c in ("hand-eye", "container", "tcp", "board")}
     assert with_cell == {"celebi hw plan", "celebi hw bench", "celebi-agent robot", "celebi-agent camera",
-                         "celebi-agent execute"}
+                         "celebi-agent execute", *calibrations}
 
 
 def test_every_profile_flag_has_the_one_default_and_says_it():
@@ -160,7 +161,8 @@ def test_every_profile_flag_has_the_one_default_and_says_it():
 
 
 def test_prefix_is_on_every_agent_command_that_talks_to_a_cell():
-    for name in ("robot", "camera", "execute", "loop"):
+    for name in ("robot", "camera", "execute", "loop", "stop", "status", "calibrate hand-eye",
+                 "calibrate container", "calibrate tcp"):
         assert option(COMMANDS_BY_NAME[f"celebi-agent {name}"], "--prefix"), name
 
 
