@@ -128,6 +128,7 @@ def experiment_report(
         help="Rewrite this document's generated comparison blocks.")] = Path("docs/optimisation.md"),
     fraction: Annotated[float, typer.Option(
         help="Convergence threshold as a fraction of the shared starting loss.")] = 0.7,
+    no_docs: Annotated[bool, typer.Option(help="Write only the folder's summary and figures.")] = False,
 ) -> None:
     """Rebuild the comparison's tables (summary.md/.json, the document's blocks) and figures from the
     folder's data alone."""
@@ -138,6 +139,7 @@ def experiment_report(
     if not (folder / "experiment.json").is_file():
         raise ConfigError(f"FOLDER must be an experiment folder with experiment.json, got {folder}")
     config = validate_config(ConvergenceConfig, {"fraction": fraction}, "--fraction")
+    docs = None if no_docs else docs
     result = write_report(folder, docs, config)
     typer.echo((folder / "summary.md").read_text())
     typer.echo(f"{result['runs']} complete runs; figures in {folder / 'figures'}"
