@@ -24,7 +24,7 @@ from celebi.cell import Cell
 from celebi.config_io import ConfigModel
 from celebi.errors import ConfigError
 from celebi.geometry import Pose
-from hw.errors import DeviceAlreadyConnectedError, DeviceNotConnectedError
+from hw.errors import DeviceAlreadyConnectedError, DeviceNotConnectedError, HardwareError
 from hw.trajectory import JointTrajectory
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -280,8 +280,6 @@ class Camera(_Device):
             HardwareError: this camera gives no such image (the default).
             DeviceNotConnectedError, TimeoutError, ConnectionLostError: as `capture`.
         """
-        from hw.errors import HardwareError
-
         raise HardwareError(f"{self} gives no intensity image, so it cannot be hand-eye calibrated here")
 
     @abc.abstractmethod
