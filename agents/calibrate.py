@@ -46,7 +46,7 @@ from calibration import (
 from calibration.hand_eye import pose_difference
 from calibration.plan import hand_eye_poses, pivot_poses
 from calibration.tcp import PivotSettings
-from celebi.cell import CELLS_DIR, DEFAULT_CELL, Cell, cell_path, load_cell
+from celebi.cell import DEFAULT_CELL, Cell, cell_path, load_cell
 from celebi.config_io import read_toml
 from celebi.geometry import Pose, Waypoint, WaypointPath
 from celebi.perception import HeightMapGrid
@@ -77,12 +77,15 @@ class CalibrationRun:
         return load_cell(self.file) if self.file.is_file() else load_cell(self.cell)
 
     def base_tables(self) -> dict:
-        """What a new calibration file starts from: a packaged cell other than the default is copied
-        (a cell file lies over the default cell only); a cell TOML is the file itself."""
+        """What a new calibration file starts from: the tables of the cell the agents run (a cell file
+        lies over the default cell only, so a packaged cell other than the default, or a cell TOML
+        other than the file itself, is copied in)."""
         ref = Path(self.cell)
-        if ref.suffix == ".toml" or ref.name == DEFAULT_CELL:
+        if ref.suffix == ".toml":
+            return {} if ref.resolve() == self.file.resolve() else read_toml(ref, "cell")
+        if ref.name == DEFAULT_CELL:
             return {}
-        return read_toml(cell_path(ref), "cell") if (CELLS_DIR / f"{ref}.toml").is_file() else {}
+        return read_toml(cell_path(ref), "cell")
 
     def finish(self, name: str, summary: dict, error: CalibrationError | None = None) -> None:
         self.report.mkdir(parents=True, exist_ok=True)

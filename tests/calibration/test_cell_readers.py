@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -59,3 +61,22 @@ def test_the_ur5e_sends_the_cells_tcp_and_the_guard_plans_in_the_calibrated_cont
             RobotAgentConfig(cell=str(calibrated), ur5e={"host": "h", key: 1}).device(hardware)
     assert SafetyGuard(hardware).config.cell.container.base_T_container == Pose((0.302, -0.061, 0.001),
                                                                                 (0.0, 0.0, 0.004))
+
+
+def test_a_new_calibration_file_starts_from_the_cell_the_agents_run(tmp_path):
+    """A cell file lies over the default cell only: a new calibration file copies the tables of a
+    user's cell TOML (or a packaged cell) it did not start as."""
+    from agents.calibrate import CalibrationRun
+    from agents.transport.zenoh_config import ZenohSettings
+    from celebi.cell import load_cell
+
+    own = tmp_path / "lab.toml"
+    own.write_text("[container]\nsize = [0.3, 0.15, 0.1]\n")
+    for cell, size in ((str(own), (0.3, 0.15, 0.1)), ("paper", load_cell("paper").container.size)):
+        file = tmp_path / f"calibrated-{Path(cell).stem}.toml"
+        run = CalibrationRun(ZenohSettings(), "celebi/x", cell, file, tmp_path / "report")
+        written = write_calibration(file, "tcp", Pose((0.0, 0.0, 0.181)), {"method": "pivot"},
+                                    base=run.base_tables())
+        assert written.container.size == size
+    same = CalibrationRun(ZenohSettings(), "celebi/x", str(own), own, tmp_path / "report")
+    assert same.base_tables() == {}, "a file calibrated in place keeps its own tables"
