@@ -19,6 +19,7 @@ the round's bag), ``loss.png`` (loss and prediction errors per round) and ``loop
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable
 from contextlib import ExitStack, closing
@@ -59,6 +60,39 @@ class ModelConfig(ConfigModel):
     samplings: Annotated[int, Field(ge=1, le=64)] = 4
 
 
+class LoopIdentifyConfig(ConfigModel):
+    """After each measurement the model's soil is refitted to every execution measured so far
+    (`celebi.identify`), so the next Θ is optimised on the soil the world showed. ``enabled``:
+    off, the model keeps the scene's soil throughout. The rest is `celebi.identify.IdentifyConfig`'s,
+    sized for a round: a few steps, no loss profiles (``celebi-agent calibrate soil`` reports those)."""
+
+    enabled: bool = True
+    parameters: list[str] = Field(default_factory=lambda: [
+        "friction_angle_deg", "tool_friction", "wall_friction", "floor_friction"])
+    iterations: Annotated[int, Field(ge=1, le=200)] = 6
+    learning_rate: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
+    samplings: Annotated[int, Field(ge=1, le=16)] = 1
+    profile_points: Annotated[int, Field(ge=0, le=21)] = 0
+
+    @field_validator("parameters")
+    @classmethod
+    def _known_parameters(cls, names: list[str]) -> list[str]:
+        from celebi.identify import PARAMETERS
+
+        unknown = [n for n in names if n not in PARAMETERS]
+        if unknown or not names or len(set(names)) != len(names):
+            raise ValueError(f"name each of {sorted(PARAMETERS)} at most once (at least one), got {names}")
+        return names
+
+    def identify_config(self, seed: int):
+        from celebi.identify import IdentifyConfig
+
+        return IdentifyConfig(parameters=tuple(self.parameters), iterations=self.iterations,
+                              learning_rate=self.learning_rate, samplings=self.samplings,
+                              noise_samplings=max(2, self.samplings), profile_points=self.profile_points,
+                              seed=seed)
+
+
 def _loop_ace() -> AceConfig:
     return AceConfig(betas=[-1.0, 0.0, 1.0], samples=2)
 
@@ -73,6 +107,7 @@ class LoopConfig(ConfigModel):
     level: PhaseConfig = PhaseConfig(iterations=2)
     level_rounds: Annotated[int, Field(ge=0, le=100)] = 1
     model: ModelConfig = ModelConfig()
+    identify: LoopIdentifyConfig = LoopIdentifyConfig()
     record: bool = True
     hardware_config: str | None = None  # the robot agent's hw settings and cell (default: packaged)
 
@@ -110,6 +145,9 @@ class RoundRecord:
     bag: str | None
     method: str
     guidance: list[str]  # the causal guidance's last decision per parameter (causal method)
+    # the soil the next round's model holds: refitted to every execution so far (None: not refitted)
+    identified: dict[str, float] | None = None
+    identification: dict | None = None  # its losses before / after the fit and their floor (m)
 
 
 def level_task_from(measured: np.ndarray, particles: np.ndarray, excavation: Task, root: Path) -> Task:
@@ -132,6 +170,26 @@ def level_task_from(measured: np.ndarray, particles: np.ndarray, excavation: Tas
         features=excavation.spec.features,
     )
     return Task(spec, root)
+
+
+def round_execution(model, task: Task, theta: np.ndarray, before: np.ndarray, after: np.ndarray,
+                    bag: Path | None, request_id: str, dt_s: float, index: int):
+    """The round's execution for the soil's refit: read from its bag (the joint states the robot went
+    through) when it recorded one, else the robot's planned path of Θ (what it executes unless
+    stopped); the soil before is the measurement the round started from."""
+    from celebi.identify import Execution
+
+    name = f"round-{index}"
+    if bag is not None:
+        from agents.recorded_executions import executions_from_bag
+
+        found = [e for e in executions_from_bag(bag, task.grid, dt_s, heights_before=before)
+                 if e.meta["request_id"] == request_id]
+        if found:
+            return dataclasses.replace(found[0], name=name)
+    return Execution(name=name, grid=task.grid, heights_before=before, heights_after=after,
+                     tool_poses=model.planned_poses(theta), dt_s=dt_s,
+                     meta={"request_id": request_id, "path": "planned"})
 
 
 def _prediction_error(pred: np.ndarray, measured: np.ndarray) -> float:
@@ -183,7 +241,7 @@ def run_loop(
         phases = [("excavate", task, config.excavate, rounds)]
         if config.level_rounds:
             phases.append(("level", None, config.level, config.level_rounds))
-        index = 0
+        index, executions = 0, []
         for phase, phase_task, pc, n_rounds in phases:
             if phase_task is None:
                 start = model.restart_from(measured, task.grid, seed=index + 1)
@@ -224,6 +282,22 @@ def run_loop(
                 finally:
                     if recorder is not None:
                         recorder.stop()
+                identified = identification = None
+                if config.identify.enabled:
+                    executions.append(round_execution(model, phase_task, theta, measured, meas.heights,
+                                                      bag, result.request_id, scene.time.dt, index))
+                    echo(f"round {index} ({phase}): refitting the model's soil to {len(executions)} "
+                         f"execution(s) ({', '.join(config.identify.parameters)})")
+                    fit = model.refit(executions, config.identify.identify_config(seed=index))
+                    (rdir / "identification.json").write_text(fit.model_dump_json(indent=2))
+                    identified = dict(fit.values)
+                    identification = {"loss_start_m": fit.loss_start_m, "loss_fit_m": fit.loss_fit_m,
+                                      "floor_m": fit.floor_m, "loss_noise_m": fit.loss_noise_m,
+                                      "executions": len(executions)}
+                    echo(f"round {index} ({phase}): model soil now "
+                         + ", ".join(f"{k} {v:.3g}" for k, v in identified.items())
+                         + f" (fit loss {fit.loss_start_m * 1e3:.2f} → {fit.loss_fit_m * 1e3:.2f} mm, "
+                         f"{format_floor(fit.floor_m)})")
                 measured = meas.heights
                 rec = RoundRecord(
                     phase=phase,
@@ -243,6 +317,8 @@ def run_loop(
                     bag=str(bag) if bag is not None else None,
                     method=config.method,
                     guidance=reasons,
+                    identified=identified,
+                    identification=identification,
                 )
                 records.append(rec)
                 for name, h in (

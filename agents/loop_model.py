@@ -128,6 +128,16 @@ class LoopModel:
         """The phase's skill at Θ with the ideal and with the planned timing."""
         return self.model.predict(self.task, theta), self.model.predict(self.task, theta, planned=True)
 
+    def planned_poses(self, theta: np.ndarray) -> np.ndarray:
+        return self.model.planned_poses(self.task, theta)
+
+    def refit(self, executions, config):
+        """Fit the model's soil to ``executions`` (`celebi.identify.identify` on the model's own
+        simulator, whose particle count it keeps); the simulator holds the fit afterwards."""
+        from celebi.identify import identify
+
+        return identify(executions, self.model.scene, config, sim=self.model.sim)
+
 
 class ModelProcess(WorkerProcess):
     """A `LoopModel` in its worker process: the same methods, computed there, at nice 10 — its
@@ -154,3 +164,9 @@ class ModelProcess(WorkerProcess):
 
     def predict(self, theta: np.ndarray) -> tuple[RolloutResult, RolloutResult]:
         return self.call("predict", theta)
+
+    def planned_poses(self, theta: np.ndarray) -> np.ndarray:
+        return self.call("planned_poses", theta)
+
+    def refit(self, executions, config):
+        return self.call("refit", executions, config)

@@ -582,8 +582,9 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
     from agents.loop import PhaseConfig, load_loop_config, run_loop
 
     config = load_loop_config().replace(
-        method="rmsprop-0.1", excavate=PhaseConfig(iterations=1), level_rounds=0
+        method="rmsprop-0.1", excavate=PhaseConfig(iterations=1), level_rounds=0,
     )
+    config = config.replace(identify=config.identify.replace(iterations=2))
     tokens = ClientTokens(agent_cell)
     try:
         settings = ZenohSettings(connect=(*agent_cell.settings.connect, tokens.endpoint))
@@ -617,6 +618,11 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
     assert np.max(initial - measured) > 0.008  # the robot dug: a pit the camera saw
     assert (report / "round-1-excavate" / "heights.png").exists() and (report / "loss.png").exists()
     assert any((report / "round-1-excavate" / "bag").glob("*.mcap"))
+    # the model's soil refitted to the round's execution, read from its bag
+    fit = json.loads((report / "round-1-excavate" / "identification.json").read_text())
+    assert set(rnd["identified"]) == set(config.identify.parameters) == set(fit["values"])
+    assert rnd["identification"]["loss_fit_m"] <= rnd["identification"]["loss_start_m"]
+    assert fit["executions"][0]["name"] == "round-1" and len(fit["iterations"]) == 2
 
 
 def test_sigint_while_moving_stops_the_robot_then_the_agent_exits_cleanly(agent_cell):
