@@ -27,8 +27,11 @@ def run(tree: typer.Typer, *args: str):
 
 
 def leaves(command, path: tuple[str, ...] = ()):
-    """(words, command) of every runnable command under ``command``."""
+    """(words, command) of every runnable command under ``command`` (a group that runs without a
+    subcommand, like ``celebi experiment``, is one too)."""
     if hasattr(command, "commands"):  # a group
+        if getattr(command, "invoke_without_command", False):
+            yield path, command
         for name, sub in command.commands.items():
             yield from leaves(sub, (*path, name))
     else:
