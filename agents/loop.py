@@ -172,6 +172,16 @@ def level_task_from(measured: np.ndarray, particles: np.ndarray, excavation: Tas
     return Task(spec, root)
 
 
+def model_scene(task: Task, hardware, config: LoopConfig):
+    """The loop's model: the task's scene, with the soil the cell's calibration identified (the
+    cell's ``[soil]``, `celebi-agent calibrate soil`), then the loop's own overrides over both."""
+    from celebi.config_io import deep_merge
+    from celebi.sim import load_scene, with_overrides
+
+    sections = deep_merge(hardware.cell.soil.scene_overrides(), config.model.scene_overrides)
+    return with_overrides(load_scene(task.scene_path()), **sections)
+
+
 def round_execution(model, task: Task, theta: np.ndarray, before: np.ndarray, after: np.ndarray,
                     bag: Path | None, request_id: str, dt_s: float, index: int):
     """The round's execution for the soil's refit: read from its bag (the joint states the robot went
@@ -210,7 +220,6 @@ def run_loop(
     """The `celebi-agent loop` command; returns the report folder."""
     from agents.loop_model import ModelProcess
     from agents.loop_plots import save_loss_plot, save_round_plot
-    from celebi.sim import load_scene, with_overrides
     from hw.config import load_hardware_config
 
     task = Task.load(task_name)
@@ -219,7 +228,7 @@ def run_loop(
     report = report_dir(out, f"loop-{task.name}")
     report.mkdir(parents=True, exist_ok=True)
     hardware = load_hardware_config(config.hardware_config)
-    scene = with_overrides(load_scene(task.scene_path()), **config.model.scene_overrides)
+    scene = model_scene(task, hardware, config)
     records: list[RoundRecord] = []
     # the model builds in its own process while the client finds the agents and measures
     model = ModelProcess(config, scene, hardware).start(wait=False)

@@ -42,11 +42,20 @@ def write_calibration(path: str | Path, name: str, pose: Pose, record: dict,
     atomically; returns the cell the file now describes (validated before it replaces the old file)."""
     if name not in CALIBRATED_FRAMES:
         raise ConfigError(f"unknown calibration {name!r}; allowed: {sorted(CALIBRATED_FRAMES)}")
+    section, key = CALIBRATED_FRAMES[name].split(".")
+    tables = deep_merge(also or {}, {section: {key: pose.to_dict()}})
+    return write_cell_tables(path, name, tables, record, base)
+
+
+def write_cell_tables(path: str | Path, name: str, tables: dict, record: dict,
+                      base: dict | None = None) -> Cell:
+    """Lay cell ``tables`` (what calibration ``name`` measured: a frame, or the identified ``[soil]``)
+    and the calibration's ``record`` over the cell file at ``path`` (created from ``base`` if
+    missing), atomically; returns the cell the file now describes (validated before it replaces the
+    old file)."""
     path = Path(path)
     data = read_toml(path, "calibration file") if path.is_file() else dict(base or {})
-    section, key = CALIBRATED_FRAMES[name].split(".")
-    update = {section: {key: pose.to_dict()}, "calibration": {name: {"date": now_iso(), **record}}}
-    data = deep_merge(deep_merge(data, also or {}), update)
+    data = deep_merge(data, {**tables, "calibration": {name: {"date": now_iso(), **record}}})
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".toml")
     try:

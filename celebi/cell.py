@@ -145,7 +145,33 @@ class CalibrationRecord(ConfigModel):
     views: Annotated[int, Field(ge=0)] = 0
 
 
-CalibrationName = Literal["hand_eye", "container", "tcp"]
+class IdentifiedSoil(ConfigModel):
+    """The soil of this cell as `celebi-agent calibrate soil` identified it from executions (each value
+    unset: not identified, the scene's own holds). The loop's model takes them over its scene's
+    (`scene_overrides`); a scene's explicit overrides still win over them."""
+
+    friction_angle_deg: Annotated[float, Field(gt=0.0, lt=90.0)] | None = None
+    youngs_modulus: Annotated[float, Field(gt=0.0)] | None = None
+    density: Annotated[float, Field(gt=0.0)] | None = None
+    tool_friction: NonNegFloat | None = None
+    wall_friction: NonNegFloat | None = None
+    floor_friction: NonNegFloat | None = None
+
+    def scene_overrides(self) -> dict[str, dict]:
+        """The identified values as `celebi.sim.with_overrides` sections."""
+        out: dict[str, dict] = {}
+        for key in ("friction_angle_deg", "youngs_modulus", "density"):
+            if getattr(self, key) is not None:
+                out.setdefault("material", {})[key] = getattr(self, key)
+        if self.tool_friction is not None:
+            out["tool"] = {"friction": self.tool_friction}
+        for key, field in (("wall_friction", "friction"), ("floor_friction", "floor_friction")):
+            if getattr(self, key) is not None:
+                out.setdefault("container", {})[field] = getattr(self, key)
+        return out
+
+
+CalibrationName = Literal["hand_eye", "container", "tcp", "soil"]
 
 #: the calibrations a cell records, and the frame each one measures
 CALIBRATED_FRAMES = {
@@ -164,6 +190,7 @@ class Cell(ConfigModel):
     shovel: ShovelConfig
     camera: CameraMount
     board: CalibrationBoard
+    soil: IdentifiedSoil = IdentifiedSoil()
     calibration: dict[CalibrationName, CalibrationRecord] = Field(default_factory=dict)
 
     def digest(self) -> str:

@@ -77,38 +77,15 @@ def fit_command(
 ) -> None:
     """Fit the model's soil to executions; write the result, the fit per iteration and the plots."""
     from celebi.identify.execution import load_execution
-    from celebi.identify.fit import Identification
-    from celebi.identify.plots import save_history_png, save_maps_png, save_profiles_png
+    from celebi.identify.report import fit_and_report
     from celebi.sim import load_scene
 
     config = _config(parameters, iterations, learning_rate, samplings, profile_points, prior_weight_mm, seed,
                      particles)
     runtime = _runtime(arch, precision, deterministic)
     loaded = [load_execution(p) for p in executions]
-    model_scene = load_scene(scene)
-    out = out if out is not None else new_run_folder("identify")
-    out.mkdir(parents=True, exist_ok=True)
-    live = out / "iterations.jsonl"
-    live.write_text("")
-
-    def on_iteration(record) -> None:  # the fit as it goes: a JSON line per iteration
-        with live.open("a") as f:
-            f.write(json.dumps(record.model_dump(mode="json")) + "\n")
-
-    fit = Identification(loaded, model_scene, config, runtime=runtime)
-    result = fit.run(progress=True, on_iteration=on_iteration)
-    result.save_json(out / "result.json")
-    result.save_csv(out / "iterations.csv")
-    save_maps_png(out / "maps.png", loaded, fit.maps_start, fit.maps_fit, result)
-    save_profiles_png(out / "profiles.png", result)
-    save_history_png(out / "history.png", result)
-    for name in result.parameters:
-        rep = result.reports[name]
-        width = "not determined" if rep.half_width is None else f"±{rep.half_width:.3g} {rep.unit}"
-        typer.echo(f"{name}: {rep.start:.4g} → {rep.value:.4g} {rep.unit} ({width})")
-    floor = "" if result.floor_m is None else f", floor {result.floor_m * 1e3:.3f} mm"
-    typer.echo(f"L1 {result.loss_start_m * 1e3:.3f} → {result.loss_fit_m * 1e3:.3f} mm{floor}, loss noise "
-               f"{result.loss_noise_m * 1e3:.3f} mm; wrote {out}")
+    fit_and_report(loaded, load_scene(scene), config, out if out is not None else new_run_folder("identify"),
+                   runtime=runtime, echo=typer.echo)
 
 
 @identify_app.command("study")

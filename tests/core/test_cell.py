@@ -66,3 +66,23 @@ def test_landmarks_and_camera_pose_follow_the_cell():
     np.testing.assert_allclose(c_T_cam.position[:2], [L / 2, W / 2], atol=1e-12)
     np.testing.assert_allclose(c_T_cam.rotation[:, 2], [0, 0, -1], atol=1e-12)
     assert (CELLS_DIR / "default.toml").is_file()
+
+
+def test_a_cells_identified_soil_overrides_its_scenes_soil_and_is_refused_out_of_range(tmp_path):
+    """`[soil]` (written by `celebi-agent calibrate soil`) reaches a model scene through
+    `IdentifiedSoil.scene_overrides`; unset values leave the scene's own; a bad value names the field."""
+    from celebi.cell import load_cell
+    from celebi.sim import load_scene, with_overrides
+
+    path = tmp_path / "cell.toml"
+    path.write_text("[soil]\nfriction_angle_deg = 35.5\ntool_friction = 0.3\nfloor_friction = 0.7\n")
+    soil = load_cell(path).soil
+    scene = with_overrides(load_scene(), **soil.scene_overrides())
+    plain = load_scene()
+    assert scene.material.friction_angle_deg == 35.5 and scene.tool.friction == 0.3
+    assert scene.container.floor_friction == 0.7 and scene.container.friction == plain.container.friction
+    assert scene.material.density == plain.material.density  # not identified: the scene's own
+    assert load_cell().soil.scene_overrides() == {}
+    path.write_text("[soil]\nfriction_angle_deg = 95.0\n")
+    with pytest.raises(ConfigError, match="soil.friction_angle_deg"):
+        load_cell(path)
