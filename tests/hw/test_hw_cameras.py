@@ -152,3 +152,32 @@ def test_realsense_image_is_the_left_infrared_imager_without_the_projectors_dots
     no_ir = RealSenseCamera(RealSenseCameraConfig(width=640, height=480, warmup_frames=0, infrared=False))
     with no_ir, pytest.raises(HardwareError, match="infrared = false"):
         no_ir.capture_image()
+
+
+def test_zivid_image_is_the_2d_3d_captures_colour_on_the_clouds_pixels(monkeypatch):
+    """The board in a Zivid's 2D+3D colour is found where the SDK's intrinsics of the cloud's pixels
+    put it; the settings gain a 2D acquisition when they had none."""
+    from fakes import zivid as fake_zivid
+
+    from calibration import board_pose, detect_board
+    from calibration.hand_eye import pose_difference
+    from calibration.plan import hand_eye_poses
+    from sim_mocks import SimDepthCamera, SimDepthCameraConfig, load_sim_config
+
+    sim = load_sim_config()
+    sim = sim.model_copy(update={"camera": sim.camera.model_copy(update=dict(
+        width_px=640, height_px=480, fx_px=420.0, fy_px=420.0, image_noise=1.0))})
+    scene = SimDepthCamera(SimDepthCameraConfig(sim=sim))
+    container_T_tool = hand_eye_poses(scene.config.hardware.cell, 3)[2].matrix()
+    grey = scene.render_image(container_T_tool, np.random.default_rng(1))
+    dev = fake_zivid.FakeZividDevice(xyz_mm=np.full((480, 640, 3), 600.0, dtype=np.float32),
+                                     rgba=np.dstack([grey, grey, grey, np.full_like(grey, 255)]))
+    fake_zivid.install_submodules(monkeypatch, fake_zivid.make_module(dev))
+    with ZividCamera(ZividCameraConfig()) as cam:
+        image = cam.capture_image()
+        assert cam._settings.color is not None
+    assert image.frame_id == "zivid" and image.intrinsics.width_px == 640
+    det = detect_board(image.pixels, scene.config.hardware.cell.board)
+    pose = board_pose(det, image.intrinsics)
+    truth = np.linalg.inv(scene._container_T_camera()) @ scene._container_T_board(container_T_tool)
+    assert len(det) == 12 and pose_difference(pose.camera_T_board, truth)[0] < 2.0

@@ -5,6 +5,10 @@ against it), so this driver lives in its own extra. The SDK returns an organised
 point cloud in millimetres with NaN where there is no data; it is flattened, NaNs dropped and
 converted to metres. The ``Application`` object is the SDK's driver and lives as long as the
 connection.
+
+`capture_image` (hand-eye calibration) takes a 2D+3D capture: its colour lies on the point
+cloud's own pixels, so the grey image and the SDK's intrinsics of that pixel grid (OpenCV's model,
+``zivid.experimental.calibration.intrinsics``) are the point clouds' frame.
 """
 
 from __future__ import annotations
@@ -16,7 +20,14 @@ import numpy as np
 
 from hw.cameras.zivid.config_zivid import ZividCameraConfig
 from hw.errors import ConnectionLostError, DeviceUnreachableError
-from hw.protocols import Camera, PointCloud, check_if_already_connected, check_if_not_connected
+from hw.protocols import (
+    Camera,
+    CameraIntrinsics,
+    IntensityImage,
+    PointCloud,
+    check_if_already_connected,
+    check_if_not_connected,
+)
 from hw.vendor import import_vendor
 
 logger = logging.getLogger(__name__)
@@ -82,6 +93,30 @@ class ZividCamera(Camera):
             pose=self.config.pose,
             device_timestamp_s=stamp.timestamp() if stamp is not None else None,
         )
+
+    @check_if_not_connected
+    def capture_image(self) -> IntensityImage:
+        zivid = self._zivid
+        from zivid.experimental import calibration
+
+        settings = self._settings
+        if getattr(settings, "color", None) is None:  # one default 2D acquisition beside the 3D ones
+            settings.color = zivid.Settings2D(acquisitions=[zivid.Settings2D.Acquisition()])
+        try:
+            frame = self._camera.capture_2d_3d(settings)
+            rgba = frame.point_cloud().copy_data("rgba")  # (H, W, 4) uint8 on the cloud's pixels
+            k = calibration.intrinsics(self._camera, settings)
+        except RuntimeError as e:
+            raise ConnectionLostError(f"{self}: 2D+3D capture failed: {e}") from e
+        host_time = time.time()
+        rgb = rgba[..., :3].astype(np.float32)
+        grey = np.clip(np.round(rgb @ np.array([0.299, 0.587, 0.114], dtype=np.float32)), 0, 255)
+        h, w = grey.shape
+        m, d = k.camera_matrix, k.distortion
+        intrinsics = CameraIntrinsics(float(m.fx), float(m.fy), float(m.cx), float(m.cy), w, h,
+                                      (float(d.k1), float(d.k2), float(d.p1), float(d.p2), float(d.k3)))
+        return IntensityImage(grey.astype(np.uint8), intrinsics, host_time, self.config.frame_id,
+                              self.config.pose)
 
     def close(self) -> None:
         for obj, method in ((self._camera, "disconnect"), (self._camera, "release"), (self._app, "release")):
