@@ -27,6 +27,7 @@ from scipy.spatial.transform import Rotation
 
 from calibration.board import BoardDetection, BoardPose, project
 from calibration.errors import CalibrationError
+from celebi.errors import ConfigError
 from hw.protocols import CameraIntrinsics
 
 logger = logging.getLogger(__name__)
@@ -63,7 +64,7 @@ class HandEyeSettings:
 
     def __post_init__(self) -> None:
         if self.min_views < 3:
-            raise ValueError(f"min_views must be at least 3 (hand-eye needs two motions), got "
+            raise ConfigError(f"min_views must be at least 3 (hand-eye needs two motions), got "
                              f"{self.min_views}")
 
 
