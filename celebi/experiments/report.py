@@ -371,7 +371,7 @@ def plot_loss_curves(runs: list[dict], path: Path, *, by: str = "epochs") -> Pat
         ax.grid(alpha=0.3)
     axes.flat[0].legend(fontsize=7)
     what = "loss per gradient epoch of cost" if by == "epochs" else "best loss against simulator cost"
-    fig.suptitle(f"Training loss (one draw), {what}, mean ± std over seeds", fontsize=10)
+    fig.suptitle(f"Training loss (one draw), {what},\nmean ± std over all seeds", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -402,7 +402,7 @@ def plot_evaluated(summary: dict, path: Path) -> Path:
     ax.set_xticks(range(len(keys)), keys, fontsize=7)
     ax.set_ylabel("evaluated loss (mm)")
     ax.legend(fontsize=7)
-    ax.set_title("Final Θ on fresh draws: mean and 95 % interval over seeds", fontsize=9)
+    ax.set_title("Final Θ on fresh draws:\nmean and 95 % interval over seeds", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
