@@ -363,8 +363,8 @@ def credentials_generate(
 
 calibrate_app = typer.Typer(
     help="Measure the cell's frames through its agents into one calibration file (a cell TOML): the "
-         "camera mount (hand-eye), the container frame (container), the shovel's TCP (tcp); print the "
-         "board (board).",
+         "camera mount (hand-eye), the container frame (container), the shovel's TCP (tcp), the soil from "
+         "recordings (soil); print the board (board).",
     no_args_is_help=True)
 app.add_typer(calibrate_app, name="calibrate")
 CalibrationCell = Annotated[str, typer.Option(
@@ -452,6 +452,50 @@ def calibrate_tcp(
     from agents.calibrate import run_tcp
 
     run_tcp(_calibration_run("tcp", zenoh, prefix, cell, file, out, wait_s), planned, poses)
+
+
+@calibrate_app.command("soil")
+@exit_codes()
+def calibrate_soil(
+    bags: Annotated[list[str], typer.Option(
+        "--bags", help="Recordings (rosbag2 folders of celebi-agent execute --record or the loop's rounds), "
+                       "comma-separated (the flag may repeat).")],
+    cell: CalibrationCell = "default",
+    file: CalibrationFile = None,
+    task: Annotated[str | None, typer.Option(
+        "--task", help="The task whose grid and scene the maps were read on (default: the cell's 5 mm grid, "
+                       "the default scene).")] = None,
+    scene: Annotated[Path | None, typer.Option(
+        "--scene", help="The model's scene TOML (default: the task's, else the default scene); the cell's "
+                        "soil so far is laid over it as the fit's start.")] = None,
+    before: Annotated[Path | None, typer.Option(
+        "--before", help="The soil before the first execution (.npy) when the bag has no capture before "
+                         "it (a loop round's bag: the previous round's measured.npy).")] = None,
+    parameters: Annotated[str | None, typer.Option(
+        help="Parameters to fit, comma-separated (default: friction_angle_deg,tool_friction,wall_friction,"
+             "floor_friction; also youngs_modulus, density).")] = None,
+    iterations: Annotated[int, typer.Option(help="Gradient steps of the fit.")] = 15,
+    samplings: Annotated[int, typer.Option(help="Reconstructions of each start soil averaged (K).")] = 1,
+    profile_points: Annotated[int, typer.Option(
+        help="Points of each parameter's loss profile (>= 3: they decide what is determined).")] = 5,
+    out: ReportOut = None,
+) -> None:
+    """Identify the soil from recorded executions (offline) by gradient descent through the simulator;
+    the determined parameters go into the calibration file's soil table (the loop's model takes them),
+    only if the fit beats its noise (else exit 1 naming the check)."""
+    import numpy as np
+
+    from agents.calibrate_soil import run_soil
+    from celebi.identify.cli import config_from_options
+
+    config = config_from_options(parameters, iterations, 0.1, samplings, profile_points, 0.02, 0)
+    soil_before = None
+    if before is not None:
+        if not before.is_file():
+            raise ConfigError(f"--before: no such file {before}")
+        soil_before = np.load(before)
+    run = _calibration_run("soil", ZenohSettings(), DEFAULT_PREFIX, cell, file, out, 0.0)
+    run_soil(run, [Path(b) for b in parse_list(",".join(bags))], config, task, soil_before, scene)
 
 
 @calibrate_app.command("board")

@@ -28,8 +28,10 @@ ArchOption = Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or
 PrecisionOption = Annotated[str, typer.Option(help="f32 (default) or f64.")]
 
 
-def _config(parameters: str | None, iterations: int, learning_rate: float, samplings: int,
-            profile_points: int, prior_weight_mm: float, seed: int, particles: int | None = None):
+def config_from_options(parameters: str | None, iterations: int, learning_rate: float, samplings: int,
+                        profile_points: int, prior_weight_mm: float, seed: int, particles: int | None = None):
+    """An `IdentifyConfig` from command-line values (``parameters`` comma-separated); a `ConfigError`
+    naming a bad one."""
     from celebi.config_io import validate_config
     from celebi.identify.fit import IdentifyConfig
 
@@ -80,8 +82,8 @@ def fit_command(
     from celebi.identify.report import fit_and_report
     from celebi.sim import load_scene
 
-    config = _config(parameters, iterations, learning_rate, samplings, profile_points, prior_weight_mm, seed,
-                     particles)
+    config = config_from_options(parameters, iterations, learning_rate, samplings, profile_points,
+                                 prior_weight_mm, seed, particles)
     runtime = _runtime(arch, precision, deterministic)
     loaded = [load_execution(p) for p in executions]
     fit_and_report(loaded, load_scene(scene), config, out if out is not None else new_run_folder("identify"),
@@ -108,7 +110,7 @@ def study_command(
 
     if not 1 <= several <= len(PUSHES) - 1:
         raise ConfigError(f"--several must lie in [1, {len(PUSHES) - 1}], got {several}")
-    config = _config(None, iterations, 0.1, samplings, 5, 0.02, 0)
+    config = config_from_options(None, iterations, 0.1, samplings, 5, 0.02, 0)
     out = out if out is not None else new_run_folder("identify-study")
     out.mkdir(parents=True, exist_ok=True)
     numbers = run_study(config, several=several, out=out, runtime=_runtime(arch, precision, deterministic),

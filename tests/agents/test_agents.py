@@ -233,8 +233,11 @@ def test_execute_and_measure_records_a_bag_that_reads_back(agent_cell, tmp_path)
     assert clear_result.status == RESULT.STATUS_COMPLETED and clear_result.samples_sent > 0
 
 
+@pytest.mark.slow  # ~1.5 min: the execution, then two soil fits from its bag (the model's kernels compile)
 def test_a_bare_skill_is_measured_against_the_surface_before_it_without_a_loss(agent_cell, tmp_path):
-    """`celebi-agent execute --skill excavate` with the default cell: no task, so no target and no loss."""
+    """`celebi-agent execute --skill excavate` with the default cell: no task, so no target and no loss;
+    its bag read back as an execution, and `celebi-agent calibrate soil` fitting the world's soil from
+    it into a calibration file (refused, writing nothing, when the fit cannot beat its noise)."""
     out, bag = tmp_path / "report", tmp_path / "bag"
     args = ("execute", "--skill", "excavate", "--theta=0,-0.5,0,0,0", "--out", str(out), "--record", str(bag))
     proc = _cli(*args, *agent_cell.cli_args())
@@ -267,6 +270,32 @@ def test_a_bare_skill_is_measured_against_the_surface_before_it_without_a_loss(a
     assert np.linalg.norm(end[:3, 3] - path[-1].position) < 0.003    # … to its last, as executed
     duration = execution.steps * execution.dt_s
     assert 0.5 * summary["execution"]["duration_s"] < duration <= summary["execution"]["duration_s"] + 0.05
+
+    # the soil from that bag: a 1-particle-per-cell model scene, the friction angle (world 34°, model 30°)
+    import tomli_w
+    from typer.testing import CliRunner
+
+    from agents.cli import app
+    from celebi.config_io import deep_merge, read_toml
+    from celebi.sim.config import SCENES_DIR
+
+    scene = tmp_path / "coarse.toml"
+    scene.write_text(tomli_w.dumps(deep_merge(read_toml(SCENES_DIR / "default.toml", "scene"),
+                                              {"soil": {"particles_per_cell": 1}})))
+    file = tmp_path / "calibrated.toml"
+    args = ["calibrate", "soil", "--bags", str(bag), "--scene", str(scene), "--file", str(file),
+            "--parameters", "friction_angle_deg", "--profile-points", "3"]
+    refused = CliRunner().invoke(app, [*args, "--iterations", "1", "--out", str(tmp_path / "soil-1")])
+    assert refused.exit_code == 1 and "check 'fit improves' failed" in refused.output, refused.output
+    assert not file.exists()  # nothing written
+    fitted = CliRunner().invoke(app, [*args, "--iterations", "5", "--out", str(tmp_path / "soil-5")])
+    assert fitted.exit_code == 0, fitted.output
+    result = json.loads((tmp_path / "soil-5" / "result.json").read_text())
+    cell = load_cell(file)
+    assert cell.soil.friction_angle_deg == pytest.approx(result["values"]["friction_angle_deg"])
+    assert abs(cell.soil.friction_angle_deg - 34.0) < 4.0 - 1.0  # nearer the world's than the start
+    assert cell.calibration["soil"].views == 1 and result["loss_fit_m"] < result["loss_start_m"]
+    assert (tmp_path / "soil-5" / "profiles.png").stat().st_size > 0
     for bad, words in (
         (("--skill", "excavate", "--task", "excavate-1"), "either --task"),
         (("--skill", "dig"), "'excavate' or 'level'"),
