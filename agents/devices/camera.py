@@ -20,6 +20,7 @@ from agents.devices.serving import CDR, Agent, answer_queries, payload_of
 from agents.transport import messages as m
 from celebi.errors import CelebiError
 from celebi.perception import HeightMapGrid, height_map_from_points
+from celebi.perception.from_point_cloud import inside_container
 from hw.config import HardwareConfig
 from hw.protocols import Camera
 
@@ -72,7 +73,9 @@ class CameraAgent(Agent):
             cloud = self.camera.capture()
         c_T_cam = cloud.container_T_camera(self.hardware.cell)  # the cell's one camera transform
         cMcam = self._last_pose = c_T_cam.matrix()
-        hm = height_map_from_points(c_T_cam.apply(cloud.points_m.astype(float)), grid)
+        points = c_T_cam.apply(cloud.points_m.astype(float))
+        soil = inside_container(points, self.hardware.cell.container.size, self.config.wall_margin_m)
+        hm = height_map_from_points(soil, grid)
         t = cloud.timestamp_s
         bMcam = self.hardware.cell.container.base_T_container.matrix() @ cMcam
         pose = m.make(m.T.POSE_STAMPED, header=m.header("base", t), pose=m.pose_msg(bMcam))

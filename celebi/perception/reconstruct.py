@@ -108,6 +108,13 @@ def reconstruct_fixed_count(heights: np.ndarray, grid: HeightMapGrid, scene, n: 
     missing, not a random packing: a random subset of a much finer lattice compacts by millimetres
     when the simulator settles it), its columns fitted again so that the scene's surface (its
     particle volume) reads ``heights``."""
+    heights = grid.check(heights)
+    top, wall = float(np.max(heights)), float(scene.container.size[2])
+    if top > wall - scene.lattice_spacing / 2:
+        raise ConfigError(
+            f"the measured surface reaches {top * 1e3:.1f} mm, within half a particle spacing of the "
+            f"container's walls' top ({wall * 1e3:.0f} mm): no soil fits there (walls or the shovel read as "
+            "soil? check the camera's calibration and that the tool is out of its view)")
     rng = np.random.default_rng(seed)
     surface = SoilSurface.of_scene(scene, grid)
     for shrink in np.linspace(1.0, 0.5, 51):

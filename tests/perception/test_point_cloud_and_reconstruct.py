@@ -131,3 +131,34 @@ def test_l1_loss_value_and_gradient():
     assert l1_loss(h, t, mask)[0] == pytest.approx(np.abs(h[0] - t[0]).mean())
     with pytest.raises(ConfigError, match="does not match"):
         l1_loss(h, t[:4])
+
+
+def test_points_on_the_walls_inner_faces_and_tops_are_not_soil():
+    """A camera sees the container's inner wall faces: kept, an edge cell's percentile reads the wall."""
+    from celebi.perception.from_point_cloud import inside_container
+
+    grid = HeightMapGrid((0.0, 0.0), 0.01, (24, 12))
+    rng = np.random.default_rng(0)
+    soil = np.column_stack([rng.uniform(0, 0.24, 20000), rng.uniform(0, 0.12, 20000), np.full(20000, 0.05)])
+    z = rng.uniform(0.05, 0.12, 2000)
+    wall = np.column_stack([np.full(2000, 0.0005), rng.uniform(0, 0.12, 2000), z])  # the back wall's face
+    rim = np.column_stack([np.full(500, -0.004), rng.uniform(0, 0.12, 500), np.full(500, 0.12)])
+    cloud = np.concatenate([soil, wall, rim])
+    raw = height_map_from_points(cloud, grid).heights
+    assert raw[0].max() > 0.1  # the wall's face read as soil by the edge cells
+    kept = inside_container(cloud, (0.24, 0.12, 0.12), 0.002)
+    np.testing.assert_allclose(height_map_from_points(kept, grid).heights, 0.05)
+    with pytest.raises(ConfigError, match="margin_m"):
+        inside_container(cloud, (0.24, 0.12, 0.12), 0.1)
+
+
+def test_a_surface_up_to_the_walls_top_is_refused_naming_its_height():
+    from celebi.perception.reconstruct import reconstruct_fixed_count
+    from celebi.sim import load_scene
+
+    scene = load_scene()
+    grid = HeightMapGrid((0.0, 0.0), 0.005, (48, 24))
+    heights = np.full(grid.shape, 0.05)
+    heights[0] = 0.1199  # an edge row reading the wall's top
+    with pytest.raises(ConfigError, match=r"reaches 119.9 mm.*walls' top \(120 mm\)"):
+        reconstruct_fixed_count(heights, grid, scene, 1000, 0)
