@@ -2,7 +2,8 @@
 
 The same conventions as ``celebi``: ``--version``; ``--config`` is the command's own TOML (an
 agent's TOML for ``robot`` and ``camera``, the loop TOML for ``loop``); ``--prefix`` on every
-command that talks to a cell; ``--cell`` wherever no task names the cell; lists comma-separated;
+command that talks to a cell; ``--cell`` wherever no task names the cell, and on the loop (the cell
+the agents run, e.g. a calibration file, beside its task's nominal one); lists comma-separated;
 ``--print-config`` (``robot``, ``camera``, ``execute``, ``loop``) prints the merged configuration
 the command would use — its TOML after defaults and flags, and the Zenoh settings — as JSON and
 exits 0 without starting anything.
@@ -235,6 +236,9 @@ def loop(
     out: Annotated[
         Path | None, typer.Option("--out", help="Report folder (default: a new runs/loop-<task>-<time>).")
     ] = None,
+    cell: Annotated[str | None, typer.Option(
+        "--cell", help="The cell the agents run (a packaged name or a cell TOML, e.g. the calibration file; "
+                       "default: the config's).")] = None,
     prefix: Prefix = DEFAULT_PREFIX,
     wait_s: WaitS = 10.0,
     show: PrintConfig = False,
@@ -245,6 +249,8 @@ def loop(
     loop_config = load_loop_config(config)
     if method is not None:
         loop_config = loop_config.replace(method=method)
+    if cell is not None:
+        loop_config = loop_config.replace(cell=cell)
     if show:
         print_config("loop", {
             "task": task, "rounds": rounds, "prefix": prefix,
@@ -264,12 +270,16 @@ def demo(
     method: Annotated[
         str, typer.Option("--method", help="The loop's optimiser (causal estimates causal maps first).")
     ] = "rmsprop-0.1",
+    calibrate: Annotated[bool, typer.Option(
+        "--calibrate/--no-calibrate", help="Calibrate the simulated cell (hand-eye, container) before the "
+                                           "loop; without it the loop runs on the nominal frames.")] = True,
 ) -> None:
-    """Start a simulated robot agent and camera agent as processes, run the loop end to end, stop them."""
+    """Start a simulated robot agent and camera agent as processes, calibrate the cell, run the loop end to
+    end, stop them."""
     from agents.demo import run_demo
 
     _logging(False)
-    run_demo(out, task, rounds, echo=typer.echo, method=method)
+    run_demo(out, task, rounds, echo=typer.echo, method=method, calibrate=calibrate)
 
 
 @app.command()

@@ -2,9 +2,12 @@
 
 Starts a simulated robot agent and a simulated camera agent as separate processes (each on
 its own free loopback port, the simulated world on a third: `agents.sim_cell`), waits for them
-by liveliness, runs the closed loop on a small scene (one excavation round and one levelling
-round by default), and stops them with SIGINT, checking that they shut down cleanly. Agent logs
-go to ``<out>/agents``.
+by liveliness, calibrates the cell as a lab would — the simulated cell's true camera mount and
+container differ from the nominal ones (`sim_mocks` ``[truth]``), so hand-eye and then the
+container frame are measured into ``<out>/calibrated-cell.toml`` (reports in
+``<out>/calibrate-*``) and both agents are restarted on it — then runs the closed loop on that
+cell and a small scene (one excavation round and one levelling round by default), and stops the
+agents with SIGINT, checking that they shut down cleanly. Agent logs go to ``<out>/agents``.
 """
 
 from __future__ import annotations
@@ -25,9 +28,17 @@ PREFIX = "celebi/demo"
 DEMO_METHOD = "rmsprop-0.1"  # the causal maps of the loop's model cost ~54 rollouts, ~15 min on 2 cores
 
 
-def demo_loop_config(method: str = DEMO_METHOD) -> LoopConfig:
+DEMO_HAND_EYE_VIEWS = 8  # the end-to-end calibration test's: within 2 mm / 0.5° of the truth
+# a D435-like view (960 × 540, 77° wide; the packaged 160 × 120 leaves a ChArUco bit ~2 px wide) and the
+# container's walls, for the calibration's images and the loop's captures alike
+DEMO_CAMERA = ("[camera]\nwidth_px = 960\nheight_px = 540\nfx_px = 690.0\nfy_px = 690.0\n"
+               "wall_thickness_m = 0.008\n")
+
+
+def demo_loop_config(method: str = DEMO_METHOD, cell: str | None = None) -> LoopConfig:
     return load_loop_config().replace(
-        method=method, excavate=PhaseConfig(iterations=2), level=PhaseConfig(iterations=1), level_rounds=1
+        method=method, excavate=PhaseConfig(iterations=2), level=PhaseConfig(iterations=1), level_rounds=1,
+        cell=cell,
     )
 
 
@@ -50,21 +61,50 @@ def run_demo(
     rounds: int = 1,
     echo: Callable[[str], None] = print,
     method: str = DEMO_METHOD,
+    calibrate: bool = True,
 ) -> Path:
     out = Path(out)
     prepare_out(out)
     agents_dir = out / "agents"
     t0 = time.perf_counter()
     echo(f"starting the simulated robot and camera agents (logs in {agents_dir})")
-    cell = start_sim_cell(agents_dir, PREFIX)
+    cell = start_sim_cell(agents_dir, PREFIX, sim_extra=DEMO_CAMERA)
+    cell_file = None
     try:
-        report = run_loop(
-            cell.settings, PREFIX, task, rounds, demo_loop_config(method), out=out, wait_s=10.0, echo=echo
-        )
+        if calibrate:
+            cell_file = calibrate_cell(cell, out, echo)
+            _check_codes(cell.close(), agents_dir)
+            echo(f"restarting the agents on {cell_file}")
+            line = f'cell = "{cell_file.resolve()}"'
+            cell = start_sim_cell(out / "agents-calibrated", PREFIX, robot_extra=line, camera_extra=line,
+                                  sim_extra=DEMO_CAMERA)
+        report = run_loop(cell.settings, PREFIX, task, rounds,
+                          demo_loop_config(method, str(cell_file.resolve()) if cell_file else None),
+                          out=out, wait_s=10.0, echo=echo)
     finally:
         codes = cell.close()
-    bad = {k: c for k, c in codes.items() if c != 0}
-    if bad:
-        raise AgentError(f"agents did not shut down cleanly: exit codes {bad} (see {agents_dir})")
+    _check_codes(codes, cell.folder)
     echo(f"demo finished in {time.perf_counter() - t0:.0f} s; agents stopped cleanly; report in {report}")
     return report
+
+
+def calibrate_cell(cell, out: Path, echo: Callable[[str], None]) -> Path:
+    """Hand-eye, then the container frame, of the running simulated cell into
+    ``out/calibrated-cell.toml`` (each written only if its checks pass; a failed check raises)."""
+    from agents.calibrate import CalibrationRun, run_container, run_hand_eye
+
+    file = out / "calibrated-cell.toml"
+
+    def run(kind: str) -> CalibrationRun:
+        return CalibrationRun(cell.settings, PREFIX, "default", file, out / f"calibrate-{kind}", echo=echo)
+
+    echo("calibrating the cell: its camera mount and container are not where the nominal cell says")
+    run_hand_eye(run("hand-eye"), DEMO_HAND_EYE_VIEWS)
+    run_container(run("container"))
+    return file
+
+
+def _check_codes(codes: dict[str, int], folder: Path) -> None:
+    bad = {k: c for k, c in codes.items() if c != 0}
+    if bad:
+        raise AgentError(f"agents did not shut down cleanly: exit codes {bad} (see {folder})")

@@ -110,6 +110,9 @@ class LoopConfig(ConfigModel):
     identify: LoopIdentifyConfig = LoopIdentifyConfig()
     record: bool = True
     hardware_config: str | None = None  # the robot agent's hw settings and cell (default: packaged)
+    # the cell the agents run (a packaged name or a cell TOML, e.g. a calibration file): its frames plan
+    # the model's robot path and its [soil] starts the model's soil (default: the hardware config's)
+    cell: str | None = None
 
 
     @field_validator("method")
@@ -228,6 +231,10 @@ def run_loop(
     report = report_dir(out, f"loop-{task.name}")
     report.mkdir(parents=True, exist_ok=True)
     hardware = load_hardware_config(config.hardware_config)
+    if config.cell is not None:
+        from celebi.cell import load_cell
+
+        hardware = hardware.replace(cell=load_cell(config.cell))
     scene = model_scene(task, hardware, config)
     records: list[RoundRecord] = []
     # the model builds in its own process while the client finds the agents and measures

@@ -149,9 +149,10 @@ def test_config_is_the_commands_own_toml_and_the_hardware_file_has_its_own_flag(
 
 def test_cell_is_taken_wherever_no_task_names_the_cell():
     with_cell = {n for n, c in COMMANDS_BY_NAME.items() if option(c, "--cell")}
-    calibrations = {f"celebi-agent calibrate {c}" for c in ("hand-eye", "container", "tcp", "board")}
+    calibrations = {f"celebi-agent calibrate {c}" for c in ("hand-eye", "container", "tcp", "board", "soil")}
+    # the loop names a task, whose scene's cell is nominal: --cell is the cell the agents run (calibrated)
     assert with_cell == {"celebi hw plan", "celebi hw bench", "celebi-agent robot", "celebi-agent camera",
-                         "celebi-agent execute", *calibrations}
+                         "celebi-agent execute", "celebi-agent loop", *calibrations}
 
 
 def test_every_profile_flag_has_the_one_default_and_says_it():
