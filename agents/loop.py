@@ -69,7 +69,9 @@ class LoopIdentifyConfig(ConfigModel):
     enabled: bool = True
     parameters: list[str] = Field(default_factory=lambda: [
         "friction_angle_deg", "tool_friction", "wall_friction", "floor_friction"])
-    iterations: Annotated[int, Field(ge=1, le=200)] = 6
+    # each step rolls out every execution so far with its gradient along the robot's real timing (~580
+    # steps for an excavation, ~40 s at 1 particle per cell on 2 cores): a few steps per round
+    iterations: Annotated[int, Field(ge=1, le=200)] = 3
     learning_rate: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
     samplings: Annotated[int, Field(ge=1, le=16)] = 1
     profile_points: Annotated[int, Field(ge=0, le=21)] = 0
@@ -89,7 +91,7 @@ class LoopIdentifyConfig(ConfigModel):
 
         return IdentifyConfig(parameters=tuple(self.parameters), iterations=self.iterations,
                               learning_rate=self.learning_rate, samplings=self.samplings,
-                              noise_samplings=max(2, self.samplings), profile_points=self.profile_points,
+                              noise_samplings=self.samplings, profile_points=self.profile_points,
                               seed=seed)
 
 
