@@ -37,7 +37,6 @@ def run_soil(run: CalibrationRun, bags: Sequence[Path], config, task: str | None
     """Identify the soil from ``bags`` (`config`: a `celebi.identify.IdentifyConfig`) on the model
     scene ``scene_path`` (default: the task's, else the default scene); the new cell."""
     from agents.recorded_executions import executions_from_bag
-    from celebi.identify.report import fit_and_report
     from celebi.perception import default_grid
     from celebi.sim import load_scene, with_overrides
     from celebi.tasks.task import Task
@@ -45,9 +44,6 @@ def run_soil(run: CalibrationRun, bags: Sequence[Path], config, task: str | None
     echo = echo or run.echo
     if not bags:
         raise ConfigError("--bags must name at least one recording")
-    if config.profile_points < MIN_PROFILE_POINTS:
-        raise ConfigError(f"--profile-points must be >= {MIN_PROFILE_POINTS}: the loss profiles decide which "
-                          f"parameters are determined, got {config.profile_points}")
     cell = run.load()
     if task is not None:
         spec = Task.load(task)
@@ -61,8 +57,22 @@ def run_soil(run: CalibrationRun, bags: Sequence[Path], config, task: str | None
         found = executions_from_bag(bag, grid, scene.time.dt, heights_before=before)
         echo(f"{bag}: {len(found)} execution(s)")
         executions += found
-    result = fit_and_report(executions, scene, config, run.report, echo=echo)
-    summary = {"bags": [str(b) for b in bags], "executions": [e.name for e in executions],
+    return soil_into_cell(run, executions, scene, config, echo=echo, about={"bags": [str(b) for b in bags]})
+
+
+def soil_into_cell(run: CalibrationRun, executions: Sequence, scene, config, *, runtime: dict | None = None,
+                   echo: Callable[[str], None] | None = None, about: dict | None = None):
+    """Fit ``executions`` on ``scene`` (the report into ``run.report``), check the fit (module
+    docstring) and write the determined parameters into ``run.file``; the new cell, or a
+    `CalibrationError` naming the failed check with nothing written."""
+    from celebi.identify.report import fit_and_report
+
+    echo = echo or run.echo
+    if config.profile_points < MIN_PROFILE_POINTS:
+        raise ConfigError(f"--profile-points must be >= {MIN_PROFILE_POINTS}: the loss profiles decide which "
+                          f"parameters are determined, got {config.profile_points}")
+    result = fit_and_report(executions, scene, config, run.report, runtime=runtime, echo=echo)
+    summary = {**(about or {}), "executions": [e.name for e in executions],
                "result": str(run.report / "result.json"), "values": result.values,
                "determined": {n: r.determined for n, r in result.reports.items()},
                "loss_start_m": result.loss_start_m, "loss_fit_m": result.loss_fit_m,

@@ -183,6 +183,9 @@ def execute(
     record: Annotated[
         Path | None, typer.Option("--record", help="Write a rosbag2 (MCAP) of everything here.")
     ] = None,
+    dry_run: Annotated[bool, typer.Option(
+        "--dry-run", help="The robot plans Θ's path, checks it and publishes the trajectory, and does not "
+                          "move; no capture.")] = False,
     out: Annotated[
         Path | None, typer.Option("--out", help="Report folder (default: a new runs/execute-<task>-<time>).")
     ] = None,
@@ -216,6 +219,7 @@ def execute(
         record=record,
         wait_s=wait_s,
         echo=typer.echo,
+        dry_run=dry_run,
     )
     typer.echo(f"wrote {report}")
 

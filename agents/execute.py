@@ -188,6 +188,21 @@ def sigterm_ends_cleanly():
         signal.signal(signal.SIGTERM, previous)
 
 
+def _dry_run(settings: ZenohSettings, prefix: str, skill: Skill, theta: np.ndarray, report: Path,
+             wait_s: float, echo: Callable[[str], None]) -> Path:
+    """The robot plans Θ's path, checks it and publishes the trajectory; nothing moves or is captured."""
+    with sigterm_ends_cleanly(), CelebiClient(settings, prefix) as client:
+        client.wait_for(("robot",), timeout_s=wait_s)
+        ack, result = client.execute(client.skill_request(skill, theta, plan_only=True))
+    echo(f"dry run {ack.request_id}: {ack.n_samples} samples, {ack.planned_duration_s:.2f} s (approach "
+         f"{ack.approach_duration_s:.2f} s) planned and checked; nothing moved")
+    report.mkdir(parents=True, exist_ok=True)
+    summary = {"skill": skill.name, "theta": np.asarray(theta).tolist(), "dry_run": True,
+               "execution": result_dict(ack, result)}
+    (report / "summary.json").write_text(json.dumps(summary, indent=2))
+    return report
+
+
 def execute_and_measure(
     settings: ZenohSettings,
     prefix: str,
@@ -200,6 +215,7 @@ def execute_and_measure(
     record: Path | None = None,
     wait_s: float = 10.0,
     echo: Callable[[str], None] = print,
+    dry_run: bool = False,
 ) -> Path:
     """The `celebi-agent execute` command; returns the report folder."""
     from agents.loop_plots import save_change_plot
@@ -208,6 +224,8 @@ def execute_and_measure(
     skill, scoring, name = _skill_and_scoring(task_name, skill_name, cell)
     skill.plan(theta)  # bad Θ fails here, naming the parameter, before anything is sent
     report = report_dir(out, name)
+    if dry_run:
+        return _dry_run(settings, prefix, skill, theta, report, wait_s, echo)
     before = None
     with sigterm_ends_cleanly(), CelebiClient(settings, prefix) as client:
         client.wait_for(("robot", "camera"), timeout_s=wait_s)

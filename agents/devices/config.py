@@ -91,8 +91,8 @@ class CameraAgentConfig(_AgentConfig):
     driver: Literal["realsense", "zivid", "sim"] = "realsense"
     preview_rate_hz: Annotated[float, Field(ge=0.0, le=30.0)] = 1.0
     preview_points: Annotated[int, Field(ge=1)] = 2000
-    # points within this distance of the container's inner walls, or above them, are not soil: a camera
-    # sees the walls' inner faces, and an edge cell's percentile would read the wall (up to its top)
+    # points within this distance of the container's inner walls are not soil: a camera sees the walls'
+    # inner faces, and an edge cell's percentile would read the wall (up to its top)
     wall_margin_m: Annotated[float, Field(ge=0.0, le=0.02)] = 0.002
     realsense: dict = Field(default_factory=dict)
     zivid: dict = Field(default_factory=dict)

@@ -104,6 +104,17 @@ def result_msg(request_id: str, status: int, reason: str = "", violations=(), **
     )
 
 
+#: the reason of a dry run's acknowledgement and result
+PLAN_ONLY_REASON = "plan only (dry run): planned and checked, not executed"
+
+
+def dry_run_result(ack):
+    """The result of a plan-only request that passed its checks: planned, nothing sent to the driver."""
+    return result_msg(ack.request_id, m.msg_class(m.T.EXECUTE_RESULT).STATUS_PLANNED, ack.reason,
+                      n_samples=ack.n_samples, planned_duration_s=ack.planned_duration_s,
+                      simulated_duration_s=ack.simulated_duration_s)
+
+
 def refused_result(ack):
     return result_msg(
         ack.request_id, m.msg_class(m.T.EXECUTE_RESULT).STATUS_REFUSED, ack.reason, ack.violations,

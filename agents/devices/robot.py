@@ -41,7 +41,15 @@ from agents.devices.config import RobotAgentConfig
 from agents.devices.ownership import client_key_problem
 from agents.devices.planning import PlannerProcess, WorkerCheckedGuard, camera_clear
 from agents.devices.realtime import Deadlines, make_process_threads_realtime, pin_current_thread, standby_cpus
-from agents.devices.requests import MAX_WAYPOINTS, Refusal, refusal_ack, refused_result, result_msg
+from agents.devices.requests import (
+    MAX_WAYPOINTS,
+    PLAN_ONLY_REASON,
+    Refusal,
+    dry_run_result,
+    refusal_ack,
+    refused_result,
+    result_msg,
+)
 from agents.devices.serving import CDR, Agent, answer_queries, payload_of
 from agents.transport import messages as m
 from hw.config import HardwareConfig
@@ -299,8 +307,8 @@ class RobotAgent(Agent):
             logger.exception("internal error on request %s", request_id)
             reason = f"internal error: {type(e).__name__}: {e}"
             ack = refusal_ack(request_id, Refusal(m.msg_class(m.T.EXECUTE_ACK).REFUSAL_INTERNAL, reason))
-        if job is None:
-            self._publish_result(refused_result(ack))
+        if job is None:  # refused, or a dry run: nothing moves
+            self._publish_result(dry_run_result(ack) if ack.accepted else refused_result(ack))
         else:
             self._job_thread = self._spawn(self._run, job, priority=self.rt_priority)
         return m.serialize(ack)
@@ -352,6 +360,8 @@ class RobotAgent(Agent):
                     self._job = None
             raise
         self.pub["trajectory"].put(motion.trajectory_cdr)
+        if req.plan_only:
+            return None, self._dry_run(job, traj, motion)
         ack = m.make(
             m.T.EXECUTE_ACK,
             header=m.header(),
@@ -365,6 +375,29 @@ class RobotAgent(Agent):
         )
         logger.info("accepted request %s: %d samples (%.2f s)", req.request_id, len(traj), traj.duration_s)
         return job, ack
+
+    def _dry_run(self, job: _Job, traj: JointTrajectory, motion):
+        """A plan-only request: the execution's own trajectory check (`hw` safety, in the planning
+        process), then the robot is free again; nothing is sent to the driver. Its ack, accepted
+        when the check passed; its result (`_execute` publishes it) says it was not executed."""
+        A = m.msg_class(m.T.EXECUTE_ACK)
+        try:
+            violations = self.guard.violations(traj)
+        finally:
+            with self._lock:
+                if self._job is job:
+                    self._job = None
+            self.ownership.renew(job.client_key)
+        if violations:
+            raise Refusal(A.REFUSAL_UNSAFE, f"unsafe: {len(violations)} check(s) failed (dry run)",
+                          [str(v) for v in violations])
+        logger.info("dry run %s: %d samples (%.2f s) planned and checked, not executed", job.request_id,
+                    len(traj), traj.duration_s)
+        return m.make(
+            m.T.EXECUTE_ACK, header=m.header(), request_id=job.request_id, accepted=True,
+            refusal=A.REFUSAL_NONE, reason=PLAN_ONLY_REASON, planned_duration_s=traj.duration_s,
+            approach_duration_s=motion.approach_duration_s, simulated_duration_s=motion.simulated_duration_s,
+            n_samples=len(traj))
 
     def _check_client_key(self, client_key: str, what: str = "client_key") -> None:
         """The request must name exactly one client token of this cell: ``<prefix>/clients/<id>``, the

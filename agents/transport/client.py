@@ -343,21 +343,22 @@ class CelebiClient:
 
     # ------------------------------------------------------------------ execution
 
-    def skill_request(self, skill: Skill, theta, request_id: str | None = None):
+    def skill_request(self, skill: Skill, theta, request_id: str | None = None, plan_only: bool = False):
         """An ExecuteRequest for the path of *this* ``skill`` at Θ — the one a model of it predicted —
         as waypoints (the robot plans and checks them like any path), with the skill's name, Θ and
         digest for the record: a skill whose configuration or cell differs from the robot's own is
         executed as the client knows it, not as the robot would rebuild it."""
         return self.request(skill.name, theta, skill.param_names, path=skill.waypoints(theta),
-                            request_id=request_id, digest=skill.digest())
+                            request_id=request_id, digest=skill.digest(), plan_only=plan_only)
 
     def request(
         self, skill: str = "", theta=None, names=(), path=None, request_id: str | None = None, clear=False,
-        digest: str = "",
+        digest: str = "", plan_only: bool = False,
     ):
         """An ExecuteRequest for a skill at Θ (planned by the robot's own skill, which refuses a
         ``digest`` that is not its own), for an explicit `WaypointPath` (``path``), or with ``clear``
-        for the move to the robot agent's camera-clear pose."""
+        for the move to the robot agent's camera-clear pose; ``plan_only``: a dry run (planned,
+        checked and published, never executed: its result is ``STATUS_PLANNED``)."""
         Q = m.msg_class(m.T.EXECUTE_REQUEST)
         poses = [m.pose_msg(p.matrix()) for p in path.poses] if path is not None else []
         mode = Q.MODE_CLEAR if clear else Q.MODE_WAYPOINTS if path is not None else Q.MODE_SKILL
@@ -379,6 +380,7 @@ class CelebiClient:
             translational_speed_mps=path.translational_speed_mps if path is not None else 0.0,
             rotational_speed_radps=path.rotational_speed_radps if path is not None else 0.0,
             dt_s=path.dt_s if path is not None else 0.0,
+            plan_only=plan_only,
         )
 
     def submit(self, req, on_progress: Callable | None = None, timeout_s: float = 10.0):
@@ -402,8 +404,9 @@ class CelebiClient:
             raise RequestRefusedError(ack)
         return ack
 
-    def wait_result(self, request_id: str, timeout_s: float):
-        """The ExecuteResult of an accepted request (raises `ExecutionError` unless it completed)."""
+    def wait_result(self, request_id: str, timeout_s: float, plan_only: bool = False):
+        """The ExecuteResult of an accepted request (raises `ExecutionError` unless it completed, or
+        for a ``plan_only`` request, unless it was planned)."""
         with self._lock:
             results = self._results.get(request_id)
         if results is None:
@@ -421,7 +424,8 @@ class CelebiClient:
                 f"the robot agent vanished while executing request {request_id}; "
                 "the robot's state is unknown: check it before the next request"
             )
-        if result.status != m.msg_class(m.T.EXECUTE_RESULT).STATUS_COMPLETED:
+        R = m.msg_class(m.T.EXECUTE_RESULT)
+        if result.status != (R.STATUS_PLANNED if plan_only else R.STATUS_COMPLETED):
             raise ExecutionError(result, f"request {request_id} did not complete: {result.reason}")
         return result
 
@@ -429,7 +433,7 @@ class CelebiClient:
         """Submit ``req`` and wait for its result: (ack, result)."""
         ack = self.submit(req, on_progress)
         wait = timeout_s if timeout_s is not None else ack.planned_duration_s + 30.0
-        return ack, self.wait_result(req.request_id, wait)
+        return ack, self.wait_result(req.request_id, wait, plan_only=bool(req.plan_only))
 
     def _forget(self, request_id: str) -> None:
         with self._lock:

@@ -48,14 +48,15 @@ def remove_outliers(points: np.ndarray, nb_neighbors: int = 20, std_ratio: float
 
 
 def inside_container(points: np.ndarray, size, margin_m: float = 0.0) -> np.ndarray:
-    """The points (N, 3, container frame) over the container's inner floor shrunk by ``margin_m`` and
-    below its walls' top: the soil, not the walls' inner faces and tops a camera also sees."""
+    """The points (N, 3, container frame) over the container's inner floor shrunk by ``margin_m``:
+    not the walls' inner faces and tops a camera also sees (what stands over the soil — the shovel —
+    is kept: a capture shows it)."""
     pts = np.asarray(points, dtype=np.float64)
-    L, W, H = (float(v) for v in size)
+    L, W = (float(v) for v in size[:2])
     if not (np.isfinite(margin_m) and 0.0 <= margin_m < min(L, W) / 2):
         raise ConfigError(f"margin_m must lie in [0, {min(L, W) / 2:g}) m, got {margin_m}")
     keep = ((pts[:, 0] >= margin_m) & (pts[:, 0] <= L - margin_m) & (pts[:, 1] >= margin_m)
-            & (pts[:, 1] <= W - margin_m) & (pts[:, 2] < H))
+            & (pts[:, 1] <= W - margin_m))
     return pts[keep]
 
 

@@ -233,11 +233,11 @@ def test_execute_and_measure_records_a_bag_that_reads_back(agent_cell, tmp_path)
     assert clear_result.status == RESULT.STATUS_COMPLETED and clear_result.samples_sent > 0
 
 
-@pytest.mark.slow  # ~1.5 min: the execution, then two soil fits from its bag (the model's kernels compile)
+@pytest.mark.slow  # ~1.5 min: the execution, then a soil fit from its bag (the model's kernels compile)
 def test_a_bare_skill_is_measured_against_the_surface_before_it_without_a_loss(agent_cell, tmp_path):
     """`celebi-agent execute --skill excavate` with the default cell: no task, so no target and no loss;
     its bag read back as an execution, and `celebi-agent calibrate soil` fitting the world's soil from
-    it into a calibration file (refused, writing nothing, when the fit cannot beat its noise)."""
+    it into a calibration file."""
     out, bag = tmp_path / "report", tmp_path / "bag"
     args = ("execute", "--skill", "excavate", "--theta=0,-0.5,0,0,0", "--out", str(out), "--record", str(bag))
     proc = _cli(*args, *agent_cell.cli_args())
@@ -285,22 +285,19 @@ def test_a_bare_skill_is_measured_against_the_surface_before_it_without_a_loss(a
     file = tmp_path / "calibrated.toml"
     args = ["calibrate", "soil", "--bags", str(bag), "--scene", str(scene), "--file", str(file),
             "--parameters", "friction_angle_deg", "--profile-points", "3"]
-    refused = CliRunner().invoke(app, [*args, "--iterations", "1", "--out", str(tmp_path / "soil-1")])
-    assert refused.exit_code == 1 and "check 'fit improves' failed" in refused.output, refused.output
-    assert not file.exists()  # nothing written
-    fitted = CliRunner().invoke(app, [*args, "--iterations", "5", "--out", str(tmp_path / "soil-5")])
-    result = json.loads((tmp_path / "soil-5" / "result.json").read_text())
+    fitted = CliRunner().invoke(app, [*args, "--iterations", "3", "--out", str(tmp_path / "soil")])
+    result = json.loads((tmp_path / "soil" / "result.json").read_text())
     phi = result["values"]["friction_angle_deg"]
     assert abs(phi - 34.0) < 4.0 - 1.0 and result["loss_fit_m"] < result["loss_start_m"]  # toward the world's
-    assert (tmp_path / "soil-5" / "profiles.png").stat().st_size > 0
-    # whether one execution determines φ depends on the loss noise of this world's (multi-threaded, so
-    # not bit-reproducible) run: written with its record, or refused by that check with nothing written
-    if result["reports"]["friction_angle_deg"]["determined"]:
-        assert fitted.exit_code == 0, fitted.output
+    assert (tmp_path / "soil" / "profiles.png").stat().st_size > 0
+    # whether one execution of this world (multi-threaded, not bit-reproducible) passes the checks
+    # depends on its loss noise: written with its record, or refused naming a check with nothing written
+    # (the checks themselves, deterministically: tests/identify/test_identify.py)
+    if fitted.exit_code == 0:
         cell = load_cell(file)
         assert cell.soil.friction_angle_deg == pytest.approx(phi) and cell.calibration["soil"].views == 1
     else:
-        assert fitted.exit_code == 1 and "check 'parameter determined' failed" in fitted.output, fitted.output
+        assert fitted.exit_code == 1 and "check '" in fitted.output, fitted.output
         assert not file.exists()
     for bad, words in (
         (("--skill", "excavate", "--task", "excavate-1"), "either --task"),
@@ -405,6 +402,32 @@ def test_unsafe_path_is_refused_with_the_violation_and_the_robot_does_not_move(a
         assert e.value.ack.violations and any("wall" in v for v in e.value.ack.violations)
         assert e.value.exit_code == 5
         np.testing.assert_array_equal(_q(client), q0)
+
+
+def test_a_dry_run_plans_checks_and_publishes_the_trajectory_and_nothing_moves(agent_cell):
+    """A plan-only request (`celebi-agent execute --dry-run`): the robot plans the path, runs the
+    execution's own safety check and publishes the trajectory, and its result is STATUS_PLANNED
+    with no sample sent; an unsafe one is refused with its violations. The arm never moves."""
+    from agents.devices.requests import PLAN_ONLY_REASON
+    from celebi.skills import default_skill_config, make_skill
+
+    skill = make_skill(default_skill_config("excavate"))
+    plans = Listener(agent_cell, "robot/trajectory", m.T.JOINT_TRAJECTORY)
+    with agent_cell.client() as client, plans, _progress(agent_cell) as progress:
+        q0 = _q(client)
+        ack, result = client.execute(client.skill_request(skill, np.zeros(5), plan_only=True))
+        assert ack.accepted and ack.reason == PLAN_ONLY_REASON and ack.n_samples > 1000
+        assert result.status == RESULT.STATUS_PLANNED and result.samples_sent == 0
+        assert result.n_samples == ack.n_samples and result.planned_duration_s == ack.planned_duration_s
+        (plan,) = plans.until(lambda items: len(items) == 1, "the planned trajectory")
+        assert len(plan.points) == ack.n_samples
+        with pytest.raises(RequestRefusedError) as e:
+            client.submit(client.request(path=UNSAFE_PATH, plan_only=True))
+        assert e.value.ack.refusal == ACK.REFUSAL_UNSAFE and e.value.ack.violations
+        np.testing.assert_array_equal(_q(client), q0)
+        assert not [p for p in progress.items if p.request_id == ack.request_id]  # no sample was sent
+        ack, result = client.execute(client.request(path=OVER_THE_SOIL))  # the robot is free again
+        assert result.status == RESULT.STATUS_COMPLETED
 
 
 def test_a_second_request_while_busy_is_refused_and_stop_ends_the_first(agent_cell):

@@ -144,3 +144,33 @@ def test_settings_reject_unknown_parameters_and_bad_bounds():
         IdentifyConfig(bounds={"friction_angle_deg": (40.0, 30.0)})
     with pytest.raises(ValueError, match="noise_samplings"):
         IdentifyConfig(samplings=4, noise_samplings=2)
+
+
+def test_the_soil_goes_into_the_calibration_file_only_when_the_fit_passes_its_checks(fitted, tmp_path):
+    """`celebi-agent calibrate soil`'s checks (`agents.calibrate_soil.soil_into_cell`) on the module's
+    executions: one step cannot beat the loss's noise — refused, naming the check, nothing written;
+    the full fit is written as the cell's [soil] with its record, and the loop's model takes it."""
+    from agents.calibrate import CalibrationRun
+    from agents.calibrate_soil import soil_into_cell
+    from agents.transport.zenoh_config import ZenohSettings
+    from calibration.errors import CalibrationError
+    from celebi.cell import load_cell
+
+    _, scene, _, _, executions = fitted  # the model: the scene's own φ, MODEL_PHI
+    file = tmp_path / "cell.toml"
+
+    def run(name: str) -> CalibrationRun:
+        return CalibrationRun(ZenohSettings(), "celebi/test", "default", file, tmp_path / name,
+                              echo=lambda _: None)
+
+    config = IdentifyConfig(parameters=("friction_angle_deg",), iterations=1, learning_rate=0.15,
+                            profile_points=3, noise_samplings=1)
+    with pytest.raises(CalibrationError, match="'fit improves' failed"):
+        soil_into_cell(run("one-step"), executions[:1], scene, config, runtime=RUNTIME)
+    assert not file.exists()
+    assert json.loads((tmp_path / "one-step" / "summary.json").read_text())["failed_check"] == "fit improves"
+    cell = soil_into_cell(run("fit"), executions[:1], scene, config.replace(iterations=7), runtime=RUNTIME)
+    written = json.loads((tmp_path / "fit" / "result.json").read_text())["values"]["friction_angle_deg"]
+    assert cell.soil.friction_angle_deg == pytest.approx(written) and abs(written - WORLD_PHI) <= 3.0
+    assert load_cell(file).calibration["soil"].views == 1
+    assert cell.soil.scene_overrides() == {"material": {"friction_angle_deg": cell.soil.friction_angle_deg}}

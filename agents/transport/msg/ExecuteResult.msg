@@ -1,9 +1,11 @@
 # Exactly one per ExecuteRequest, published on robot/result, naming the request's id.
-uint16 VERSION=1
+# STATUS_PLANNED: a plan-only request (a dry run) was planned and passed every check; nothing moved.
+uint16 VERSION=2
 uint8 STATUS_COMPLETED=0
 uint8 STATUS_ABORTED=1
 uint8 STATUS_REFUSED=2
 uint8 STATUS_FAILED=3
+uint8 STATUS_PLANNED=4
 std_msgs/Header header
 uint16 version
 string request_id
