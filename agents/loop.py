@@ -38,6 +38,8 @@ from agents.transport.zenoh_config import ZenohSettings
 from celebi.causal.ace import AceConfig
 from celebi.config_io import ConfigModel, load_config
 from celebi.errors import ConfigError
+from celebi.identify.fit import check_parameter_names
+from celebi.identify.parameters import DEFAULT_PARAMETERS
 from celebi.perception.floor import format_floor
 from celebi.tasks.task import GridSpec, Task, TaskSpec
 
@@ -67,8 +69,7 @@ class LoopIdentifyConfig(ConfigModel):
     sized for a round: a few steps, no loss profiles (``celebi-agent calibrate soil`` reports those)."""
 
     enabled: bool = True
-    parameters: list[str] = Field(default_factory=lambda: [
-        "friction_angle_deg", "tool_friction", "wall_friction", "floor_friction"])
+    parameters: list[str] = Field(default_factory=lambda: list(DEFAULT_PARAMETERS))
     # each step rolls out every execution so far with its gradient along the robot's real timing (~580
     # steps for an excavation, ~40 s at 1 particle per cell on 2 cores): a few steps per round
     iterations: Annotated[int, Field(ge=1, le=200)] = 3
@@ -79,12 +80,7 @@ class LoopIdentifyConfig(ConfigModel):
     @field_validator("parameters")
     @classmethod
     def _known_parameters(cls, names: list[str]) -> list[str]:
-        from celebi.identify import PARAMETERS
-
-        unknown = [n for n in names if n not in PARAMETERS]
-        if unknown or not names or len(set(names)) != len(names):
-            raise ValueError(f"name each of {sorted(PARAMETERS)} at most once (at least one), got {names}")
-        return names
+        return check_parameter_names(names)
 
     def identify_config(self, seed: int):
         from celebi.identify import IdentifyConfig

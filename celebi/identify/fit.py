@@ -50,6 +50,19 @@ ADAM_BETAS = (0.9, 0.999)
 LR_FLOOR = 0.3  # the step size decays linearly to this fraction of ``learning_rate``
 
 
+def check_parameter_names(names):
+    """``names`` if they name parameters of `PARAMETERS`, at least one and each once; a `ValueError`
+    naming the problem otherwise (the validators of every config that lists parameters)."""
+    if not names:
+        raise ValueError(f"name at least one parameter of {sorted(PARAMETERS)}")
+    for name in names:
+        if name not in PARAMETERS:
+            raise ValueError(f"unknown parameter {name!r}; allowed: {sorted(PARAMETERS)}")
+    if len(set(names)) != len(names):
+        raise ValueError(f"a parameter is named twice in {list(names)}")
+    return names
+
+
 class IdentifyConfig(ConfigModel):
     """Settings of a fit.
 
@@ -81,14 +94,7 @@ class IdentifyConfig(ConfigModel):
     @field_validator("parameters")
     @classmethod
     def _known(cls, names: tuple[str, ...]) -> tuple[str, ...]:
-        if not names:
-            raise ValueError(f"name at least one parameter of {sorted(PARAMETERS)}")
-        for name in names:
-            if name not in PARAMETERS:
-                raise ValueError(f"unknown parameter {name!r}; allowed: {sorted(PARAMETERS)}")
-        if len(set(names)) != len(names):
-            raise ValueError(f"a parameter is named twice in {list(names)}")
-        return tuple(names)
+        return tuple(check_parameter_names(names))
 
     @model_validator(mode="after")
     def _bounds(self) -> IdentifyConfig:
