@@ -38,7 +38,8 @@ def run_soil(run: CalibrationRun, bags: Sequence[Path], config, task: str | None
     scene ``scene_path`` (default: the task's, else the default scene); the new cell."""
     from agents.recorded_executions import executions_from_bag
     from celebi.perception import default_grid
-    from celebi.sim import load_scene, with_overrides
+    from celebi.sim import load_scene
+    from celebi.sim.config import with_cell_soil
     from celebi.tasks.task import Task
 
     echo = echo or run.echo
@@ -51,7 +52,7 @@ def run_soil(run: CalibrationRun, bags: Sequence[Path], config, task: str | None
     else:
         grid = default_grid(tuple(cell.container.size[:2]))
         scene = load_scene(scene_path) if scene_path is not None else load_scene()
-    scene = with_overrides(scene, **cell.soil.scene_overrides())  # start from what the cell knows
+    scene = with_cell_soil(scene, cell)  # start from what the cell knows
     executions = []
     for bag in bags:
         found = executions_from_bag(bag, grid, scene.time.dt, heights_before=before)

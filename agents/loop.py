@@ -173,16 +173,6 @@ def level_task_from(measured: np.ndarray, particles: np.ndarray, excavation: Tas
     return Task(spec, root)
 
 
-def model_scene(task: Task, hardware, config: LoopConfig):
-    """The loop's model: the task's scene, with the soil the cell's calibration identified (the
-    cell's ``[soil]``, `celebi-agent calibrate soil`), then the loop's own overrides over both."""
-    from celebi.config_io import deep_merge
-    from celebi.sim import load_scene, with_overrides
-
-    sections = deep_merge(hardware.cell.soil.scene_overrides(), config.model.scene_overrides)
-    return with_overrides(load_scene(task.scene_path()), **sections)
-
-
 def round_execution(model, task: Task, theta: np.ndarray, before: np.ndarray, after: np.ndarray,
                     bag: Path | None, request_id: str, dt_s: float, index: int):
     """The round's execution for the soil's refit: read from its bag (the joint states the robot went
@@ -221,6 +211,8 @@ def run_loop(
     """The `celebi-agent loop` command; returns the report folder."""
     from agents.loop_model import ModelProcess
     from agents.loop_plots import save_loss_plot, save_round_plot
+    from celebi.sim import load_scene
+    from celebi.sim.config import with_cell_soil
     from hw.config import load_hardware_config
 
     task = Task.load(task_name)
@@ -233,7 +225,8 @@ def run_loop(
         from celebi.cell import load_cell
 
         hardware = hardware.replace(cell=load_cell(config.cell))
-    scene = model_scene(task, hardware, config)
+    # the model: the task's scene with the cell's identified soil, then the loop's own overrides
+    scene = with_cell_soil(load_scene(task.scene_path()), hardware.cell, config.model.scene_overrides)
     records: list[RoundRecord] = []
     # the model builds in its own process while the client finds the agents and measures
     model = ModelProcess(config, scene, hardware).start(wait=False)

@@ -25,6 +25,7 @@ from celebi.config_io import (
     PositiveFloat,
     PositiveVec3,
     Vec3,
+    deep_merge,
     read_toml,
     validate_config,
 )
@@ -280,6 +281,13 @@ def load_scene(path: str | Path | None = None) -> SceneConfig:
     if isinstance(data.get("cell"), str) and data["cell"].endswith(".toml"):
         data["cell"] = str(cell_path(data["cell"], path.parent).resolve())
     return validate_config(SceneConfig, data, f"scene ({path})")
+
+
+def with_cell_soil(scene: SceneConfig, cell, overrides: dict[str, dict] | None = None) -> SceneConfig:
+    """``scene`` with the soil ``cell``'s calibration identified (its ``[soil]``,
+    `celebi.cell.IdentifiedSoil`) over the scene's own, then ``overrides`` (`with_overrides`
+    sections) over both: the model of that cell's soil."""
+    return with_overrides(scene, **deep_merge(cell.soil.scene_overrides(), overrides or {}))
 
 
 def with_overrides(scene: SceneConfig, **sections: dict) -> SceneConfig:

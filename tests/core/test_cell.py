@@ -73,12 +73,15 @@ def test_a_cells_identified_soil_overrides_its_scenes_soil_and_is_refused_out_of
     `IdentifiedSoil.scene_overrides`; unset values leave the scene's own; a bad value names the field."""
     from celebi.cell import load_cell
     from celebi.sim import load_scene, with_overrides
+    from celebi.sim.config import with_cell_soil
 
     path = tmp_path / "cell.toml"
     path.write_text("[soil]\nfriction_angle_deg = 35.5\ntool_friction = 0.3\nfloor_friction = 0.7\n")
     soil = load_cell(path).soil
     scene = with_overrides(load_scene(), **soil.scene_overrides())
     plain = load_scene()
+    assert with_cell_soil(plain, load_cell(path)) == scene  # the one way a model takes a cell's soil
+    assert with_cell_soil(plain, load_cell(path), {"tool": {"friction": 0.4}}).tool.friction == 0.4
     assert scene.material.friction_angle_deg == 35.5 and scene.tool.friction == 0.3
     assert scene.container.floor_friction == 0.7 and scene.container.friction == plain.container.friction
     assert scene.material.density == plain.material.density  # not identified: the scene's own
