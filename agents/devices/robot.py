@@ -384,10 +384,7 @@ class RobotAgent(Agent):
         try:
             violations = self.guard.violations(traj)
         finally:
-            with self._lock:
-                if self._job is job:
-                    self._job = None
-            self.ownership.renew(job.client_key)
+            self._release(job)
         if violations:
             raise Refusal(A.REFUSAL_UNSAFE, f"unsafe: {len(violations)} check(s) failed (dry run)",
                           [str(v) for v in violations])
@@ -398,6 +395,14 @@ class RobotAgent(Agent):
             refusal=A.REFUSAL_NONE, reason=PLAN_ONLY_REASON, planned_duration_s=traj.duration_s,
             approach_duration_s=motion.approach_duration_s, simulated_duration_s=motion.simulated_duration_s,
             n_samples=len(traj))
+
+    def _release(self, job: _Job) -> None:
+        """The robot is free again after ``job`` (run, or planned only); its owner's reservation is
+        renewed, since its sequence goes on from here (the clear move, the capture)."""
+        with self._lock:
+            if self._job is job:
+                self._job = None
+        self.ownership.renew(job.client_key)
 
     def _check_client_key(self, client_key: str, what: str = "client_key") -> None:
         """The request must name exactly one client token of this cell: ``<prefix>/clients/<id>``, the
@@ -456,9 +461,7 @@ class RobotAgent(Agent):
         except (ProtectiveStopError, ConnectionLostError, HardwareError, ValueError) as e:
             reason = f"{type(e).__name__}: {e}"
         finally:
-            with self._lock:
-                self._job = None
-            self.ownership.renew(job.client_key)  # its sequence goes on from here (clear move, capture)
+            self._release(job)
         q = self.robot.joint_positions() if self.robot.is_connected else np.zeros(0)
         delay = (job.first_motion_at - job.received_at) if job.first_motion_at is not None else float("nan")
         done = result_msg(
