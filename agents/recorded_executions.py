@@ -69,18 +69,9 @@ def _read(bag: Path) -> _Recording:
                 rec.results[msg.request_id] = (t_ns, msg)
             else:
                 for tf in msg.transforms:
-                    rec.frames[(tf.header.frame_id, tf.child_frame_id)] = _transform_matrix(tf.transform)
+                    frames = (tf.header.frame_id, tf.child_frame_id)
+                    rec.frames[frames] = m.transform_matrix(tf.transform, f"/tf_static {' → '.join(frames)}")
     return rec
-
-
-def _transform_matrix(t) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    T = np.eye(4)
-    q = t.rotation
-    T[:3, :3] = Rotation.from_quat([q.x, q.y, q.z, q.w]).as_matrix()
-    T[:3, 3] = (t.translation.x, t.translation.y, t.translation.z)
-    return T
 
 
 def _first_waypoint(request) -> np.ndarray:
@@ -144,6 +135,8 @@ def executions_from_bag(
         if start_map is None:
             raise ConfigError(f"{bag}: no height map before execution {request_id} (the bag has no capture "
                               "before it): pass the soil before it")
+        grid.check(start_map, "the height map before")
+        grid.check(after[0], "the height map after")
         window = (bag_ns >= t_request) & (bag_ns <= t_result)
         if window.sum() < 2:
             raise ConfigError(f"{bag}: execution {request_id} has fewer than 2 joint states in the bag")
@@ -160,8 +153,6 @@ def executions_from_bag(
                 f"{START_TOLERANCE_M * 1e3:.0f} mm of the skill's first waypoint (closest "
                 f"{gaps[:, 0].min() * 1e3:.1f} mm): its frames are not those the request was planned in")
         poses = poses[reached[0]:]
-        grid.check(start_map, "the height map before")
-        grid.check(after[0], "the height map after")
         out.append(Execution(
             name=f"{bag.name}-{request_id}", grid=grid, heights_before=start_map, heights_after=after[0],
             tool_poses=poses, dt_s=dt_s,

@@ -233,6 +233,14 @@ def transform_stamped(parent: str, child: str, matrix: np.ndarray, t_s: float | 
     )
 
 
+def transform_matrix(transform, what: str = "transform") -> np.ndarray:
+    """4×4 homogeneous transform of a ``geometry_msgs/msg/Transform`` (`transform_stamped`'s inverse),
+    validated as `pose_matrix` validates a pose."""
+    t = transform.translation
+    pose = msg_class(T.POSE)(position=msg_class(T.POINT)(x=t.x, y=t.y, z=t.z), orientation=transform.rotation)
+    return pose_matrix(pose, what)
+
+
 def tf_message(transforms: list):
     return make(T.TF_MESSAGE, transforms=transforms)
 
