@@ -56,6 +56,7 @@ class ModelConfig(ConfigModel):
 
     arch: str = "cpu"
     precision: str = "f32"
+    deterministic: bool = False  # one CPU thread: bit-identical rollouts and fits (tests)
     scene_overrides: dict[str, dict] = Field(default_factory=dict)
     # the predictions are the mean of this many samplings of the measured soil (the optimiser's
     # rollouts use the first): the prediction's floor falls as 1/√K (celebi.perception.floor)

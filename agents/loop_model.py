@@ -37,12 +37,13 @@ if TYPE_CHECKING:
 class SoilModel:
     """One simulator of ``scene`` with the scene's particle count, restarted from measurements."""
 
-    def __init__(self, scene, hardware: HardwareConfig, *, arch: str = "cpu", precision: str = "f32"):
+    def __init__(self, scene, hardware: HardwareConfig, *, arch: str = "cpu", precision: str = "f32",
+                 deterministic: bool = False):
         from celebi.sim import Simulator
         from hw.kinematics import CellKinematics, load_model
 
         self.scene, self.hardware = scene, hardware
-        self.sim = Simulator(scene, arch=arch, precision=precision)
+        self.sim = Simulator(scene, arch=arch, precision=precision, deterministic=deterministic)
         self.n = self.sim.n_particles
         self.starts = [self.sim.particles()]
         self.kin = CellKinematics(
@@ -82,7 +83,8 @@ class LoopModel:
 
     def __init__(self, config: LoopConfig, scene, hardware: HardwareConfig):
         self.config = config
-        self.model = SoilModel(scene, hardware, arch=config.model.arch, precision=config.model.precision)
+        m = config.model
+        self.model = SoilModel(scene, hardware, arch=m.arch, precision=m.precision, deterministic=m.deterministic)
         self.task: Task | None = None
         self.guide = None
 

@@ -27,6 +27,8 @@ class WorldConfig(ConfigModel):
     scene: str = "default"
     arch: Literal["cpu", "cuda", "auto"] = "cpu"
     precision: Literal["f32", "f64"] = "f32"
+    # one CPU thread: the same motions give bit-identical soil (tests); else every core, to keep up
+    deterministic: bool = False
     start_timeout_s: Positive = 600.0  # the first start compiles the kernels: minutes on a loaded machine
     # The world yields the CPU to the agents' 500 Hz loops: it may lag, they may not. Absolute: a world
     # started by an agent that already runs at nice 5 (e.g. under `nice -n 5 pytest`) runs at 10, not

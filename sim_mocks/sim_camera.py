@@ -228,7 +228,11 @@ class SimDepthCamera(Camera):
         s, hw = self.config.sim.camera, self.config.hardware
         size = hw.cell.container.size
         grid = HeightMapGrid.covering(size[:2], s.surface_cell_m)
-        surface = SoilSurface(grid, spacing_m).heights(particles)
+        # the model's definition of the soil's surface (`SoilSurface.of_scene`: the world's lattice
+        # spacing and particle volume, mirrored at the container's walls), on the camera's finer grid
+        bounds = (0.0, float(size[0]), 0.0, float(size[1]))
+        surface = SoilSurface(grid, spacing_m, particle_volume_m3=spacing_m**3, bounds_m=bounds)
+        surface = surface.heights(particles)
         cTcam = self._container_T_camera()
         o, d = cTcam[:3, 3], self._rays @ cTcam[:3, :3].T
         if np.any(d[:, 2] >= 0):

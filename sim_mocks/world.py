@@ -89,7 +89,8 @@ class WorldServer:
 
         self.config = config
         self.scene = world_scene(config)
-        self.sim = Simulator(self.scene, arch=config.arch, precision=config.precision)
+        self.sim = Simulator(self.scene, arch=config.arch, precision=config.precision,
+                             deterministic=config.deterministic)
         self.sim.reset(tool_pose=Pose.from_matrix(tool_pose))
         self.fifo: queue.Queue = queue.Queue()
         self.backlog = Backlog(config.max_backlog_steps)

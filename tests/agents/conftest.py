@@ -23,13 +23,20 @@ board_error = { position = [0.0, 0.0, 0.0], rotvec = [0.0, 0.0, 0.0] }
 """
 
 
-def module_cell(tmp_path_factory, request, sim_extra: str = "", exact: bool = True):
-    """The module's cell (its prefix and folder named after the module), with ``sim_extra`` laid over
-    the simulated hardware's defaults (e.g. injected faults), its true frames the cell's own unless
-    not ``exact``; no camera preview."""
+#: a world of 1 particle per cell (1,440 particles) instead of the packaged 4 (5,776): these tests measure
+#: the agents, the transport and the orchestration, not the soil, and a 4-per-cell world simulates an
+#: excavation ~2.5x slower (30 against 76 control steps/s on 2 cores), which every execution waits for
+COARSE_WORLD = "[world.scene_overrides.soil]\nparticles_per_cell = 1\n"
+
+
+def module_cell(tmp_path_factory, request, sim_extra: str = "", exact: bool = True,
+                world: str = COARSE_WORLD):
+    """The module's cell (its prefix and folder named after the module), with ``world`` (the coarse one
+    by default) and ``sim_extra`` laid over the simulated hardware's defaults (e.g. injected faults),
+    its true frames the cell's own unless not ``exact``; no camera preview."""
     name = request.module.__name__.rsplit(".", 1)[-1].replace("_", "-")
     folder = tmp_path_factory.mktemp(name)
-    extra = sim_extra + (EXACT_TRUTH if exact else "")
+    extra = world + sim_extra + (EXACT_TRUTH if exact else "")
     return start_sim_cell(folder, f"celebi/{name}", camera_extra="preview_rate_hz = 0.0", sim_extra=extra)
 
 

@@ -21,10 +21,12 @@ from celebi.perception import HeightMapGrid, SoilSurface
 from sim_mocks.config import load_sim_config
 from sim_mocks.truth import true_frames
 from sim_mocks.world import WorldClient
+from tests.agents.conftest import COARSE_WORLD
 
 # a D435-like view (960 × 540, 77° wide) and the container's walls; the truth stays the packaged one:
-# the camera mount ~1 cm and 2° off the cell's, the container a few mm
-SIM = "[camera]\nwidth_px = 960\nheight_px = 540\nfx_px = 690.0\nfy_px = 690.0\nwall_thickness_m = 0.008\n"
+# the camera mount ~1 cm and 2° off the cell's, the container a few mm; the coarse world (frames, not soil)
+SIM = ("[camera]\nwidth_px = 960\nheight_px = 540\nfx_px = 690.0\nfy_px = 690.0\nwall_thickness_m = 0.008\n"
+       + COARSE_WORLD)
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:

@@ -26,6 +26,7 @@ from agents.transport.security import generate_credentials
 from agents.transport.zenoh_config import ZenohSettings, open_session
 from celebi.errors import ConfigError
 from celebi.perception import default_grid
+from tests.agents.conftest import COARSE_WORLD
 from tests.agents.test_agents import OVER_THE_SOIL, WAIT_S, Listener
 
 RESULT = m.msg_class(m.T.EXECUTE_RESULT)
@@ -35,7 +36,7 @@ RESULT = m.msg_class(m.T.EXECUTE_RESULT)
 def secure_cell(tmp_path_factory):
     folder = tmp_path_factory.mktemp("secure-cell")
     with start_sim_cell(folder / "agents", "celebi/secure-cell", camera_extra="preview_rate_hz = 0.0",
-                        secure=folder / "zenoh", observers=("observer",)) as cell:
+                        sim_extra=COARSE_WORLD, secure=folder / "zenoh", observers=("observer",)) as cell:
         cell.zenoh = folder / "zenoh"
         yield cell
 
