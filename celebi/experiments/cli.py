@@ -28,6 +28,9 @@ def _int_list(text: str, what: str) -> list[int]:
 ProfileOption = Annotated[str, typer.Option(
     help=f"Experiment profile: default (the packaged tasks), cpu (a coarser, faster scene) or a profile "
          f"TOML (default: {DEFAULT_PROFILE}).")]
+ArchOption = Annotated[str, typer.Option(
+    help="Taichi backend of the runs: auto (CUDA where the machine, or the Ray cluster, has a GPU; "
+         "else the CPU), cpu or cuda.")]
 OutOption = Annotated[Path, typer.Option(
     help="Experiment folder (the runs land in OUT/runs/...); rerun with the same folder to resume.")]
 
@@ -44,6 +47,7 @@ def optimise_command(
     samplings: Annotated[int | None, typer.Option(
         help="Environment draws per epoch: each epoch reads the mean height map of K rollouts "
              "(default: the profile's).")] = None,
+    arch: ArchOption = "auto",
 ) -> None:
     """Optimise one task's skill with one method and seed; writes the per-epoch JSON/CSV and a loss plot."""
     from celebi.experiments.optimise import METHODS
@@ -54,7 +58,7 @@ def optimise_command(
     if method not in METHODS:
         raise ConfigError(f"--method must be one of {', '.join(METHODS)}, got {method!r}")
     run_experiment(out, profile=profile, tasks=[task], seeds=[seed], methods=[method], epochs=epochs,
-                   samplings=samplings)
+                   samplings=samplings, arch=arch)
     path = RunSpec(task, method, seed).json_path(out)
     run = json.loads(path.read_text())
     for r in run["records"]:
@@ -92,7 +96,10 @@ def experiment_run(
         help="A gradient rollout's cost in forward rollouts (sets CMA-ES's budget).")] = 4.0,
     eval_draws: Annotated[int, typer.Option(
         help="Fresh environment draws each run's final and best Θ are read on.")] = 4,
-    executor: Annotated[str, typer.Option(help="local (process pool), ray or ray:ADDRESS.")] = "local",
+    executor: Annotated[str, typer.Option(
+        help="local (process pool), ray (a local Ray, or RAY_ADDRESS's) or ray:ADDRESS (e.g. ray:auto).")]
+    = "local",
+    arch: ArchOption = "auto",
     workers: Annotated[int, typer.Option(help="Local pool size.")] = 1,
     report_only: Annotated[bool, typer.Option(help="Only rewrite summary and figures.")] = False,
     samplings: Annotated[int | None, typer.Option(
@@ -114,7 +121,7 @@ def experiment_run(
         run_experiment(out, profile=profile, tasks=parse_list(tasks), seeds=_int_list(seeds, "--seeds"),
                        methods=parse_list(methods), epochs=epochs, executor=executor, workers=workers,
                        samplings=samplings, gradient_cost_ratio=gradient_cost_ratio, evaluation=evaluation,
-                       held_out=_int_list(held_out, "--held-out"))
+                       held_out=_int_list(held_out, "--held-out"), arch=arch)
     result = write_report(out, docs)
     typer.echo((out / "summary.md").read_text())
     typer.echo(f"{result['runs']} complete runs; figures in {out / 'figures'}")

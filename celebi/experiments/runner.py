@@ -16,7 +16,8 @@ Layout of an experiment folder::
 A run whose JSON is complete with the same settings is never recomputed, so an interrupted
 experiment continues where it stopped (`celebi experiment` again with the same OUT). Runs go to a
 local process pool by default (``spawn``: each worker builds its own Taichi runtime and keeps
-one simulator for all its runs) or to Ray (``ray`` or ``ray:ADDRESS``).
+one simulator for all its runs) or to Ray (``ray`` or ``ray:ADDRESS``), on CUDA where there is one
+(``arch``; `celebi.experiments.executors` says what a Ray task reserves).
 """
 
 from __future__ import annotations
@@ -27,10 +28,8 @@ import json
 import os
 import subprocess
 import time
-from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from collections.abc import Iterable
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 
 from tqdm import tqdm
@@ -39,6 +38,7 @@ from celebi.causal.ace import AceConfig
 from celebi.errors import ConfigError
 from celebi.experiments.budget import DEFAULT_GRADIENT_COST_RATIO, map_cost
 from celebi.experiments.evaluate import EvaluationConfig, evaluate_run
+from celebi.experiments.executors import make_executor
 from celebi.experiments.optimise import COMPARISON, METHODS, RunSettings, run_method
 from celebi.tasks.profiles import Profile, load_profile
 from celebi.tasks.sources import CELEBI, update_with_files
@@ -114,21 +114,25 @@ def is_finished(spec: RunSpec, out: Path, settings: dict) -> bool:
     return bool(data.get("complete")) and data.get("settings") == settings
 
 
-def simulator_for(task):
-    """One simulator per worker process and scene (each new scene compiles its kernels).
+def simulator_for(task, arch: str = "auto"):
+    """One simulator per worker process, scene and ``arch`` (each new scene compiles its kernels).
 
     Shared by every task of the scene with the same particle count; valid only for rollouts that
-    pass their start particles explicitly, as every rollout with an environment sample does.
+    pass their start particles explicitly, as every rollout with an environment sample does. A
+    simulator whose Taichi runtime was re-initialised since (another arch or precision) is rebuilt.
     """
     from celebi.sim import load_scene
+    from celebi.sim.runtime import current_runtime
     from celebi.tasks import make_simulator
 
     scene = load_scene(task.scene_path())
-    key = (scene.model_dump_json(), task.spec.particle_volume_m3)
+    key = (scene.model_dump_json(), task.spec.particle_volume_m3, arch)
     sim = _SIMULATORS.get(key)
     n = None if task.initial_particles is None else len(task.initial_particles)
-    if sim is None or (n is not None and n != sim.n_particles):
-        sim = _SIMULATORS[key] = make_simulator(task, arch="cpu", scene=scene)
+    live = current_runtime()
+    stale = sim is not None and (live is None or live.generation != sim.runtime.generation)
+    if sim is None or stale or (n is not None and n != sim.n_particles):
+        sim = _SIMULATORS[key] = make_simulator(task, arch=arch, scene=scene)
     return sim
 
 
@@ -168,17 +172,18 @@ def _task(task_dir: str, name: str):
     return Task.load(Path(task_dir) / f"{name}.toml")
 
 
-def run_one(task_dir: str, spec: RunSpec, out: str, settings: dict) -> dict:
+def run_one(task_dir: str, spec: RunSpec, out: str, settings: dict, arch: str = "auto") -> dict:
     """One run in this process (the pool's and Ray's unit of work); returns its last record.
 
     ``task_dir`` and ``settings`` are fixed by `run_experiment` when the experiment starts, so
-    every run of it uses the same tasks even if the source changes while it runs.
+    every run of it uses the same tasks even if the source changes while it runs. ``arch`` is not a
+    setting: the backends agree to rounding, and a run is kept whichever made it (its JSON says).
     """
     from celebi.causal.interventions import causal_map
 
     out_dir, ace_config = Path(out), AceConfig(**settings["ace"])
     task = _task(task_dir, spec.task)
-    sim = simulator_for(task)
+    sim = simulator_for(task, arch)
     cmap = None
     if spec.method.partition("+")[0] == "causal":
         cmap = causal_map(task, sim=sim, config=ace_config, progress=False)
@@ -202,12 +207,13 @@ def run_one(task_dir: str, spec: RunSpec, out: str, settings: dict) -> dict:
             "causal_map_cost": (None if cmap is None
                                 else map_cost(cmap.rollouts, tasks_sharing_map(spec.task))),
             "method_state": opt.state(), "evaluation": evaluation,
-            "target_features": task.target_features().to_dict(), "n_particles": sim.n_particles}
+            "target_features": task.target_features().to_dict(), "n_particles": sim.n_particles,
+            "runtime": {"arch": sim.runtime.arch, "cpu_threads": sim.runtime.cpu_threads}}
     write_run(path, spec, settings, records, complete=True, meta=meta)
     return {"spec": [spec.task, spec.method, spec.seed], **records[-1]}
 
 
-def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict) -> dict:
+def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, arch: str = "auto") -> dict:
     """The causal maps of ``tasks`` (one process: tasks with the same start state share a map)."""
     from celebi.causal.interventions import causal_map
     from celebi.causal.plots import save_heatmap_png, save_response_png
@@ -215,7 +221,8 @@ def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict) -> dict:
     keys = {}
     for name in tasks:
         task = _task(task_dir, name)
-        cmap = causal_map(task, sim=simulator_for(task), config=AceConfig(**settings["ace"]), progress=False)
+        cmap = causal_map(task, sim=simulator_for(task, arch), config=AceConfig(**settings["ace"]),
+                          progress=False)
         stem = Path(out) / "causal" / f"{name}"
         cmap.save(f"{stem}.json")
         save_heatmap_png(cmap, f"{stem}_map.png")
@@ -224,46 +231,20 @@ def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict) -> dict:
     return keys
 
 
-def _executor(kind: str, workers: int) -> Callable[[Callable, list[tuple]], Iterator]:
-    """``local`` (a spawn process pool of ``workers``) or ``ray`` / ``ray:ADDRESS``."""
-    if kind == "local":
-        def local(fn, jobs):
-            with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
-                futures = [pool.submit(fn, *args) for args in jobs]
-                for f in as_completed(futures):
-                    yield f.result()
-        return local
-    if kind == "ray" or kind.startswith("ray:"):
-        address = kind.partition(":")[2] or None
-        try:
-            import ray
-        except ImportError as e:
-            raise ConfigError("--executor ray needs Ray: pip install 'celebi[cluster]'") from e
-
-        def on_ray(fn, jobs):
-            ray.init(address=address, ignore_reinit_error=True, log_to_driver=False)
-            remote = ray.remote(num_cpus=1)(fn)
-            pending = [remote.remote(*args) for args in jobs]
-            while pending:
-                done, pending = ray.wait(pending, num_returns=1)
-                yield ray.get(done[0])
-        return on_ray
-    raise ConfigError(f"--executor must be 'local', 'ray' or 'ray:ADDRESS', got {kind!r}")
-
-
 def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str] = ALL_TASKS,
                    seeds: Iterable[int] = range(5), methods: Iterable[str] = COMPARISON,
                    epochs: int | None = None, ace: AceConfig | None = None, executor: str = "local",
                    workers: int = 1, progress: bool = True, samplings: int | None = None,
                    gradient_cost_ratio: float = DEFAULT_GRADIENT_COST_RATIO,
                    evaluation: EvaluationConfig | None = None,
-                   held_out: Iterable[int] = HELD_OUT_SEEDS) -> list[RunSpec]:
+                   held_out: Iterable[int] = HELD_OUT_SEEDS, arch: str = "auto") -> list[RunSpec]:
     """Run every (task, method, seed) not finished yet; returns the specs that were run now.
 
     ``samplings`` (default: the profile's): the environment draws each epoch's expected rollout
     averages over (1: one rollout per epoch). ``gradient_cost_ratio``: a gradient rollout's cost in
     forward rollouts, which sets CMA-ES's budget (`celebi.experiments.budget`). ``held_out``: the
-    seeds the report keeps apart from the others (recorded in experiment.json before any run)."""
+    seeds the report keeps apart from the others (recorded in experiment.json before any run).
+    ``arch``: auto (CUDA where the pool's machine or the Ray cluster has a GPU), cpu or cuda."""
     prof = load_profile(profile)
     tasks, seeds, methods = list(tasks), [int(s) for s in seeds], list(methods)
     for t in tasks:
@@ -272,9 +253,7 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     for m in methods:
         if m not in METHODS:
             raise ConfigError(f"unknown method {m!r}; known: {', '.join(METHODS)}")
-    if workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
-    run = _executor(executor, workers)          # a bad --executor fails before any work
+    executor = make_executor(executor, workers, arch)     # a bad --executor or --arch fails before any work
     epochs = epochs or prof.epochs
     ace = ace or AceConfig()
     out = Path(out)
@@ -288,12 +267,12 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     specs = [RunSpec(t, m, s) for t in tasks for s in seeds for m in methods]
     pending = [s for s in specs if not is_finished(s, out, settings)]
     if any(m.partition("+")[0] == "causal" for m in methods) and pending:
-        for _ in run(maps_job, [(task_dir, tasks, str(out), settings)]):
+        for _ in executor.map(maps_job, [(task_dir, tasks, str(out), settings)]):
             pass
     jobs = [(task_dir, s, str(out), settings) for s in pending]
     with tqdm(total=len(specs), initial=len(specs) - len(pending), desc="runs", unit="run",
               disable=not progress) as bar:
-        for result in run(run_one, jobs):
+        for result in executor.map(run_one, jobs):
             bar.set_postfix_str(f"{'/'.join(map(str, result['spec']))}: {result['best_loss_m'] * 1e3:.2f} mm")
             bar.update()
     return pending

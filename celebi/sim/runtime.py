@@ -3,8 +3,14 @@
 Taichi's ``ti.init`` is process-global, so every simulator of a process shares one runtime.
 `ensure_runtime` (re)initialises it only when the requested settings change; a change resets
 Taichi and invalidates simulators built before it, which then refuse to run (see
-`Runtime.generation`). ``arch="auto"`` asks for CUDA and falls back to the CPU cleanly — unlike
-``ti.gpu``, whose Vulkan/OpenGL probe can crash machines without a GPU.
+`Runtime.generation`).
+
+``arch="auto"`` means CUDA when a CUDA device is present, else the CPU (`resolve_arch`). The
+probe (`cuda_available`) is Taichi's own driver check, made without initialising Taichi, never
+``ti.gpu``, whose Vulkan/OpenGL probe crashes some machines without a GPU. Settings are compared
+after resolution, so ``"auto"`` and ``"cpu"`` on a machine without CUDA are one runtime, not a
+reset. On the CPU the runtime uses `cpu_threads` threads (one when deterministic); a scheduler
+that reserves CPUs for a simulator asks for that many (`celebi.experiments.executors`).
 
 Taichi's own ``TI_*`` environment variables apply, with one exception: a float32 runtime keeps
 Taichi's advanced optimisations on whatever ``TI_ADVANCED_OPTIMIZATION`` says, because Taichi 1.7
@@ -27,17 +33,25 @@ from celebi.errors import ConfigError
 logger = logging.getLogger(__name__)
 
 Arch = Literal["auto", "cpu", "cuda"]
+LiveArch = Literal["cpu", "cuda"]
 Precision = Literal["f32", "f64"]
+ARCHS: tuple[str, ...] = ("auto", "cpu", "cuda")
+#: Taichi's own setting of its CPU thread pool (``ti.init(cpu_max_num_threads=...)`` from the environment)
+THREADS_VARIABLE = "TI_CPU_MAX_NUM_THREADS"
 
 
 @dataclass(frozen=True)
 class Runtime:
-    """Settings of the live Taichi runtime; ``generation`` counts re-initialisations."""
+    """Settings of the live Taichi runtime; ``generation`` counts re-initialisations.
 
-    arch: Literal["cpu", "cuda"]
+    ``cpu_threads``: the threads of Taichi's CPU pool (on CUDA, the host's, which kernels do not use).
+    """
+
+    arch: LiveArch
     precision: Precision
     deterministic: bool
     generation: int
+    cpu_threads: int = 1
 
     @property
     def dtype(self):
@@ -46,6 +60,67 @@ class Runtime:
 
 _current: Runtime | None = None
 _requested: tuple | None = None
+_cuda: bool | None = None
+
+
+def check_arch(arch: str, field: str = "arch") -> Arch:
+    """``arch`` if it is one of `ARCHS`, else a `ConfigError` naming ``field`` and the allowed values."""
+    if arch not in ARCHS:
+        raise ConfigError(f"{field} must be 'auto', 'cpu' or 'cuda', got {arch!r}")
+    return arch  # type: ignore[return-value]
+
+
+def resolve_arch(arch: str, cuda_present: bool, field: str = "arch") -> LiveArch:
+    """The backend ``arch`` stands for: ``auto`` is CUDA when ``cuda_present``, else the CPU.
+
+    ``cuda`` without a device is an error here, before Taichi is touched, rather than a silent CPU.
+    """
+    if check_arch(arch, field) == "cpu":
+        return "cpu"
+    if cuda_present:
+        return "cuda"
+    if arch == "cuda":
+        raise ConfigError(
+            f"{field}='cuda' was requested but no CUDA device is available; use 'auto' or 'cpu'"
+        )
+    return "cpu"
+
+
+def cuda_available() -> bool:
+    """Whether this process can run Taichi's CUDA backend (cached: the answer holds for the process).
+
+    Taichi's own driver check, the one ``ti.init`` falls back by; it loads the CUDA driver library
+    without a context and does not initialise Taichi, so it is safe on a machine without a GPU.
+    """
+    global _cuda
+    if _cuda is None:
+        from taichi.lang.misc import is_arch_supported
+
+        ti._logging.set_logging_level(os.environ.get("TI_LOG_LEVEL", "error"))  # "libcuda.so not found"
+        _cuda = bool(is_arch_supported(ti.cuda))
+    return _cuda
+
+
+def cpu_threads(deterministic: bool = False, environ: dict[str, str] | None = None,
+                cpu_count: int | None = None) -> int:
+    """The threads Taichi's CPU backend runs a simulator on: one when deterministic, else
+    ``TI_CPU_MAX_NUM_THREADS`` when set, else Taichi's default, every logical CPU of the machine.
+
+    ``environ`` and ``cpu_count`` default to this process's; a scheduler reserves this many CPUs.
+    """
+    if deterministic:
+        return 1
+    environ = os.environ if environ is None else environ
+    text = environ.get(THREADS_VARIABLE, "").strip()
+    if text:
+        try:
+            n = int(text)
+        except ValueError:
+            n = 0
+        if n < 1:
+            raise ConfigError(f"{THREADS_VARIABLE} must be a whole number >= 1, got {text!r}")
+        return n
+    return max(1, cpu_count if cpu_count is not None else (os.cpu_count() or 1))
 
 
 def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", deterministic: bool = False) -> Runtime:
@@ -56,11 +131,11 @@ def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", determinis
     threads (or on a GPU) results agree only to rounding.
     """
     global _current, _requested
-    if arch not in ("auto", "cpu", "cuda"):
-        raise ConfigError(f"arch must be 'auto', 'cpu' or 'cuda', got {arch!r}")
+    check_arch(arch)
     if precision not in ("f32", "f64"):
         raise ConfigError(f"precision must be 'f32' or 'f64', got {precision!r}")
-    key = (arch, precision, bool(deterministic))
+    target = resolve_arch(arch, arch != "cpu" and cuda_available())
+    key = (target, precision, bool(deterministic))
     if _current is not None and _requested == key:
         return _current
     if _current is not None:
@@ -79,18 +154,18 @@ def ensure_runtime(arch: Arch = "auto", precision: Precision = "f32", determinis
                 "TI_ADVANCED_OPTIMIZATION=0 is ignored for float32: Taichi 1.7 derives wrong float32 "
                 "gradients without its advanced optimisations"
             )
-    ti.init(arch=ti.cpu if arch == "cpu" else ti.cuda, **kwargs)
-    live = "cuda" if ti.lang.impl.current_cfg().arch == ti.cuda else "cpu"
-    if arch == "cuda" and live != "cuda":
+    ti.init(arch=ti.cuda if target == "cuda" else ti.cpu, **kwargs)
+    cfg = ti.lang.impl.current_cfg()
+    live = "cuda" if cfg.arch == ti.cuda else "cpu"
+    if target == "cuda" and live != "cuda" and arch == "cuda":
         ti.reset()
         _current = _requested = None
         raise ConfigError(
-            "arch='cuda' was requested but no CUDA device is available; use arch='auto' or 'cpu'"
+            "arch='cuda' was requested but Taichi could not start CUDA; use arch='auto' or 'cpu'"
         )
     generation = 0 if _current is None else _current.generation + 1
-    _current = Runtime(
-        arch=live, precision=precision, deterministic=bool(deterministic), generation=generation
-    )
+    _current = Runtime(arch=live, precision=precision, deterministic=bool(deterministic),
+                       generation=generation, cpu_threads=int(cfg.cpu_max_num_threads))
     _requested = key
     logger.info("Taichi runtime: %s", _current)
     return _current

@@ -9,6 +9,8 @@ from celebi.cli import app
 @pytest.mark.parametrize("args, message", [
     (["optimise", "--task", "excavate-1", "--method", "adam"], "--method must be one of"),
     (["experiment", "--executor", "dask", "--out", "{tmp}"], "--executor must be"),
+    (["experiment", "--arch", "gpu", "--out", "{tmp}"], "--arch must be 'auto', 'cpu' or 'cuda', got 'gpu'"),
+    (["optimise", "--task", "excavate-1", "--arch", "metal"], "--arch must be 'auto', 'cpu' or 'cuda'"),
     (["experiment", "--methods", "causal,adam", "--out", "{tmp}"], "unknown method 'adam'"),
     (["experiment", "--tasks", "dig-9", "--out", "{tmp}"], "unknown task 'dig-9'"),
     (["experiment", "--seeds", "a-b", "--out", "{tmp}"], "--seeds must be like"),
