@@ -41,6 +41,7 @@ from celebi.errors import ConfigError
 from celebi.identify.fit import check_parameter_names
 from celebi.identify.parameters import DEFAULT_PARAMETERS
 from celebi.perception.floor import format_floor
+from celebi.sim.runtime import Arch
 from celebi.tasks.task import GridSpec, Task, TaskSpec
 
 DEFAULT_LOOP_CONFIG = Path(__file__).with_name("defaults") / "loop.toml"
@@ -54,7 +55,7 @@ class PhaseConfig(ConfigModel):
 class ModelConfig(ConfigModel):
     """The optimiser's model: the task's scene with these overrides (e.g. a coarser sampling)."""
 
-    arch: str = "cpu"
+    arch: Arch = "auto"  # CUDA where there is one, else the CPU (celebi.sim.runtime.resolve_arch)
     precision: str = "f32"
     deterministic: bool = False  # one CPU thread: bit-identical rollouts and fits (tests)
     scene_overrides: dict[str, dict] = Field(default_factory=dict)

@@ -37,7 +37,7 @@ if TYPE_CHECKING:
 class SoilModel:
     """One simulator of ``scene`` with the scene's particle count, restarted from measurements."""
 
-    def __init__(self, scene, hardware: HardwareConfig, *, arch: str = "cpu", precision: str = "f32",
+    def __init__(self, scene, hardware: HardwareConfig, *, arch: str = "auto", precision: str = "f32",
                  deterministic: bool = False):
         from celebi.sim import Simulator
         from hw.kinematics import CellKinematics, load_model
