@@ -45,23 +45,24 @@ def _comparable(run: dict) -> dict:
 @pytest.mark.slow
 def test_an_interrupted_experiment_resumes_on_ray_and_equals_a_local_run(local_ray, tmp_path, monkeypatch):
     """Seed 0 finished, seed 1 interrupted after an epoch: Ray reruns seed 1 only, and both runs are the
-    local pool's, number for number. (Two runs, one Ray worker reused: each new process compiles the
-    scene's kernels, most of this test's time on a fresh machine.)"""
+    local pool's, number for number. The local runs come first: their process compiles the scene's
+    kernels into Taichi's offline cache as it exits, and the Ray worker loads them (a fresh machine
+    otherwise compiles twice, most of this test's time)."""
     monkeypatch.setenv("TI_CPU_MAX_NUM_THREADS", "1")   # every run on one thread: one CPU each, reproducible
-    out, specs = tmp_path / "ray", [RunSpec("excavate-1", "cma-es", s) for s in (0, 1)]
+    specs = [RunSpec("excavate-1", "cma-es", s) for s in (0, 1)]
+    local, out = tmp_path / "local", tmp_path / "ray"
+    assert run_experiment(local, seeds=[0, 1], executor="local", **KW) == specs
+
     assert run_experiment(out, seeds=[0], executor="ray", **KW) == specs[:1]
     finished = specs[0].json_path(out)
     stamp = finished.stat().st_mtime_ns
     interrupted = json.loads(finished.read_text()) | {"seed": 1, "complete": False}
     interrupted["records"] = interrupted["records"][:1]
     specs[1].json_path(out).write_text(json.dumps(interrupted))
-
     assert run_experiment(out, seeds=[0, 1], executor="ray", **KW) == specs[1:]
     assert finished.stat().st_mtime_ns == stamp                        # the finished run was not rerun
     assert run_experiment(out, seeds=[0, 1], executor="ray", **KW) == []
 
-    local = tmp_path / "local"
-    assert run_experiment(local, seeds=[0, 1], executor="local", **KW) == specs
     on_ray = [json.loads(s.json_path(out).read_text()) for s in specs]
     for run, spec in zip(on_ray, specs, strict=True):
         assert run["complete"] and run["runtime"] == {"arch": "cpu", "cpu_threads": 1}
