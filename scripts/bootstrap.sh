@@ -38,7 +38,8 @@ fi
 
 # The RealSense driver's wheel (pyrealsense2) exists only for some platforms (x86-64 Linux and
 # Windows); elsewhere the package is installed without that extra and the driver says how to add it.
-extras="dev,ur"
+# CELEBI_EXTRAS adds extras by name, e.g. CELEBI_EXTRAS=cluster (Ray, which CI installs: .ci/run).
+extras="dev,ur${CELEBI_EXTRAS:+,$CELEBI_EXTRAS}"
 if "$venv/bin/python" -m pip install -q --dry-run --only-binary=:all: "pyrealsense2>=2.54" >/dev/null 2>&1; then
   extras="$extras,realsense"
 else
