@@ -10,7 +10,9 @@ import json
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from celebi.cli import app
 from celebi.experiments.runner import RunSpec, run_experiment
 
 ray = pytest.importorskip("ray", reason="needs Ray, the 'cluster' extra: pip install -e '.[cluster]'")
@@ -44,14 +46,14 @@ def _comparable(run: dict) -> dict:
 
 @pytest.mark.slow
 def test_an_interrupted_experiment_resumes_on_ray_and_equals_a_local_run(local_ray, tmp_path, monkeypatch):
-    """Seed 0 finished, seed 1 interrupted after an epoch: Ray reruns seed 1 only, and both runs are the
-    local pool's, number for number. The local runs come first: their process compiles the scene's
-    kernels into Taichi's offline cache as it exits, and the Ray worker loads them (a fresh machine
-    otherwise compiles twice, most of this test's time)."""
+    """Seed 0 finished, seed 1 interrupted after an epoch: `celebi experiment --executor ray` reruns seed
+    1 only, and both runs are the local pool's, number for number. The local runs come first: their
+    process compiles the scene's kernels into Taichi's offline cache as it exits, and the Ray worker
+    loads them (a fresh machine otherwise compiles twice, most of this test's time)."""
     monkeypatch.setenv("TI_CPU_MAX_NUM_THREADS", "1")   # every run on one thread: one CPU each, reproducible
     specs = [RunSpec("excavate-1", "cma-es", s) for s in (0, 1)]
     local, out = tmp_path / "local", tmp_path / "ray"
-    assert run_experiment(local, seeds=[0, 1], executor="local", **KW) == specs
+    assert run_experiment(local, seeds=[0, 1], executor="local", arch="cpu", **KW) == specs  # Ray has no GPU
 
     assert run_experiment(out, seeds=[0], executor="ray", **KW) == specs[:1]
     finished = specs[0].json_path(out)
@@ -59,7 +61,11 @@ def test_an_interrupted_experiment_resumes_on_ray_and_equals_a_local_run(local_r
     interrupted = json.loads(finished.read_text()) | {"seed": 1, "complete": False}
     interrupted["records"] = interrupted["records"][:1]
     specs[1].json_path(out).write_text(json.dumps(interrupted))
-    assert run_experiment(out, seeds=[0, 1], executor="ray", **KW) == specs[1:]
+    result = CliRunner().invoke(app, [
+        "experiment", "--executor", "ray", "--arch", "auto", "--profile", str(TINY), "--tasks", "excavate-1",
+        "--seeds", "0,1", "--methods", "cma-es", "--epochs", "1", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "2 complete runs" in result.output
     assert finished.stat().st_mtime_ns == stamp                        # the finished run was not rerun
     assert run_experiment(out, seeds=[0, 1], executor="ray", **KW) == []
 
