@@ -25,11 +25,11 @@ MAX_IDLE = 4
 _idle: list[tuple[tuple, MPMKernels]] = []  # (layout key, kernels), oldest first
 
 
-def layout_key(scene: SceneConfig, n_particles: int, dtype, generation: int) -> tuple:
+def layout_key(scene: SceneConfig, n_particles: int, dtype, generation: int, n_envs: int = 1) -> tuple:
     """What `MPMKernels` compiles in (`MPMKernels.compiled_scene`, the particle count, the
-    precision) and the Taichi runtime it lives in."""
+    precision, the batch size) and the Taichi runtime it lives in."""
     data = MPMKernels.compiled_scene(scene)
-    return generation, int(n_particles), str(dtype), json.dumps(data, sort_keys=True)
+    return generation, int(n_particles), str(dtype), int(n_envs), json.dumps(data, sort_keys=True)
 
 
 def _drop_dead() -> int | None:
@@ -41,16 +41,16 @@ def _drop_dead() -> int | None:
     return generation
 
 
-def acquire(scene: SceneConfig, n_particles: int, dtype) -> tuple[tuple, MPMKernels]:
-    """``(key, kernels)`` for a new simulator in the live runtime: an idle instance of the same
-    layout, or a new one."""
-    key = layout_key(scene, n_particles, dtype, _drop_dead())
+def acquire(scene: SceneConfig, n_particles: int, dtype, n_envs: int = 1) -> tuple[tuple, MPMKernels]:
+    """``(key, kernels)`` for a new simulator of ``n_envs`` environments in the live runtime: an
+    idle instance of the same layout, or a new one."""
+    key = layout_key(scene, n_particles, dtype, _drop_dead(), n_envs)
     for i, (idle_key, kernels) in enumerate(_idle):
         if idle_key == key:
             del _idle[i]
             kernels.scene = scene
             return key, kernels
-    return key, MPMKernels(scene, n_particles, dtype)
+    return key, MPMKernels(scene, n_particles, dtype, n_envs)
 
 
 def release(key: tuple, kernels: MPMKernels) -> None:

@@ -16,6 +16,15 @@ is used (``soil.settle_steps``), so that resting soil is an equilibrium, not a s
 With ``solver.sleep``, particles that stayed at rest through a simulated step, away from the
 tool and from moving soil, sleep (`MPMKernels.update_sleep`): frozen, and scattered once per step;
 a step in which every particle sleeps is skipped like a free-air step.
+
+Batches (``n_envs = B``): one simulator holds B environments of the same layout (the scene's grid,
+tool and material model, the same particle count), each with its own particles, controls, initial
+tool pose, material parameters, Coulomb coefficients and settled soil, and runs them in the same
+kernel launches (`run_batch`, `backward_batch`). Every decision above is each environment's own: an
+environment in free air, whose particles all sleep, or whose controls have ended, is held — frozen
+whole for the step, as if the step had not happened to it — while the others are simulated; a step
+that no environment simulates is skipped. Each environment's result is the one it gets alone (in
+float64 on one thread, bit for bit): only the launches are shared. B = 1 is the simulator as it was.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ from __future__ import annotations
 import logging
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -34,7 +44,7 @@ from celebi.errors import ConfigError, SimulationError
 from celebi.geometry import Pose
 from celebi.sim import kernel_pool
 from celebi.sim.config import SceneConfig, load_scene, with_overrides
-from celebi.sim.kernels import STATE_WIDTH, MPMKernels, ReplaySlots
+from celebi.sim.kernels import ENV_AWAKE, ENV_HELD, ENV_SLEEP, STATE_WIDTH, MPMKernels, ReplaySlots
 from celebi.sim.kinematics import pose_vjp, substep_poses
 from celebi.sim.materials import Material
 from celebi.sim.runtime import Arch, Precision, current_runtime, ensure_runtime
@@ -83,7 +93,9 @@ FRICTIONS = ("tool", "wall", "floor")
 class RunStats:
     """What the last `run` did: steps simulated and skipped (free air or all asleep, with their
     indices), particle-steps simulated (awake particles summed over simulated steps), states
-    checkpointed, steps kept whole on the tape, wall time, bytes allocated for checkpoints."""
+    checkpointed, steps kept whole on the tape, wall time, bytes allocated for checkpoints. In a
+    batch, `Simulator.stats` counts the batch's steps (a step is simulated when any environment is)
+    and `Simulator.env_stats` each environment's own."""
 
     steps: int = 0
     simulated_steps: int = 0
@@ -101,13 +113,13 @@ class RunStats:
 
 @dataclass
 class _Tape:
-    controls: np.ndarray
-    position0: np.ndarray
-    rotvec0: np.ndarray
-    R: np.ndarray
-    P: np.ndarray
+    controls: list[np.ndarray]  # per environment (T_e, 6)
+    position0: np.ndarray  # (B, 3)
+    rotvec0: np.ndarray  # (B, 3)
+    R: np.ndarray  # (B, T·n + 1, 3, 3): every environment's poses, held at its last after its controls end
+    P: np.ndarray  # (B, T·n + 1, 3)
     skipped: list[bool] = field(default_factory=list)
-    asleep: dict[int, np.ndarray] = field(default_factory=dict)  # step → which particles slept (solver.sleep)
+    asleep: dict[int, np.ndarray] = field(default_factory=dict)  # step → which particles were frozen
     capacity: int = 0  # how many steps the tape entries hold (`Simulator._tape_entries`)
     kept: dict[int, int] = field(default_factory=dict)  # step → its tape entry, for the steps kept whole
     n_kept: int = 0
@@ -125,14 +137,31 @@ class _Tape:
         return entry
 
 
+def _is_single(value, ndim: int) -> bool:
+    """Whether ``value`` is one value for every environment (None, a `Pose`, an array of ``ndim``
+    dimensions) rather than a sequence of one per environment."""
+    if value is None or isinstance(value, (np.ndarray, Pose)):
+        return value is None or isinstance(value, Pose) or value.ndim == ndim
+    try:
+        return np.asarray(value, dtype=float).ndim == ndim
+    except (TypeError, ValueError):
+        return False
+
+
 class Simulator:
-    """MLS-MPM sand in a container, moved by a kinematic shovel.
+    """MLS-MPM sand in a container, moved by a kinematic shovel; with ``n_envs`` > 1, a batch of such.
 
     Example::
 
         sim = Simulator(load_scene(), precision="f64")
         sim.run(controls, requires_grad=True)        # controls: (T, 6), see celebi.sim.kinematics
         grads = sim.backward(grad_x=dloss_dx)        # dloss_dx: (N, 3) for a loss of the final positions
+
+        batch = Simulator(load_scene(), n_envs=4)
+        batch.reset(particles=[x0, x1, x2, x3])      # each environment its own soil (and tool pose)
+        batch.set_material({"friction_angle_deg": 34.0}, env=2)
+        states = batch.run_batch([c0, c1, c2, c3], requires_grad=True)   # lengths may differ
+        grads = batch.backward_batch([g0, g1, g2, g3])
     """
 
     def __init__(
@@ -145,38 +174,79 @@ class Simulator:
         precision: Precision = "f32",
         deterministic: bool = False,
         progress: bool = False,
+        n_envs: int = 1,
     ):
-        self.scene = scene if scene is not None else load_scene()
+        scene = scene if scene is not None else load_scene()
+        if isinstance(n_envs, bool) or not isinstance(n_envs, (int, np.integer)) or n_envs < 1:
+            raise ConfigError(f"n_envs must be an integer >= 1 (environments in the batch), got {n_envs!r}")
+        self.n_envs = int(n_envs)
+        self._scenes = [scene] * self.n_envs  # each environment's scene: its material and frictions
         self.runtime = ensure_runtime(arch, precision, deterministic)
         self._np_dtype = np.float64 if precision == "f64" else np.float32
         self._initial_particles, self._particle_volume = self._initial_state(particles, particle_volume)
-        self.n_particles = len(self._initial_particles)
+        self.n_particles = len(self._initial_particles)  # per environment
         # kernels of a closed simulator of the same layout, if one waits (no compiling: `kernel_pool`)
-        self._pool_key, self.k = kernel_pool.acquire(self.scene, self.n_particles, self.runtime.dtype)
+        self._pool_key, self.k = kernel_pool.acquire(scene, self.n_particles, self.runtime.dtype, self.n_envs)
+        NP = self.k.NP
         self._segment_store = ti.ndarray(
-            self.runtime.dtype, shape=(self.scene.solver.checkpoint_every, self.n_particles, STATE_WIDTH)
+            self.runtime.dtype, shape=(scene.solver.checkpoint_every, NP, STATE_WIDTH)
         )
-        self._window_starts = ti.ndarray(
-            self.runtime.dtype, shape=(self._n_windows, self.n_particles, STATE_WIDTH)
-        )
-        self._rest = ti.ndarray(self.runtime.dtype, shape=(1, self.n_particles, STATE_WIDTH))
-        self._rest_source: np.ndarray | None = None  # the particles self._rest was settled from
-        self._rest_is_equilibrium = False  # whether self._rest was seen to stay at rest
-        self._at_rest = False  # whether the current soil is known to be an equilibrium (see `run`)
+        self._window_starts = ti.ndarray(self.runtime.dtype, shape=(self._n_windows, NP, STATE_WIDTH))
+        self._rest = ti.ndarray(self.runtime.dtype, shape=(1, NP, STATE_WIDTH))
+        B = self.n_envs
+        self._rest_sources: list[np.ndarray | None] = [None] * B  # the particles each rest was settled from
+        self._rest_equilibrium = [False] * B  # whether each environment's rest was seen to stay at rest
+        self._at_rest = [False] * B  # whether each current soil is known to be an equilibrium (see `run`)
+        self._positions = np.zeros((B, 3))
+        self._rotations = np.tile(np.eye(3), (B, 1, 1))
         self.stats = RunStats()
+        self.env_stats = [self.stats] * B
+        self.env_errors: list[str | None] = [None] * B  # why an environment of the last run failed
+        self._failed_states: dict[int, SimState] = {}  # its state when it failed
         self._tape: _Tape | None = None
         self._tape_entries: list[ReplaySlots] = []  # one step's substeps each
         self._window: ReplaySlots | None = None  # the replay window, from the first replay on
         self._closed = False
-        self.set_material(self.scene.material)
-        self._write_friction()
+        self.set_material(scene.material)
+        for e in range(B):
+            self._write_friction(e)
         self.reset(progress=progress)
 
     # ------------------------------------------------------------------ set-up
 
     @property
+    def scene(self) -> SceneConfig:
+        """The scene of environment 0 (every environment's layout; `env_scene` for the others)."""
+        return self._scenes[0]
+
+    def env_scene(self, env: int) -> SceneConfig:
+        """Environment ``env``'s scene: its material and Coulomb coefficients."""
+        return self._scenes[self._env(env)]
+
+    @property
     def _n_windows(self) -> int:
         return -(-self.k.n_sub // self.k.window)
+
+    def _env(self, env: int) -> int:
+        if isinstance(env, bool) or not isinstance(env, (int, np.integer)) or not 0 <= env < self.n_envs:
+            raise ConfigError(f"env must be an environment index in [0, {self.n_envs - 1}], got {env!r}")
+        return int(env)
+
+    def _envs(self, env: int | None) -> list[int]:
+        return list(range(self.n_envs)) if env is None else [self._env(env)]
+
+    def _per_env(self, name: str, value, ndim: int) -> list:
+        """``value`` for every environment: one value (None, a `Pose`, or an array of ``ndim``
+        dimensions) for all of them, or a sequence of one per environment."""
+        if _is_single(value, ndim):
+            return [value] * self.n_envs
+        if not isinstance(value, Sequence) or len(value) != self.n_envs:
+            raise ConfigError(
+                f"{name} must be one value for every environment or a sequence of {self.n_envs} (one per "
+                f"environment), got {type(value).__name__}"
+                + (f" of length {len(value)}" if isinstance(value, Sequence) else "")
+            )
+        return list(value)
 
     def _initial_state(self, particles, particle_volume) -> tuple[np.ndarray, float]:
         if particles is None:
@@ -211,139 +281,193 @@ class Simulator:
             )
         return self.k
 
-    def set_material(self, material: Material | dict) -> None:
+    def set_material(self, material: Material | dict, env: int | None = None) -> None:
         """Change material parameters (validated with the rest of the scene, incl. time-step stability):
-        a dict of fields to change, or a whole material of the same model.
+        a dict of fields to change, or a whole material of the same model; of environment ``env``, or
+        of every environment (None).
 
         The model itself is compiled into the kernels: another model needs a new Simulator. The current
         soil state is kept; the next `reset` settles the soil again under the new material.
         """
         k, model = self._live(), self.scene.material.model
+        envs = self._envs(env)
         values = material.model_dump() if isinstance(material, Material) else dict(material)
         if values.get("model", model) != model:
             raise ConfigError(
                 f"this simulator is compiled for material model {model!r}; build a new Simulator for "
                 f"{values['model']!r}"
             )
-        self.scene = with_overrides(self.scene, material=values)
-        for i, (value, _) in enumerate(self.scene.material.kernel_values()):
-            k.params[i] = value
+        scenes = {e: with_overrides(self._scenes[e], material=values) for e in envs}  # all valid first
+        for e, scene in scenes.items():
+            self._scenes[e] = scene
+            for i, (value, _) in enumerate(scene.material.kernel_values()):
+                k.params[e, i] = value
+            self._rest_sources[e] = None
         k.copy_params_to_particles()
         k.p_vol[None] = self._particle_volume
-        self._rest_source = None
         self._tape = None
 
     @property
     def friction(self) -> dict[str, float]:
-        """The Coulomb coefficients in use, keyed by `FRICTIONS`."""
-        c = self.scene.container
-        return {"tool": self.scene.tool.friction, "wall": c.friction, "floor": c.floor_coefficient}
+        """The Coulomb coefficients in use (environment 0's; `friction_of` for the others), keyed by
+        `FRICTIONS`."""
+        return self.friction_of(0)
+
+    def friction_of(self, env: int) -> dict[str, float]:
+        scene = self._scenes[self._env(env)]
+        c = scene.container
+        return {"tool": scene.tool.friction, "wall": c.friction, "floor": c.floor_coefficient}
 
     def set_friction(self, tool: float | None = None, wall: float | None = None,
-                     floor: float | None = None) -> None:
+                     floor: float | None = None, env: int | None = None) -> None:
         """Change Coulomb coefficients (None: keep): soil–``tool``, soil–``wall`` (and the lid) and
-        soil–``floor``. Run-time parameters (no compiling), with gradients in `SimGradients.friction`.
+        soil–``floor``, of environment ``env`` or of every environment (None). Run-time parameters (no
+        compiling), with gradients in `SimGradients.friction`.
 
         Each coefficient is its own parameter: ``wall`` leaves the floor as it is, even where the
         scene's floor followed the walls. As with `set_material`, the next `reset` settles the soil
         again (the walls and the floor hold it as it settles)."""
         self._live()
+        envs = self._envs(env)
         values = {"tool": tool, "wall": wall, "floor": floor}
         for name, value in values.items():
             if value is not None and not (math.isfinite(value) and value >= 0.0):
                 raise ConfigError(f"set_friction: {name} must be a finite Coulomb coefficient >= 0, "
                                   f"got {value}")
-        container = {}
-        if wall is not None:
-            container["friction"] = float(wall)
-            if floor is None and self.scene.container.floor_friction is None:
-                container["floor_friction"] = self.scene.container.floor_coefficient  # the floor stays
-        if floor is not None:
-            container["floor_friction"] = float(floor)
-        sections = {"container": container} if container else {}
-        if tool is not None:
-            sections["tool"] = {"friction": float(tool)}
-        if sections:
-            self.scene = with_overrides(self.scene, **sections)
-            self._write_friction()
-            self._rest_source = None
-            self._tape = None
+        for e in envs:
+            scene = self._scenes[e]
+            container = {}
+            if wall is not None:
+                container["friction"] = float(wall)
+                if floor is None and scene.container.floor_friction is None:
+                    container["floor_friction"] = scene.container.floor_coefficient  # the floor stays
+            if floor is not None:
+                container["floor_friction"] = float(floor)
+            sections = {"container": container} if container else {}
+            if tool is not None:
+                sections["tool"] = {"friction": float(tool)}
+            if sections:
+                self._scenes[e] = with_overrides(scene, **sections)
+                self._write_friction(e)
+                self._rest_sources[e] = None
+                self._tape = None
 
-    def _write_friction(self) -> None:
-        k, mu = self.k, self.friction
-        k.tool_mu[None], k.wall_mu[None], k.floor_mu[None] = mu["tool"], mu["wall"], mu["floor"]
+    def _write_friction(self, env: int) -> None:
+        k, mu, i = self.k, self.friction_of(env), self.k.env_key(env)
+        k.tool_mu[i], k.wall_mu[i], k.floor_mu[i] = mu["tool"], mu["wall"], mu["floor"]
 
     def reset(
-        self, particles: np.ndarray | None = None, tool_pose: Pose | None = None, progress: bool = False
+        self,
+        particles: np.ndarray | Sequence[np.ndarray] | None = None,
+        tool_pose: Pose | Sequence[Pose] | None = None,
+        progress: bool = False,
     ) -> None:
-        """Settled soil from ``particles`` (default: the initial particles), the tool at ``tool_pose``.
+        """Settled soil from ``particles`` (default: the initial particles), the tool at ``tool_pose``
+        (default: the scene's); in a batch, one of each for every environment or a sequence of one per
+        environment. Every environment is reset.
 
-        The soil is settled once (``soil.settle_steps``, with a progress bar if ``progress``) and
-        kept: resetting to the same particles under the same material restores that rest state
-        without simulating again.
+        The soil is settled once (``soil.settle_steps``, with a progress bar if ``progress``; the
+        environments that need it together, the others held) and kept: resetting to the same
+        particles under the same material restores that rest state without simulating again.
         """
         k = self._live()
-        x = self._initial_particles if particles is None else self._check_particles(particles)
-        if len(x) != self.n_particles:
-            raise ConfigError(
-                f"particles has {len(x)} rows but this simulator was built for {self.n_particles}; "
-                "build a new Simulator for a different particle count"
-            )
-        if self._rest_source is None or not np.array_equal(x, self._rest_source):
-            self._settle(x, progress)
+        xs = [
+            self._initial_particles if x is None else self._check_particles(x)
+            for x in self._per_env("particles", particles, 2)
+        ]
+        for x in xs:
+            if len(x) != self.n_particles:
+                raise ConfigError(
+                    f"particles has {len(x)} rows but this simulator was built for {self.n_particles}; "
+                    "build a new Simulator for a different particle count"
+                )
+        poses = self._per_env("tool_pose", tool_pose, 0)
+        pending = [
+            e for e, x in enumerate(xs)
+            if self._rest_sources[e] is None or not np.array_equal(x, self._rest_sources[e])
+        ]
+        if pending:
+            self._settle(xs, pending, progress)
         k.load_checkpoint(0, self._rest, 0)
-        self._at_rest = self._rest_is_equilibrium
+        self._failed_states, self.env_errors = {}, [None] * self.n_envs
+        self._at_rest = list(self._rest_equilibrium)
         self._wake_all(calm=self._at_rest)
-        pose = (
-            tool_pose if tool_pose is not None else Pose(self.scene.tool.position, self.scene.tool.rotvec)
-        )
-        self._position = np.array(pose.position, dtype=float)
-        self._rotation = pose.rotation
+        for e, pose in enumerate(poses):
+            pose = pose if pose is not None else Pose(self.scene.tool.position, self.scene.tool.rotvec)
+            self._positions[e] = np.array(pose.position, dtype=float)
+            self._rotations[e] = pose.rotation
         self._tape = None
 
-    def _settle(self, x: np.ndarray, progress: bool) -> None:
-        """Unstressed particles at ``x``, simulated alone for ``soil.settle_steps`` steps and then
-        stopped (v = C = 0), become the rest state that `reset` restores."""
-        k, steps = self.k, self.scene.soil.settle_steps
-        self._wake_all(calm=False)
-        frames = np.zeros((2, self.n_particles, 3), dtype=self._np_dtype)
-        frames[0] = x
-        k.x.from_numpy(frames)
-        k.v.fill(0.0)
-        k.C.fill(0.0)
-        eye = np.broadcast_to(np.eye(3, dtype=self._np_dtype), (2, self.n_particles, 3, 3)).copy()
-        k.F.from_numpy(eye)
-        k.Jp.fill(0.0)
-        speed = math.inf
+    def _settle(self, xs: list[np.ndarray], pending: list[int], progress: bool) -> None:
+        """Unstressed particles at ``xs[e]`` for each environment in ``pending``, simulated alone for
+        ``soil.settle_steps`` steps and then stopped (v = C = 0), become the rest states that `reset`
+        restores; the other environments are held at their rest states meanwhile."""
+        k, steps, N, B = self.k, self.scene.soil.settle_steps, self.n_particles, self.n_envs
+        self._wake_all(calm=[False] * B)
+        f = self._np_dtype
+        x = np.zeros((2, B * N, 3), dtype=f)
+        v = np.zeros((2, B * N, 3), dtype=f)
+        C = np.zeros((2, B * N, 3, 3), dtype=f)
+        F = np.broadcast_to(np.eye(3, dtype=f), (2, B * N, 3, 3)).copy()
+        Jp = np.zeros((2, B * N), dtype=f)
+        if len(pending) < B:  # the others start (and stay) at their rest states
+            rest = self._rest.to_numpy()[0]
+            x[0], v[0], Jp[0] = rest[:, :3], rest[:, 3:6], rest[:, 24]
+            C[0], F[0] = rest[:, 6:15].reshape(-1, 3, 3), rest[:, 15:24].reshape(-1, 3, 3)
+        for e in pending:
+            sl = slice(e * N, (e + 1) * N)
+            x[0, sl], v[0, sl], C[0, sl], F[0, sl], Jp[0, sl] = xs[e], 0.0, 0.0, np.eye(3), 0.0
+        k.x.from_numpy(x)
+        k.v.from_numpy(v)
+        k.C.from_numpy(C)
+        k.F.from_numpy(F)
+        k.Jp.from_numpy(Jp)
+        speeds = np.full(B, math.inf)
         if steps:
             self._set_tool_poses(*self._parked_poses())
+            if B > 1:
+                self._set_env_modes([ENV_AWAKE if e in pending else ENV_HELD for e in range(B)])
             for _ in tqdm(range(steps), desc="settling soil", unit="step", disable=not progress, leave=False):
                 self._advance_step()
-            speed = self._probe_speed(f"while the soil settled ({steps} steps)")
-            k.v.fill(0.0)
+            speeds, _ = self._probe(f"while the soil settled ({steps} steps)")
+            k.v.fill(0.0)  # (the held environments' rest states are at v = C = 0 already)
             k.C.fill(0.0)
-            logger.debug("soil settled in %d steps; fastest particle %.2g m/s before stopping", steps, speed)
+            logger.debug("soil settled in %d steps; fastest particle %.2g m/s before stopping",
+                         steps, float(speeds[pending].max()))
         k.save_checkpoint(0, self._rest, 0)
-        self._rest_source = x.copy()
-        # Settled soil that had come to rest is an equilibrium; sampled soil (F = I) is not, however
-        # still: under gravity it moves on its first step.
-        self._rest_is_equilibrium = steps > 0 and speed < self.scene.solver.rest_speed
+        for e in pending:
+            self._rest_sources[e] = xs[e].copy()
+            # Settled soil that had come to rest is an equilibrium; sampled soil (F = I) is not, however
+            # still: under gravity it moves on its first step.
+            self._rest_equilibrium[e] = steps > 0 and speeds[e] < self.scene.solver.rest_speed
 
-    def _wake_all(self, calm: bool) -> None:
+    def _wake_all(self, calm: list[bool]) -> None:
         """Every particle awake; soil known to be an equilibrium counts as calm at this step boundary
         (it sleeps after its first simulated step away from the tool and from moving soil)."""
         self.k.asleep.fill(0)
-        self.k.calm.fill(1 if calm else 0)
+        if all(calm) or not any(calm):
+            self.k.calm.fill(1 if calm[0] else 0)
+        else:
+            self.k.calm.from_numpy(np.repeat(np.array(calm, dtype=np.int32), self.n_particles))
         self.k.sleep_mv.fill(0.0)
         self.k.sleep_m.fill(0.0)
+
+    def _set_env_modes(self, modes: list[int], reach: np.ndarray | None = None) -> None:
+        """What `MPMKernels.update_sleep` does per environment (ENV_SLEEP with the environment's reach
+        in m, ENV_AWAKE, ENV_HELD), applied now."""
+        k = self.k
+        k.env_mode.from_numpy(np.array(modes, dtype=np.int32))
+        if reach is not None:
+            k.sleep_reach.from_numpy(np.asarray(reach, dtype=self._np_dtype))
+        k.update_sleep(self.scene.solver.rest_speed)
 
     def _parked_poses(self) -> tuple[np.ndarray, np.ndarray]:
         """Tool poses of one step with the tool held above the container, out of every node's reach."""
         size, dx = np.array(self.scene.container.size), self.scene.grid.dx
         clearance = self.k.geometry.bounding_radius + (self.scene.solver.free_air_margin_cells + 2) * dx
         park = np.array([size[0] / 2, size[1] / 2, size[2] + clearance])
-        n = self.k.n_sub
-        return np.tile(park, (n + 1, 1)), np.tile(np.eye(3), (n + 1, 1, 1))
+        n, B = self.k.n_sub, self.n_envs
+        return np.tile(park, (B, n + 1, 1)), np.tile(np.eye(3), (B, n + 1, 1, 1))
 
     # ------------------------------------------------------------------ state
 
@@ -354,54 +478,86 @@ class Simulator:
 
     @property
     def tool_pose(self) -> Pose:
-        return Pose(tuple(self._position), tuple(Rotation.from_matrix(self._rotation).as_rotvec()))
+        """Environment 0's tool pose (`states` for every environment's)."""
+        return self._tool_pose(0)
 
-    def particles(self) -> np.ndarray:
-        """Current particle positions (N×3, metres, container frame)."""
-        return self._live().x.to_numpy()[0].astype(float)
+    def _tool_pose(self, env: int) -> Pose:
+        rotvec = Rotation.from_matrix(self._rotations[env]).as_rotvec()
+        return Pose(tuple(self._positions[env]), tuple(rotvec))
 
-    def state(self) -> SimState:
-        k = self._live()
-        return SimState(
-            x=k.x.to_numpy()[0].astype(float), v=k.v.to_numpy()[0].astype(float), tool_pose=self.tool_pose
-        )
+    def particles(self, env: int = 0) -> np.ndarray:
+        """Current particle positions of environment ``env`` (N×3, metres, container frame)."""
+        e, N = self._env(env), self.n_particles
+        return self._live().x.to_numpy()[0, e * N : (e + 1) * N].astype(float)
+
+    def state(self, env: int = 0) -> SimState:
+        return self.states()[self._env(env)]
+
+    def states(self) -> list[SimState]:
+        """Every environment's current state."""
+        k, N = self._live(), self.n_particles
+        x, v = k.x.to_numpy()[0].astype(float), k.v.to_numpy()[0].astype(float)
+        return [
+            self._failed_states.get(e)
+            or SimState(x=x[e * N : (e + 1) * N], v=v[e * N : (e + 1) * N], tool_pose=self._tool_pose(e))
+            for e in range(self.n_envs)
+        ]
 
     # ------------------------------------------------------------------ forward
 
     def _set_tool_poses(self, P: np.ndarray, R: np.ndarray) -> None:
+        """Every environment's tool poses at the step's substep boundaries: (B, n+1, 3) and (B, n+1, 3, 3)."""
         self.k.tool_p.from_numpy(P.astype(self._np_dtype))
         self.k.tool_R.from_numpy(R.astype(self._np_dtype))
 
-    def _probe_speed(self, when: str) -> float:
-        """Fastest particle speed (m/s); probes the tool distance too. Raises on divergence."""
+    def _probe(self, when: str, failed: list[str | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Per environment, the fastest particle's speed (m/s) and the particles' smallest distance to
+        the tool (m, tool pose 0 of the step). Divergence raises; in a batch given ``failed`` (one entry
+        per environment), it is written there instead for each environment that diverged, and the
+        batch goes on without them (it raises when none is left)."""
         k, limit = self.k, self.scene.solver.max_speed
         k.probe(0)
-        speed = math.sqrt(max(float(k.max_speed2[None]), 0.0))
-        if not math.isfinite(speed) or speed > limit:
-            raise SimulationError(
-                f"simulation diverged {when}: particle speed {speed} m/s exceeds "
+        speeds = np.sqrt(np.maximum(k.max_speed2.to_numpy().astype(float), 0.0))
+        for e in np.flatnonzero(~np.isfinite(speeds) | (speeds > limit)):
+            if failed is not None and failed[e] is not None:
+                continue  # held since it failed
+            where = f" in environment {e}" if self.n_envs > 1 else ""
+            message = (
+                f"simulation diverged {when}{where}: particle speed {speeds[e]} m/s exceeds "
                 f"solver.max_speed = {limit} m/s (time step too large for the material?)"
             )
-        return speed
+            if failed is None or self.n_envs == 1:
+                raise SimulationError(message)
+            failed[e] = message
+            self._quarantine(e)
+            logger.warning("%s; the batch goes on without it", message)
+        if failed is not None and all(f is not None for f in failed):
+            raise SimulationError("every environment of the batch failed: " + "; ".join(failed))
+        return speeds, np.atleast_1d(k.min_dist.to_numpy()).astype(float)
 
-    def _probe_step(self, step: int, control: np.ndarray) -> tuple[bool, bool, float]:
-        """Probe the soil before a step: (the tool stays out of the soil's reach during the step, every
-        particle is slower than ``rest_speed``, that reach in m: the free-air margin plus the tool's
-        sweep over the step). Raises on divergence."""
-        solver = self.scene.solver
-        speed = self._probe_speed(f"before step {step}")
-        sweep = float(
-            np.linalg.norm(control[:3]) + np.linalg.norm(control[3:]) * self.k.geometry.bounding_radius
+    def _quarantine(self, env: int) -> None:
+        """Keep a failed environment's state (what `states` reports for it) and put its rest state in
+        its place: a diverged soil held in the batch could reach outside its grid (a non-finite
+        position has no node), while its rest state stays put harmlessly."""
+        k, N = self.k, self.n_particles
+        sl = slice(env * N, (env + 1) * N)
+        x, v = k.x.to_numpy(), k.v.to_numpy()
+        self._failed_states[env] = SimState(
+            x=x[0, sl].astype(float), v=v[0, sl].astype(float), tool_pose=self._tool_pose(env)
         )
-        reach = solver.free_air_margin_cells * self.scene.grid.dx + sweep
-        return float(self.k.min_dist[None]) > reach, speed < solver.rest_speed, reach
+        rest = self._rest.to_numpy()[0, sl]
+        C, F, Jp = k.C.to_numpy(), k.F.to_numpy(), k.Jp.to_numpy()
+        x[0, sl], v[0, sl], Jp[0, sl] = rest[:, :3], rest[:, 3:6], rest[:, 24]
+        C[0, sl], F[0, sl] = rest[:, 6:15].reshape(-1, 3, 3), rest[:, 15:24].reshape(-1, 3, 3)
+        for fld, value in ((k.x, x), (k.v, v), (k.C, C), (k.F, F), (k.Jp, Jp)):
+            fld.from_numpy(value)
 
     def _save_checkpoint(self, tape: _Tape) -> None:
         """Store the state at the start of a simulated step (every ``checkpoint_every``-th of them)."""
         chunk, slot = divmod(tape.n_saved, CHECKPOINT_CHUNK)
         if chunk == len(tape.chunks):
             tape.chunks.append(
-                ti.ndarray(self.runtime.dtype, shape=(CHECKPOINT_CHUNK, self.n_particles, STATE_WIDTH))
+                ti.ndarray(self.runtime.dtype, shape=(CHECKPOINT_CHUNK, self.k.NP, STATE_WIDTH))
             )
         self.k.save_checkpoint(0, tape.chunks[chunk], slot)
         tape.n_saved += 1
@@ -419,10 +575,10 @@ class Simulator:
         return self._tape_entries[entry]
 
     def _advance_step(self, entry: int | None = None) -> None:
-        """The substeps of one step (after the sleeping particles' share of the grid, with
-        ``solver.sleep``); with a tape ``entry`` each is recorded onto its row of the entry."""
+        """The substeps of one step (after the frozen particles' share of the grid); with a tape
+        ``entry`` each is recorded onto its row of the entry."""
         k, n = self.k, self.k.n_sub
-        if self.scene.solver.sleep:
+        if k.sleep:
             k.refresh_sleep()
         slots = None if entry is None else self._tape_entry(entry)
         for s in range(n):
@@ -430,107 +586,197 @@ class Simulator:
         if n % 2:
             k.copy_frame(1, 0)
 
+    def _check_controls(self, controls) -> list[np.ndarray]:
+        """One (T_e, 6) array per environment (one array: the same for all)."""
+        batch = self._per_env("controls", controls, 2)
+        out = []
+        for e, c in enumerate(batch):
+            c = np.asarray(c, dtype=float)
+            if c.ndim != 2 or c.shape[1] != 6:
+                where = f" (environment {e})" if self.n_envs > 1 else ""
+                raise ConfigError(f"controls must have shape (T, 6){where}, got {c.shape}")
+            out.append(c)
+        return out
+
     def run(self, controls: np.ndarray, requires_grad: bool = False, progress: bool = False) -> SimState:
         """Advance one control step per row of ``controls`` (T×6) from the current state.
 
         With ``requires_grad`` the run is recorded for one following `backward`; its last simulated
         steps stay whole on the tape, as many as ``solver.tape_memory_mb`` holds, so that the backward
-        need not replay them.
+        need not replay them. A batch runs with `run_batch`.
         """
+        self._single("run", "run_batch")
+        return self.run_batch([controls], requires_grad, progress)[0]
+
+    def _single(self, name: str, batched: str) -> None:
+        if self.n_envs != 1:
+            raise ConfigError(f"{name}() is for a simulator of one environment; this one holds "
+                              f"{self.n_envs}: use {batched}()")
+
+    def run_batch(
+        self, controls: np.ndarray | Sequence[np.ndarray], requires_grad: bool = False, progress: bool = False
+    ) -> list[SimState]:
+        """`run` for every environment at once: ``controls`` is one (T, 6) array for all of them or one
+        (T_e, 6) array per environment (lengths may differ: an environment whose controls have ended
+        is held until the longest ends; T_e = 0 holds it throughout). Returns every environment's state.
+
+        An environment whose rollout fails (diverges, or ends with non-finite positions) is held from
+        then on and reported in `env_errors` (its message; None for the others), which finish; its
+        state is where it stopped and `backward_batch` gives it no gradient. The batch raises only
+        when every environment failed (a single environment raises as it always did)."""
         k = self._live()
-        controls = np.asarray(controls, dtype=float)
-        if controls.ndim != 2 or controls.shape[1] != 6:
-            raise ConfigError(f"controls must have shape (T, 6), got {controls.shape}")
-        n = k.n_sub
-        rotvec0 = Rotation.from_matrix(self._rotation).as_rotvec()
-        P, R = substep_poses(self._position, rotvec0, controls, n)
+        controls = self._check_controls(controls)
+        n, B, N = k.n_sub, self.n_envs, self.n_particles
+        T = max(len(c) for c in controls)
+        rotvec0 = np.array([Rotation.from_matrix(R).as_rotvec() for R in self._rotations])
+        P = np.empty((B, T * n + 1, 3))
+        R = np.empty((B, T * n + 1, 3, 3))
+        for e, c in enumerate(controls):
+            P_e, R_e = substep_poses(self._positions[e], rotvec0[e], c, n)
+            P[e, : len(P_e)], R[e, : len(R_e)] = P_e, R_e
+            P[e, len(P_e) :], R[e, len(R_e) :] = P_e[-1], R_e[-1]
         tape = None
         if requires_grad:
             capacity = int(self.scene.solver.tape_memory_mb * 2**20 // self.tape_step_bytes)
-            tape = _Tape(controls.copy(), self._position.copy(), rotvec0, R, P, capacity=capacity)
+            tape = _Tape(
+                [c.copy() for c in controls], self._positions.copy(), rotvec0, R, P, capacity=capacity
+            )
         self._tape = None
-        stats = RunStats(steps=len(controls))
+        self._failed_states = {}
+        stats = RunStats(steps=T)
+        env_stats = [RunStats(steps=len(c)) for c in controls] if B > 1 else [stats]
+        solver, dx = self.scene.solver, self.scene.grid.dx
         t0 = time.perf_counter()
         # Free air: a step is skipped only while the tool is out of reach and the soil is known to be
         # an equilibrium — settled soil, or soil that stayed slow through a whole simulated free-air
         # step. Slow alone is not enough: sampled or reconstructed soil starts at v = 0 and falls.
-        on_trial = False  # the last step was simulated in free air, starting slow
-        for step in tqdm(
-            range(len(controls)), desc="simulating", unit="step", disable=not progress, leave=False
-        ):
-            self._set_tool_poses(P[step * n : step * n + n + 1], R[step * n : step * n + n + 1])
-            far, slow, reach = self._probe_step(step, controls[step])
-            self._at_rest = far and slow and (self._at_rest or on_trial)
-            skipped = self.scene.solver.free_air_skip and self._at_rest
-            on_trial = far and slow and not skipped
-            awake = self.n_particles
-            if self.scene.solver.sleep and not skipped:
-                sleep_reach = reach + self.scene.solver.sleep_margin_cells * self.scene.grid.dx
-                k.update_sleep(sleep_reach, self.scene.solver.rest_speed)
-                awake = int(k.n_awake[None])
-                skipped = awake == 0  # every particle sleeps: nothing moves but the tool
-                if tape is not None and not skipped and awake < self.n_particles:
+        on_trial = [False] * B  # the last step was simulated in free air, starting slow
+        failed: list[str | None] = [None] * B
+        for step in tqdm(range(T), desc="simulating", unit="step", disable=not progress, leave=False):
+            self._set_tool_poses(P[:, step * n : step * n + n + 1], R[:, step * n : step * n + n + 1])
+            speeds, min_dist = self._probe(f"before step {step}", failed)
+            simulate = np.zeros(B, dtype=bool)
+            reach = np.zeros(B)
+            for e, c in enumerate(controls):
+                if step >= len(c) or failed[e] is not None:
+                    continue  # its controls have ended, or it failed: held
+                turn = np.linalg.norm(c[step, 3:]) * k.geometry.bounding_radius
+                sweep = float(np.linalg.norm(c[step, :3]) + turn)
+                reach[e] = solver.free_air_margin_cells * dx + sweep
+                far, slow = min_dist[e] > reach[e], speeds[e] < solver.rest_speed
+                self._at_rest[e] = far and slow and (self._at_rest[e] or on_trial[e])
+                skipped = solver.free_air_skip and self._at_rest[e]
+                on_trial[e] = far and slow and not skipped
+                simulate[e] = not skipped
+            awake = np.where(simulate, N, 0)
+            if k.sleep and simulate.any():
+                simulated_mode = ENV_SLEEP if solver.sleep else ENV_AWAKE
+                modes = [simulated_mode if s else ENV_HELD for s in simulate]
+                self._set_env_modes(modes, reach + solver.sleep_margin_cells * dx)
+                awake = np.where(simulate, k.n_awake.to_numpy(), 0)
+                simulate &= awake > 0  # every particle sleeps: nothing moves but the tool
+                if tape is not None and simulate.any() and awake.sum() < B * N:
                     tape.asleep[step] = k.asleep.to_numpy().astype(bool)
-            if not skipped:
-                if tape is not None and stats.simulated_steps % self.scene.solver.checkpoint_every == 0:
+            if simulate.any():
+                if tape is not None and stats.simulated_steps % solver.checkpoint_every == 0:
                     self._save_checkpoint(tape)
                 stats.simulated_steps += 1
-                stats.awake_particle_steps += awake
+                stats.awake_particle_steps += int(awake[simulate].sum())
+                if B > 1:
+                    for e in np.flatnonzero(simulate):
+                        env_stats[e].simulated_steps += 1
+                        env_stats[e].awake_particle_steps += int(awake[e])
                 self._advance_step(tape.keep(step) if tape is not None and tape.capacity else None)
             if tape is not None:
-                tape.skipped.append(skipped)
-            if skipped:
+                tape.skipped.append(not simulate.any())
+            if not simulate.any():
                 stats.skipped_at.append(step)
+            if B > 1:
+                for e in np.flatnonzero(~simulate):
+                    if step < len(controls[e]):
+                        env_stats[e].skipped_at.append(step)
         ti.sync()
         stats.wall_s = time.perf_counter() - t0
         if tape is not None:
             stats.checkpoints = tape.n_saved
             stats.taped_steps = len(tape.kept)
-            tape.final = ti.ndarray(self.runtime.dtype, shape=(1, self.n_particles, STATE_WIDTH))
+            tape.final = ti.ndarray(self.runtime.dtype, shape=(1, k.NP, STATE_WIDTH))
             k.save_checkpoint(0, tape.final, 0)
             stats.checkpoint_bytes = (
                 (len(tape.chunks) * CHECKPOINT_CHUNK + 1)
-                * self.n_particles
+                * k.NP
                 * STATE_WIDTH
                 * np.dtype(self._np_dtype).itemsize
             )
-        self.stats = stats
-        self._position, self._rotation = P[-1].copy(), R[-1].copy()
+        for s in env_stats:
+            if s is not stats:
+                s.wall_s, s.checkpoints, s.taped_steps = stats.wall_s, stats.checkpoints, stats.taped_steps
+                s.checkpoint_bytes = stats.checkpoint_bytes // B
+        self.stats, self.env_stats = stats, env_stats
+        self._positions, self._rotations = P[:, -1].copy(), R[:, -1].copy()
         self._tape = tape
-        state = self.state()
-        if not np.all(np.isfinite(state.x)):
-            raise SimulationError("simulation produced non-finite particle positions")
-        return state
+        states = self.states()
+        for e, state in enumerate(states):
+            if failed[e] is None and not np.all(np.isfinite(state.x)):
+                failed[e] = "simulation produced non-finite particle positions" + (
+                    f" in environment {e}" if B > 1 else ""
+                )
+                if B == 1:
+                    raise SimulationError(failed[e])
+        self.env_errors = failed
+        if all(f is not None for f in failed):
+            raise SimulationError("every environment of the batch failed: " + "; ".join(failed))
+        return states
 
     # ------------------------------------------------------------------ backward
 
     def backward(
         self, grad_x: np.ndarray, grad_v: np.ndarray | None = None, progress: bool = False
     ) -> SimGradients:
-        """Gradients of a loss L(x_T, v_T) of the final state, given dL/dx_T (and optionally dL/dv_T)."""
+        """Gradients of a loss L(x_T, v_T) of the final state, given dL/dx_T (and optionally dL/dv_T).
+        A batch back-propagates with `backward_batch`."""
+        self._single("backward", "backward_batch")
+        return self.backward_batch([grad_x], None if grad_v is None else [grad_v], progress)[0]
+
+    def backward_batch(
+        self,
+        grad_x: Sequence[np.ndarray],
+        grad_v: Sequence[np.ndarray | None] | None = None,
+        progress: bool = False,
+    ) -> list[SimGradients | None]:
+        """`backward` for every environment of the last `run_batch`: one dL/dx_T (N×3) per environment
+        (and optionally dL/dv_T; None for an environment that failed: `env_errors`); one `SimGradients`
+        per environment, None for one that failed."""
         k = self._live()
         tape = self._tape
         if tape is None:
             raise SimulationError("backward() needs a preceding run(..., requires_grad=True) on this state")
-        seeds = []
-        for name, g in (("grad_x", grad_x), ("grad_v", grad_v)):
-            g = np.zeros((self.n_particles, 3)) if g is None else np.asarray(g, dtype=float)
-            if g.shape != (self.n_particles, 3) or not np.all(np.isfinite(g)):
-                raise ConfigError(
-                    f"{name} must be a finite array of shape ({self.n_particles}, 3), got {g.shape}"
-                )
-            seeds.append(g)
+        B, N = self.n_envs, self.n_particles
+        grad_v = [None] * B if grad_v is None else grad_v
+        seeds = {"grad_x": np.zeros((2, B * N, 3), dtype=self._np_dtype), "grad_v": None}
+        seeds["grad_v"] = np.zeros_like(seeds["grad_x"])
+        for name, per_env in (("grad_x", grad_x), ("grad_v", grad_v)):
+            if not isinstance(per_env, Sequence) or len(per_env) != B:
+                raise ConfigError(f"{name} must be a sequence of {B} arrays (one per environment)")
+            for e, g in enumerate(per_env):
+                if self.env_errors[e] is not None:
+                    continue  # held since it failed: no gradient flows through it
+                g = np.zeros((N, 3)) if g is None else np.asarray(g, dtype=float)
+                if g.shape != (N, 3) or not np.all(np.isfinite(g)):
+                    where = f" (environment {e})" if B > 1 else ""
+                    raise ConfigError(
+                        f"{name} must be a finite array of shape ({N}, 3){where}, got {g.shape}"
+                    )
+                seeds[name][0, e * N : (e + 1) * N] = g
         # Seed the adjoint of the final state in frame 0's gradients (replays overwrite values only).
         for fld in (k.x, k.v, k.C, k.F, k.Jp, k.particle_params, k.tool_p, k.tool_R, *self._mu_fields):
             fld.grad.fill(0.0)
-        for fld, g in ((k.x, seeds[0]), (k.v, seeds[1])):
-            frames = np.zeros((2, self.n_particles, 3), dtype=self._np_dtype)
-            frames[0] = g
-            fld.grad.from_numpy(frames)
+        k.x.grad.from_numpy(seeds["grad_x"])
+        k.v.grad.from_numpy(seeds["grad_v"])
 
-        n, T = k.n_sub, len(tape.controls)
-        grad_P = np.zeros((T * n + 1, 3))
-        grad_R = np.zeros((T * n + 1, 3, 3))
+        n, T = k.n_sub, tape.P.shape[1] // k.n_sub
+        grad_P = np.zeros((B, T * n + 1, 3))
+        grad_R = np.zeros((B, T * n + 1, 3, 3))
         simulated = [step for step in range(T) if not tape.skipped[step]]
         K = self.scene.solver.checkpoint_every
         segments = [simulated[i : i + K] for i in range(0, len(simulated), K)]
@@ -557,30 +803,44 @@ class Simulator:
         initial_x = k.x.grad.to_numpy()[0].astype(float)
         initial_v = k.v.grad.to_numpy()[0].astype(float)
         k.load_checkpoint(0, tape.final, 0)  # the replay overwrote the final state; put it back
-        g_controls, g_pose = pose_vjp(tape.rotvec0, tape.controls, n, tape.R, grad_P, grad_R)
-        m = self.scene.material
         # the adjoints leave the material gradients per particle (see `MPMKernels.particle_params`)
-        g_params = k.particle_params.grad.to_numpy().astype(float).sum(axis=0)
-        material = {
-            name: float(g_params[i]) * scale  # d/d(field) = d/d(kernel value) · d(kernel value)/d(field)
-            for i, (name, (_, scale)) in enumerate(zip(m.parameter_names(), m.kernel_values(), strict=True))
-        }
-        grads = SimGradients(
-            controls=g_controls,
-            initial_pose=g_pose,
-            material=material,
-            initial_x=initial_x,
-            initial_v=initial_v,
-            friction={name: float(f.grad[None]) for name, f in zip(FRICTIONS, self._mu_fields, strict=True)},
-        )
-        for name, value in [
-            ("controls", g_controls),
-            ("initial_pose", g_pose),
-            ("initial_x", grads.initial_x),
-        ]:
-            if not np.all(np.isfinite(value)):
-                raise SimulationError(f"backward produced non-finite gradients for {name}")
-        return grads
+        g_params = k.particle_params.grad.to_numpy().astype(float)
+        g_mu = [np.atleast_1d(f.grad.to_numpy()).astype(float) for f in self._mu_fields]
+        out: list[SimGradients | None] = []
+        for e in range(B):
+            if self.env_errors[e] is not None:
+                out.append(None)
+                continue
+            sl, L = slice(e * N, (e + 1) * N), len(tape.controls[e]) * n + 1
+            g_controls, g_pose = pose_vjp(
+                tape.rotvec0[e], tape.controls[e], n, tape.R[e, :L], grad_P[e, :L], grad_R[e, :L]
+            )
+            m = self._scenes[e].material
+            g_e = g_params[sl].sum(axis=0)
+            material = {
+                name: float(g_e[i]) * scale  # d/d(field) = d/d(kernel value) · d(kernel value)/d(field)
+                for i, (name, (_, scale)) in enumerate(
+                    zip(m.parameter_names(), m.kernel_values(), strict=True)
+                )
+            }
+            grads = SimGradients(
+                controls=g_controls,
+                initial_pose=g_pose,
+                material=material,
+                initial_x=initial_x[sl],
+                initial_v=initial_v[sl],
+                friction={name: float(g[e]) for name, g in zip(FRICTIONS, g_mu, strict=True)},
+            )
+            for name, value in [
+                ("controls", g_controls),
+                ("initial_pose", g_pose),
+                ("initial_x", grads.initial_x),
+            ]:
+                if not np.all(np.isfinite(value)):
+                    where = f" (environment {e})" if B > 1 else ""
+                    raise SimulationError(f"backward produced non-finite gradients for {name}{where}")
+            out.append(grads)
+        return out
 
     @property
     def _mu_fields(self) -> tuple:
@@ -589,7 +849,7 @@ class Simulator:
 
     def _step_poses(self, tape: _Tape, step: int) -> tuple[np.ndarray, np.ndarray]:
         lo, n = step * self.k.n_sub, self.k.n_sub
-        return tape.P[lo : lo + n + 1], tape.R[lo : lo + n + 1]
+        return tape.P[:, lo : lo + n + 1], tape.R[:, lo : lo + n + 1]
 
     def _backward_step(self, tape: _Tape, step: int, j: int, grad_P: np.ndarray, grad_R: np.ndarray) -> None:
         """Adjoint of one simulated step: the incoming adjoint sits in frame 0's gradients and leaves
@@ -603,7 +863,7 @@ class Simulator:
         if n % 2:  # the incoming adjoint belongs to frame 1, where an odd step's last substep writes
             k.move_grad(0, 1)
         self._set_sleep(tape, step)
-        if self.scene.solver.sleep:  # summed by the step's substep adjoints (`MPMKernels.p2g_adjoint`)
+        if k.sleep:  # summed by the step's substep adjoints (`MPMKernels.p2g_adjoint`)
             k.sleep_mv.grad.fill(0.0)
             k.sleep_m.grad.fill(0.0)
         if step in tape.kept:
@@ -611,18 +871,19 @@ class Simulator:
         else:
             self._replay_and_reverse(j)
         if step in tape.asleep:
-            k.refresh_sleep_grad()  # the sleeping particles' share of the grid, reversed
+            k.refresh_sleep_grad()  # the frozen particles' share of the grid, reversed
         lo = step * n
-        grad_P[lo : lo + n + 1] += k.tool_p.grad.to_numpy()
-        grad_R[lo : lo + n + 1] += k.tool_R.grad.to_numpy()
+        grad_P[:, lo : lo + n + 1] += k.tool_p.grad.to_numpy()
+        grad_R[:, lo : lo + n + 1] += k.tool_R.grad.to_numpy()
 
     def _set_sleep(self, tape: _Tape, step: int) -> None:
-        """Which particles slept through ``step`` (as the forward decided), for its replay or adjoint."""
-        if not self.scene.solver.sleep:
+        """Which particles were frozen through ``step`` (as the forward decided), for its replay or
+        adjoint."""
+        if not self.k.sleep:
             return
         asleep = tape.asleep.get(step)
         self.k.asleep.from_numpy(
-            np.zeros(self.n_particles, np.int32) if asleep is None else asleep.astype(np.int32)
+            np.zeros(self.k.NP, np.int32) if asleep is None else asleep.astype(np.int32)
         )
 
     def _reverse_kept(self, entry: int) -> None:
@@ -639,8 +900,8 @@ class Simulator:
         if self._window is None:  # allocated by the first replay: a run kept whole on the tape needs none
             self._window = k.new_slots(W)
         k.load_checkpoint(0, self._segment_store, j)
-        if self.scene.solver.sleep:
-            k.refresh_sleep()  # the sleeping share of the step being replayed (`_set_sleep`'s particles)
+        if k.sleep:
+            k.refresh_sleep()  # the frozen share of the step being replayed (`_set_sleep`'s particles)
         starts = list(range(0, n, W))
         for s in range(starts[-1]):
             if s % W == 0:
@@ -658,12 +919,12 @@ class Simulator:
     # ------------------------------------------------------------------ resources
 
     def memory_bytes(self) -> dict[str, int]:
-        """Bytes of simulator storage: fields (values, gradients, the replay window once a recorded
-        run allocated it), the last run's checkpoints and the tape (`SolverConfig.tape_memory_mb`:
-        entries allocated so far)."""
+        """Bytes of simulator storage, all environments together: fields (values, gradients, the
+        replay window once a recorded run allocated it), the last run's checkpoints and the tape
+        (`SolverConfig.tape_memory_mb`: entries allocated so far)."""
         segment = (  # the segment store, the window starts and the rest state
             (self.scene.solver.checkpoint_every + self._n_windows + 1)
-            * self.n_particles
+            * self.k.NP
             * STATE_WIDTH
             * np.dtype(self._np_dtype).itemsize
         )

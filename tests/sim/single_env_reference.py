@@ -1,13 +1,16 @@
 """Values of single-environment runs recorded before the simulator had a batch dimension, so that
 B = 1 can be checked to be exactly the simulator it was (float64, one thread: bit for bit).
 
-Regenerate (only when the physics is meant to change): ``python -m tests.sim.single_env_reference``.
+Recorded in the suite's float64 build (``TI_ADVANCED_OPTIMIZATION=0``, tests/conftest.py), at
+commit 268d90f. Regenerate (only when the physics is meant to change):
+``python -m tests.sim.single_env_reference``.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -80,5 +83,6 @@ def record() -> dict:
 
 
 if __name__ == "__main__":
+    os.environ.setdefault("TI_ADVANCED_OPTIMIZATION", "0")  # the suite's float64 build
     DATA.write_text(json.dumps(record(), indent=1) + "\n")
     print(f"wrote {DATA}")

@@ -1,0 +1,1 @@
+"""The MLS-MPM kernels by job; `celebi.sim.kernels.MPMKernels` puts them together."""

@@ -1,0 +1,159 @@
+"""Batches of environments (`Simulator(n_envs=B)`): B = 1 is the simulator it was, bit for bit, and
+every environment of a batch gets the run and the gradients it gets alone, to rounding — environments
+that differ in soil sampling, material, friction, tool pose, when the tool touches the soil and
+how long they run; a finished or failed environment idles while the others go on."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from celebi.errors import ConfigError
+from celebi.geometry import Pose
+from celebi.sim.sampling import sample_box
+
+from .conftest import make_sim
+from .single_env_reference import DATA, case_scene, dig_controls, loss_seed, run_case
+
+B = 3
+
+
+@pytest.mark.parametrize("sleep", [False, True], ids=["awake", "sleeping"])
+def test_one_environment_is_the_simulator_it_was(sleep):
+    """Final state and every gradient against the digests recorded before batches existed."""
+    sim = make_sim(case_scene(sleep))
+    try:
+        got = run_case(sim, dig_controls())
+    finally:
+        sim.close()
+    want = json.loads(DATA.read_text())[f"sleep={sleep}"]
+    assert got == want
+
+
+def environment(e: int, scene) -> dict:
+    """Environment e of the batch: its own soil sampling, material, tool friction, start pose and
+    controls (environment 1 starts lower, so its tool touches the soil earlier; environment 2 stops
+    after 20 steps, as its tool reaches the soil, and idles)."""
+    soil = scene.soil
+    particles = sample_box(soil.box_min, soil.box_max, scene.lattice_spacing, soil.jitter, soil.seed + e)[0]
+    start = np.array(scene.tool.position) + [0.004 * e, 0.0, -0.004 * (e == 1)]
+    controls = dig_controls()[: (45, 38, 20)[e]]
+    return dict(particles=particles, pose=Pose(tuple(start), scene.tool.rotvec), controls=controls,
+                phi=(30.0, 38.0, 34.0)[e], tool_mu=(0.4, 0.6, 0.5)[e])
+
+
+def configure(sim, env: dict, e: int | None = None) -> None:
+    sim.set_material({"friction_angle_deg": env["phi"]}, env=e)
+    sim.set_friction(tool=env["tool_mu"], env=e)
+
+
+@pytest.fixture(scope="module")
+def batch():
+    sim = make_sim(case_scene(True), n_envs=B)
+    yield sim
+    sim.close()
+
+
+@pytest.fixture(scope="module")
+def alone():
+    sim = make_sim(case_scene(True))
+    yield sim
+    sim.close()
+
+
+@pytest.fixture(scope="module")
+def envs(batch):
+    return [environment(e, batch.scene) for e in range(B)]
+
+
+def run_alone(sim, env: dict):
+    configure(sim, env)
+    sim.reset(env["particles"], env["pose"])
+    state = sim.run(env["controls"], requires_grad=True)
+    stats = sim.stats
+    return state, sim.backward(loss_seed(sim.n_particles)), stats
+
+
+def run_together(sim, envs: list[dict]):
+    for e, env in enumerate(envs):
+        configure(sim, env, e)
+    sim.reset([env["particles"] for env in envs], [env["pose"] for env in envs])
+    states = sim.run_batch([env["controls"] for env in envs], requires_grad=True)
+    grads = sim.backward_batch([loss_seed(sim.n_particles)] * len(envs))
+    return states, grads, sim.env_stats
+
+
+def assert_same(got, want) -> None:
+    """To rounding: a batch's kernels are compiled for B environments (indexed per-environment fields,
+    grid offsets), so their float arithmetic may round differently from a lone simulator's (measured:
+    3.5e-13 relative in positions after 45 steps); every decision (skipped steps, sleeping) is equal."""
+    (state, grads, stats), (state0, grads0, stats0) = got, want
+    np.testing.assert_allclose(state.x, state0.x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(state.v, state0.v, rtol=1e-7, atol=1e-10)
+    for name in ("controls", "initial_pose", "initial_x", "initial_v"):
+        g, g0 = getattr(grads, name), getattr(grads0, name)
+        np.testing.assert_allclose(g, g0, rtol=1e-7, atol=1e-9 * np.abs(g0).max(), err_msg=name)
+    for name in ("material", "friction"):
+        g, g0 = getattr(grads, name), getattr(grads0, name)
+        assert g.keys() == g0.keys()
+        scale = max(abs(v) for v in g0.values())
+        for key in g0:
+            assert abs(g[key] - g0[key]) <= 1e-7 * abs(g0[key]) + 1e-9 * scale, f"{name}[{key}]"
+    assert (stats.skipped_at, stats.simulated_steps, stats.awake_particle_steps) == (
+        stats0.skipped_at, stats0.simulated_steps, stats0.awake_particle_steps)
+
+
+def test_every_environment_of_a_batch_is_its_run_alone(batch, alone, envs):
+    states, grads, stats = run_together(batch, envs)
+    assert batch.env_errors == [None] * B
+    skipped = [s.skipped_at for s in stats]
+    assert skipped[1] != skipped[0], "the environments touch the soil at different steps"
+    assert [s.steps for s in stats] == [45, 38, 20] and batch.stats.steps == 45, "ended ones idle"
+    for e, env in enumerate(envs):
+        assert_same((states[e], grads[e], stats[e]), run_alone(alone, env))
+
+
+def test_a_failed_environment_is_reported_and_the_others_finish(batch, alone, envs):
+    """Environment 1's tool is spun in the soil at 30 rad per step: it diverges; 0 and 2 finish as alone."""
+    violent = dict(envs[1])
+    violent["controls"] = envs[1]["controls"].copy()
+    violent["controls"][30:33] = [0.0, 0.0, 0.0, 0.0, 30.0, 0.0]
+    states, grads, _ = run_together(batch, [envs[0], violent, envs[2]])
+    assert batch.env_errors[0] is None and batch.env_errors[2] is None
+    assert "diverged" in batch.env_errors[1] and "environment 1" in batch.env_errors[1]
+    assert grads[1] is None
+    state0, grads0, stats0 = run_alone(alone, envs[0])
+    assert_same((states[0], grads[0], batch.env_stats[0]), (state0, grads0, stats0))
+
+
+def test_a_batch_computes_its_own_central_differences(batch, envs):
+    """Θ ± h in two environments, the gradient at Θ in the third: dL/du[44, x] by central differences
+    agrees with reverse mode within 1 % (as tests/sim/test_gradients.py; the same soil everywhere)."""
+    h, (step, component) = 1e-6, (44, 0)
+    u = envs[0]["controls"]
+    plus, minus = u.copy(), u.copy()
+    plus[step, component] += h
+    minus[step, component] -= h
+    configure(batch, envs[0])
+    batch.reset(envs[0]["particles"], envs[0]["pose"])
+    states = batch.run_batch([plus, minus, u], requires_grad=True)
+    seed = loss_seed(batch.n_particles)
+    grads = batch.backward_batch([seed] * B)
+    fd = (np.sum(seed * states[0].x) - np.sum(seed * states[1].x)) / (2 * h)
+    ad = grads[2].controls[step, component]
+    assert abs(fd - ad) <= 0.01 * abs(fd), f"finite difference {fd:.8g} vs reverse mode {ad:.8g}"
+
+
+def test_batch_inputs_are_checked_per_environment(batch):
+    with pytest.raises(ConfigError, match="n_envs must be an integer >= 1"):
+        make_sim(case_scene(True), n_envs=0)
+    with pytest.raises(ConfigError, match=r"a sequence of 3 \(one per environment\)"):
+        batch.run_batch([np.zeros((2, 6))] * 2)
+    with pytest.raises(ConfigError, match=r"shape \(T, 6\) \(environment 1\)"):
+        batch.run_batch([np.zeros((2, 6)), np.zeros((2, 5)), np.zeros((2, 6))])
+    with pytest.raises(ConfigError, match=r"env must be an environment index in \[0, 2\]"):
+        batch.set_material({"friction_angle_deg": 30.0}, env=3)
+    with pytest.raises(ConfigError, match="use run_batch"):
+        batch.run(np.zeros((2, 6)))
