@@ -122,10 +122,11 @@ def simulator_for(task, arch: str = "auto"):
     simulator whose Taichi runtime was re-initialised since (another arch or precision) is rebuilt.
     """
     from celebi.sim import load_scene
-    from celebi.sim.runtime import current_runtime
+    from celebi.sim.runtime import cuda_available, current_runtime, resolve_arch
     from celebi.tasks import make_simulator
 
     scene = load_scene(task.scene_path())
+    arch = resolve_arch(arch, arch != "cpu" and cuda_available())  # "auto" and what it stands for: one
     key = (scene.model_dump_json(), task.spec.particle_volume_m3, arch)
     sim = _SIMULATORS.get(key)
     n = None if task.initial_particles is None else len(task.initial_particles)
