@@ -38,12 +38,21 @@ fi
 
 # The RealSense driver's wheel (pyrealsense2) exists only for some platforms (x86-64 Linux and
 # Windows); elsewhere the package is installed without that extra and the driver says how to add it.
-# CELEBI_EXTRAS adds extras by name, e.g. CELEBI_EXTRAS=cluster (Ray, which CI installs: .ci/run).
-extras="dev,ur${CELEBI_EXTRAS:+,$CELEBI_EXTRAS}"
+extras="dev,ur"
 if "$venv/bin/python" -m pip install -q --dry-run --only-binary=:all: "pyrealsense2>=2.54" >/dev/null 2>&1; then
   extras="$extras,realsense"
 else
   echo "bootstrap: no pyrealsense2 wheel for $(uname -sm) / $("$venv/bin/python" -V); installing without the" \
        "'realsense' extra (the RealSense driver then reports how to install it)." >&2
 fi
-"$venv/bin/python" -m pip install -q -e ".[$extras]"
+# CELEBI_EXTRAS adds optional extras by name, e.g. CELEBI_EXTRAS=cluster (Ray, which CI installs: .ci/run).
+# Where they cannot be installed (no wheel for this Python) the package is installed without them,
+# and the tests that need them are skipped, saying why.
+if [ -n "${CELEBI_EXTRAS:-}" ] && ! "$venv/bin/python" -m pip install -q -e ".[$extras,$CELEBI_EXTRAS]"; then
+  echo "bootstrap: could not install the extra(s) '$CELEBI_EXTRAS' for $("$venv/bin/python" -V); installing" \
+       "without them (the tests that need them are skipped)." >&2
+  CELEBI_EXTRAS=""
+fi
+if [ -z "${CELEBI_EXTRAS:-}" ]; then
+  "$venv/bin/python" -m pip install -q -e ".[$extras]"
+fi
