@@ -8,8 +8,9 @@ Layout of an experiment folder::
     OUT/causal/<task>.json (+ _map.png, _response.png)  the causal maps used, computed once before
                                             the runs (and cached in $CELEBI_CACHE/causal)
     OUT/runs/<task>/<method>/seed-<S>.json  one run: settings, one record per epoch, "complete", the
-                                            method's state, its causal map's cost, and the final and
-                                            best Θ read on fresh draws (`celebi.experiments.evaluate`)
+                                            method's state, its causal map's cost, the final and best
+                                            Θ read on fresh draws (`celebi.experiments.evaluate`), and
+                                            the backend and CPU threads it ran on ("runtime")
     OUT/runs/<task>/<method>/seed-<S>.csv   the same per epoch, one row each
     OUT/summary.{md,json}, OUT/figures/     written by `celebi.experiments.report`
 
