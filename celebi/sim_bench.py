@@ -22,7 +22,7 @@ import numpy as np
 import typer
 from rich.console import Console
 
-from celebi.errors import exit_codes
+from celebi.errors import ConfigError, exit_codes
 from celebi.report import update_benchmarks_doc
 
 MPM3D_MODULE = "taichi.examples.simulation.mpm3d"
@@ -539,8 +539,34 @@ def bench_sim_command(
     paper_scale: Annotated[
         bool, typer.Option(help="Also measure the paper-scale gradient (slow on a CPU).")
     ] = True,
+    batch: Annotated[
+        bool, typer.Option(help="Only the batch benchmark (environments per simulator; its own block).")
+    ] = False,
+    sizes: Annotated[str, typer.Option(help="Batch sizes of --batch, comma-separated.")] = "1,2,4,8",
+    scenes: Annotated[
+        str, typer.Option(help="Scenes of --batch: default, or profile names.")
+    ] = "cpu,default",
 ) -> None:
-    """Throughput against Taichi's mpm3d example, gradient cost, memory, free-air saving, paper scale.
+    """Throughput against Taichi's mpm3d example, gradient cost, memory, free-air saving, paper scale;
+    with --batch, throughput and memory of batches of environments against one.
 
-    Printed, and written into the "sim" section of --doc."""
+    Printed, and written into the "sim" (or "batch") section of --doc."""
+    if batch:
+        from celebi.sim_batch_bench import run_batch_benchmark
+
+        run_batch_benchmark(
+            tuple(s.strip() for s in scenes.split(",")), parse_sizes(sizes), arch=arch, doc=doc
+        )
+        return
     run_benchmarks(arch=arch, doc=doc, paper_scale=paper_scale)
+
+
+def parse_sizes(text: str) -> tuple[int, ...]:
+    """``"1,2,4"`` → (1, 2, 4); a clear error naming --sizes otherwise."""
+    try:
+        sizes = tuple(int(s) for s in text.split(","))
+    except ValueError:
+        sizes = ()
+    if not sizes or min(sizes) < 1:
+        raise ConfigError(f"--sizes must be comma-separated integers >= 1, got {text!r}")
+    return sizes

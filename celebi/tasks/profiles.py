@@ -58,6 +58,12 @@ class Profile(ConfigModel):
             raise ConfigError(f"profile {self.name}: no packaged scene {self.scene!r}")
         return path
 
+    def scene_config(self):
+        """The profile's merged scene (`write_configs`' scene.toml, validated)."""
+        from celebi.sim.config import scene_from_dict
+
+        return scene_from_dict(deep_merge(read_toml(self._base_scene(), "scene"), self.scene_overrides))
+
     def _base_skill(self, skill: str) -> Path:
         from celebi.skills.config import DEFAULTS_DIR
 

@@ -70,3 +70,29 @@ def test_the_report_has_every_figure_and_both_floors():
     assert perturbed in text
     assert "| 0.5 s (4.00×) | 2.0 s (3.00×) |" in text, "the sleeping row has its gradient's time"
     assert "Paper-scale" not in text
+
+
+def test_the_batch_block_reads_speed_ups_against_amdahls_bound():
+    """A substep whose fixed cost is half of B = 1's can at most double its throughput: with s = 0.5,
+    B = 4 is bounded by 1 / (0.5 + 0.125) = 1.6; a measured 1.2× is 75 % of it."""
+    from celebi.sim_batch_bench import render as render_batch
+
+    row = lambda B, rate: {  # noqa: E731
+        "n_envs": B, "particles": 1440, "substeps": 100 * B, "forward_s": 100 * B / rate,
+        "gradient_s": 100 * B / rate, "forward_rate": rate, "gradient_rate": rate,
+        "memory_per_env_bytes": 2**20,
+    }
+    results = {"cpu": {"fixed": {"forward_s": 0.5, "substeps": 100}, "rows": [row(1, 100.0), row(4, 120.0)]}}
+    text = render_batch(results, "cpu")
+    assert "s = 0.50" in text
+    assert "| 4 | 120 | 1.20 | 1.60 | 75% |" in text
+
+
+def test_batch_sizes_are_checked():
+    from celebi.errors import ConfigError
+    from celebi.sim_bench import parse_sizes
+
+    assert parse_sizes("1,2,8") == (1, 2, 8)
+    for bad in ("", "0,2", "a,b"):
+        with pytest.raises(ConfigError, match="--sizes must be comma-separated integers >= 1"):
+            parse_sizes(bad)

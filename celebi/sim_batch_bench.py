@@ -1,0 +1,176 @@
+"""`celebi sim bench --batch`: what a batch of environments buys (`Simulator(n_envs=B)`), written to
+the "batch" block of docs/benchmarks.md.
+
+Per batch size B, on a scene: throughput in environment-substeps per second, forward and forward +
+backward, relative to B = 1 in the same run, and the simulator's memory per environment. Before it,
+the share of a B = 1 substep that a batch can remove: a substep's fixed cost (kernel launches and the
+per-step work in Python) measured on a near-empty scene of the same solver settings, over the B = 1
+substep of the scene; with that share s, Amdahl's bound on the speed-up is 1 / ((1 − s) + s / B).
+Each size runs in a fresh process (its kernels compiled, then timed on a second run).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rich.console import Console
+
+from celebi.report import update_benchmarks_doc
+from celebi.sim_bench import _in_child
+
+SIZES = (1, 2, 4, 8)
+DIG_STEPS = (15, 25)  # steps down into the soil, then along it (0.1 m/s)
+
+
+def _dig(scene) -> np.ndarray:
+    """Down 1.5 cm into the soil from its surface, then 2.5 cm along x (0.1 m/s), every step simulated."""
+    v = 0.1 * scene.time.dt
+    down, along = DIG_STEPS
+    u = np.zeros((down + along, 6))
+    u[:down, 2] = -v
+    u[down:, 0] = v
+    return u
+
+
+def _bench_scene(name: str, overrides: dict | None = None):
+    """The scene (a packaged scene, or a profile's), with the tool at the soil's surface and every step
+    simulated."""
+    from celebi.sim import load_scene, with_overrides
+    from celebi.tasks.profiles import load_profile
+
+    scene = load_scene() if name == "default" else load_profile(name).scene_config()
+    size, top = scene.container.size, scene.soil.box_max[2]
+    tool = {"position": [size[0] * 0.25, size[1] / 2, top + 0.005], "rotvec": [0.0, 0.0, 0.0]}
+    solver = {"free_air_skip": False, "sleep": False}
+    return with_overrides(scene, tool=tool, solver=solver, **(overrides or {}))
+
+
+def batch_rate(scene_name: str, n_envs: int, arch: str, repeats: int = 2) -> dict:
+    """Forward and forward + backward wall time of a dig in a batch of ``n_envs`` (different soil
+    samplings), the best of ``repeats`` after a first run that compiles."""
+    from celebi.sim import Simulator
+    from celebi.sim.sampling import sample_box
+
+    scene = _bench_scene(scene_name)
+    soil = scene.soil
+    samplings = [
+        sample_box(soil.box_min, soil.box_max, scene.lattice_spacing, soil.jitter, soil.seed + e)[0]
+        for e in range(n_envs)
+    ]
+    sim = Simulator(scene, arch=arch, n_envs=n_envs)
+    u = _dig(scene)
+    sim.reset(samplings)
+    sim.run_batch(u, requires_grad=True)
+    seeds = [np.ones((sim.n_particles, 3))] * n_envs
+    sim.backward_batch(seeds)  # compiles everything
+    forward, gradient = [], []
+    for _ in range(repeats):
+        sim.reset(samplings)
+        t0 = time.perf_counter()
+        sim.run_batch(u)
+        forward.append(time.perf_counter() - t0)
+        sim.reset(samplings)
+        t0 = time.perf_counter()
+        sim.run_batch(u, requires_grad=True)
+        sim.backward_batch(seeds)
+        gradient.append(time.perf_counter() - t0)
+    memory = sum(sim.memory_bytes().values())
+    substeps = n_envs * len(u) * scene.time.substeps
+    sim.close()
+    return {
+        "n_envs": n_envs, "particles": sim.n_particles, "substeps": substeps,
+        "forward_s": min(forward), "gradient_s": min(gradient),
+        "forward_rate": substeps / min(forward), "gradient_rate": substeps / min(gradient),
+        "memory_per_env_bytes": memory / n_envs,
+    }
+
+
+def fixed_cost(scene_name: str, arch: str) -> dict:
+    """Wall time of the same dig on a near-empty scene (a 6 × 4 cm container, 24 particles) with the same
+    time step and tool: what a substep costs whatever its work — what a batch shares out."""
+    from celebi.sim import Simulator, with_overrides
+
+    scene = _bench_scene(scene_name)
+    tiny = with_overrides(
+        scene,
+        container={"size": [0.06, 0.04, 0.04]},
+        soil={"box_min": [0.0, 0.0, 0.0], "box_max": [0.06, 0.04, 0.01], "particles_per_cell": 1},
+        grid={"dx": 0.01},
+        tool={"position": [0.015, 0.02, 0.015]},
+    )
+    sim = Simulator(tiny, arch=arch)
+    u = _dig(scene)
+    sim.run(u)
+    times = []
+    for _ in range(3):
+        sim.reset()
+        t0 = time.perf_counter()
+        sim.run(u)
+        times.append(time.perf_counter() - t0)
+    sim.close()
+    return {"forward_s": min(times), "substeps": len(u) * scene.time.substeps}
+
+
+def run_batch_benchmark(
+    scenes: tuple[str, ...] = ("cpu", "default"),
+    sizes: tuple[int, ...] = SIZES,
+    arch: str = "auto",
+    doc=None,
+    console: Console | None = None,
+) -> dict:
+    """Measure every scene at every size, print and write the block."""
+    console = console or Console()
+    results = {}
+    for name in scenes:
+        with console.status(f"{name}: a substep's fixed cost ..."):
+            fixed = _in_child(fixed_cost, name, arch)
+        rows = []
+        for B in sizes:
+            with console.status(f"{name}: batch of {B} ..."):
+                rows.append(_in_child(batch_rate, name, B, arch))
+        results[name] = {"fixed": fixed, "rows": rows}
+    markdown = render(results, arch)
+    console.print(markdown)
+    update_benchmarks_doc("batch", markdown, *([doc] if doc else []))
+    return results
+
+
+def render(results: dict, arch: str) -> str:
+    import platform
+
+    lines = [
+        "## Batches of environments (`celebi sim bench --batch`)",
+        "",
+        f"{platform.machine()}, backend {arch}; one dig (1.5 cm down into the soil, 2.5 cm along it, every "
+        "step simulated; each environment its own soil sampling) per environment. Throughput: "
+        "environment-substeps per second, relative to B = 1 in the same run. Bound: Amdahl's, from the "
+        "share s of a B = 1 substep that is fixed cost (the same dig on a near-empty scene: launches and "
+        "per-step Python), 1 / ((1 − s) + s / B). Memory: the simulator's fields, checkpoints and tape "
+        "per environment.",
+        "",
+    ]
+    for name, r in results.items():
+        rows, fixed = r["rows"], r["fixed"]
+        base = rows[0]
+        s = min(1.0, (fixed["forward_s"] / fixed["substeps"]) / (base["forward_s"] / base["substeps"]))
+        lines += [
+            f"**{name} scene** ({base['particles']:,} particles per environment; fixed share of a B = 1 "
+            f"forward substep s = {s:.2f})",
+            "",
+            "| B | forward (env-substeps/s) | × B = 1 | bound | of bound "
+            "| forward + backward (env-substeps/s) | × B = 1 | memory per environment |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
+        for row in rows:
+            B = row["n_envs"]
+            bound = 1.0 / ((1.0 - s) + s / B)
+            fwd = row["forward_rate"] / base["forward_rate"]
+            grad = row["gradient_rate"] / base["gradient_rate"]
+            memory = row["memory_per_env_bytes"] / 2**20
+            lines.append(
+                f"| {B} | {row['forward_rate']:,.0f} | {fwd:.2f} | {bound:.2f} | {fwd / bound:.0%} | "
+                f"{row['gradient_rate']:,.0f} | {grad:.2f} | {memory:.1f} MB |"
+            )
+        lines.append("")
+    return "\n".join(lines)
