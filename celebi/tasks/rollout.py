@@ -36,6 +36,10 @@ from celebi.skills import ControlSequence, WaypointPath
 from celebi.tasks.environment import EnvironmentSample
 from celebi.tasks.task import Task
 
+BATCH_SIZES = (1, 2, 4, 8, 16)  # the batch layouts `default_batch_size` chooses from (each compiles once)
+MAX_BATCH = 8
+BATCH_PARTICLES = 12_000  # particles in all beyond which a bigger batch gains little on a CPU
+
 
 @dataclass
 class RolloutResult:
@@ -84,8 +88,10 @@ class RolloutResult:
 
 
 def make_simulator(task: Task, *, arch: str = "auto", precision: str = "f32", deterministic: bool = False,
-                   scene=None):
-    """A simulator of the task's scene holding the task's particles (``scene`` overrides the scene).
+                   scene=None, n_envs: int = 1):
+    """A simulator of the task's scene holding the task's particles (``scene`` overrides the scene),
+    with ``n_envs`` environments (a batch: `rollout_many` and `expected_rollout` run their draws
+    ``n_envs`` at a time).
 
     ``deterministic`` runs Taichi's CPU backend on one thread (bit-reproducible, slower); the task
     targets were generated that way.
@@ -94,41 +100,92 @@ def make_simulator(task: Task, *, arch: str = "auto", precision: str = "f32", de
 
     scene = scene if scene is not None else load_scene(task.scene_path())
     return Simulator(scene, particles=task.initial_particles, particle_volume=task.spec.particle_volume_m3,
-                     arch=arch, precision=precision, deterministic=deterministic)
+                     arch=arch, precision=precision, deterministic=deterministic, n_envs=n_envs)
+
+
+def default_batch_size(n_rollouts: int, n_particles: int, max_envs: int = MAX_BATCH) -> int:
+    """The batch for ``n_rollouts`` rollouts of a scene of ``n_particles``: the smallest of the
+    compiled sizes (`BATCH_SIZES`: a few layouts, each compiled once) that holds them all, at most
+    ``max_envs`` and about `BATCH_PARTICLES` particles in all (docs/benchmarks.md, "Batches of
+    environments": the speed-up levels off beyond it on a CPU)."""
+    cap = max(1, min(max_envs, BATCH_PARTICLES // max(1, n_particles)))
+    fits = [b for b in BATCH_SIZES if b <= cap]
+    return next((b for b in fits if b >= n_rollouts), fits[-1])
+
+
+def _draw_start(task: Task, sim, env: EnvironmentSample | None, tool_pose, start):
+    """(particles, tool pose) a draw starts from: the task's start soil (``start``: these particles
+    instead) perturbed by ``env`` (None: unperturbed), and ``tool_pose`` moved by ``env``'s offset."""
+    particles = task.initial_particles if start is None else start
+    if env is None:
+        return particles, tool_pose
+    return env.particles(particles, sim.scene), None if tool_pose is None else env.tool_pose(tool_pose)
 
 
 def reset_to(task: Task, sim, env: EnvironmentSample | None, tool_pose=None, start=None) -> None:
     """The task's start soil (settled; ``start``: these particles instead), perturbed by ``env``
     (None: unperturbed), and the tool at ``tool_pose`` (moved by ``env``'s tool offset)."""
-    particles = task.initial_particles if start is None else start
-    if env is None:
-        sim.reset(particles=particles, tool_pose=tool_pose)
-    else:  # a perturbed soil and tool start (celebi.tasks.environment)
-        sim.reset(particles=env.particles(particles, sim.scene),
-                  tool_pose=None if tool_pose is None else env.tool_pose(tool_pose))
+    particles, pose = _draw_start(task, sim, env, tool_pose, start)
+    sim.reset(particles=particles, tool_pose=pose)
 
 
 def read_starts(task: Task, sim, envs: Sequence[EnvironmentSample | None]) -> np.ndarray:
     """The task's settled start soil from each draw, read with the task's surface (K, nx, ny)."""
     maps = []
+    if _batch(sim) > 1:  # settled together, `_batch(sim)` at a time
+        for lo in range(0, len(envs), _batch(sim)):
+            chunk = [_draw_start(task, sim, env, None, None)[0] for env in envs[lo : lo + _batch(sim)]]
+            sim.reset(particles=chunk + [chunk[0]] * (_batch(sim) - len(chunk)))
+            maps += [task.height_map.heights(sim.particles(e)) for e in range(len(chunk))]
+        return np.stack(maps)
     for env in envs:
         reset_to(task, sim, env)
         maps.append(task.height_map.heights(sim.particles()))
     return np.stack(maps)
 
 
-def _run(task: Task, theta, sim, requires_grad: bool, env: EnvironmentSample | None = None, start=None,
-         tool_poses: np.ndarray | None = None):
+def _batch(sim) -> int:
+    return int(getattr(sim, "n_envs", 1))
+
+
+def _plan(task: Task, theta, tool_poses: np.ndarray | None):
+    """(plan, controls, the tool's start pose, the simulator's control rows) of ``theta``: the skill's
+    own controls, or those that move the tool through ``tool_poses``."""
     plan = task.skill.plan(theta)
     controls = plan.controls()
     if tool_poses is None:
-        reset_to(task, sim, env, plan.start, start)
-        rows = controls.controls
-    else:
-        reset_to(task, sim, env, Pose.from_matrix(tool_poses[0]), start)
-        rows = controls_from_poses(tool_poses)
+        return plan, controls, plan.start, controls.controls
+    return plan, controls, Pose.from_matrix(tool_poses[0]), controls_from_poses(tool_poses)
+
+
+def _run(task: Task, theta, sim, requires_grad: bool, env: EnvironmentSample | None = None, start=None,
+         tool_poses: np.ndarray | None = None):
+    plan, controls, pose, rows = _plan(task, theta, tool_poses)
+    reset_to(task, sim, env, pose, start)
     state = sim.run(rows, requires_grad=requires_grad)
     return plan, controls, np.asarray(state.x, dtype=np.float64)
+
+
+def _run_batch(task: Task, items: list, sim, requires_grad: bool, tool_poses: np.ndarray | None = None):
+    """[(plan, controls, particles)] of ``items`` — (Θ, environment draw, start soil or None), at most
+    the simulator's ``n_envs`` — run together; environments beyond them are held (no controls). A
+    failed rollout raises, naming its item."""
+    from celebi.errors import SimulationError
+
+    B = _batch(sim)
+    planned = [_plan(task, theta, tool_poses) for theta, _, _ in items]
+    starts = [_draw_start(task, sim, env, p[2], start)
+              for (_, env, start), p in zip(items, planned, strict=True)]
+    pad = B - len(items)
+    sim.reset(particles=[x for x, _ in starts] + [starts[0][0]] * pad,
+              tool_pose=[pose for _, pose in starts] + [starts[0][1]] * pad)
+    states = sim.run_batch([p[3] for p in planned] + [np.zeros((0, 6))] * pad, requires_grad=requires_grad)
+    for i, error in enumerate(sim.env_errors[: len(items)]):
+        if error is not None:
+            theta = np.round(planned[i][0].theta, 4).tolist()
+            raise SimulationError(f"{task.name}: the rollout of Θ = {theta} failed: {error}")
+    return [(plan, controls, np.asarray(state.x, dtype=np.float64))
+            for (plan, controls, _, _), state in zip(planned, states, strict=False)]
 
 
 def _draws(envs, starts) -> list[tuple[EnvironmentSample | None, np.ndarray | None]]:
@@ -150,20 +207,28 @@ def read_draws(task: Task, theta, sim, envs: Sequence[EnvironmentSample | None] 
                with_vjp: bool = False, *, starts=None, tool_poses: np.ndarray | None = None):
     """``theta`` rolled out from each draw (``starts``: their start soils) and read with the task's
     surface: (plan, controls, the first draw's particles, the maps (K, nx, ny), and with
-    ``with_vjp`` each map's VJP, which leaves the tape of the last draw on the simulator)."""
+    ``with_vjp`` each map's VJP, which leaves the tape of the last draw — of a batch simulator, of its
+    last batch — on the simulator). A batch simulator runs the draws ``n_envs`` at a time."""
     surface = task.height_map
-    plan = controls = first = None
+    draws = _draws(envs, starts)
+    if _batch(sim) > 1:
+        B = _batch(sim)
+        runs = []
+        for lo in range(0, len(draws), B):
+            items = [(theta, env, start) for env, start in draws[lo : lo + B]]
+            runs += _run_batch(task, items, sim, with_vjp, tool_poses)
+    else:
+        runs = [_run(task, theta, sim, requires_grad=with_vjp, env=env, start=start, tool_poses=tool_poses)
+                for env, start in draws]
     maps, vjps = [], []
-    for env, start in _draws(envs, starts):
-        plan, controls, x = _run(task, theta, sim, requires_grad=with_vjp, env=env, start=start,
-                                 tool_poses=tool_poses)
-        first = x if first is None else first
+    for _, _, x in runs:
         if with_vjp:
             h, vjp = surface.heights_and_vjp(x)
             vjps.append(vjp)
         else:
             h = surface.heights(x)
         maps.append(h)
+    plan, controls, first = runs[-1][0], runs[-1][1], runs[0][2]
     return plan, controls, first, np.stack(maps), vjps
 
 
@@ -178,6 +243,17 @@ def rollout_with_grad(task: Task, theta, sim=None, env: EnvironmentSample | None
     return expected_rollout(task, theta, [env], sim=sim, with_grad=True)
 
 
+def _result(task: Task, plan, controls, first, maps, loss, grad_theta, t0, sim, timing) -> RolloutResult:
+    heights = maps.mean(axis=0)
+    return RolloutResult(
+        task=task.name, theta=plan.theta, physical=task.skill.physical(plan.theta),
+        waypoints=plan.waypoints(), controls=controls, particles=first, heights=heights,
+        features=task.features(heights), loss=loss, wall_time_s=time.perf_counter() - t0,
+        grad_theta=grad_theta, samplings=len(maps), timing=timing,
+        sample_losses=np.array([task.loss(h)[0] for h in maps]), floor_m=reading_floor(maps, sim.scene),
+    )
+
+
 def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None] | None = None, sim=None,
                      with_grad: bool = False, *, starts: Sequence[np.ndarray] | None = None,
                      tool_poses: np.ndarray | None = None) -> RolloutResult:
@@ -189,9 +265,10 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
     these container-frame poses, one per control step, instead of the skill's ideal controls (no
     gradient then: the timing is not a function of Θ the simulator sees).
 
-    The gradient of the mean map's loss needs dL/dh̄ before any draw's reverse pass, so with
-    more than one draw the draws are first run forward, then again with the tape and reversed
-    (2K forward and K reverse passes).
+    The gradient of the mean map's loss needs dL/dh̄ before any draw's reverse pass. A batch
+    simulator (``n_envs`` ≥ K) runs the K draws together with the tape, then reverses them together
+    (K forward and K reverse passes in one batch each); otherwise, with more than one draw, the
+    draws are first run forward, then again with the tape and reversed (2K forward and K reverse).
     """
     draws = _draws(envs, starts)
     if not draws:
@@ -205,26 +282,73 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
     t0 = time.perf_counter()
     sim = sim if sim is not None else make_simulator(task)
     envs, starts = [d[0] for d in draws], None if starts is None else [d[1] for d in draws]
-    single = len(draws) == 1
-    plan, controls, first, maps, vjps = read_draws(task, theta, sim, envs, with_vjp=with_grad and single,
+    K, B = len(draws), _batch(sim)
+    one_pass = K == 1 or (B > 1 and K <= B)  # every draw's tape alive when dL/dh̄ is known
+    plan, controls, first, maps, vjps = read_draws(task, theta, sim, envs, with_vjp=with_grad and one_pass,
                                                    starts=starts, tool_poses=tool_poses)
-    heights = maps.mean(axis=0)
-    loss, dL_dh = task.loss(heights)
+    loss, dL_dh = task.loss(maps.mean(axis=0))
     grad_theta = None
     if with_grad:
         grad_theta = np.zeros(task.skill.n_params)
-        for k, env in enumerate(envs):
-            if single:
-                vjp = vjps[0]
-            else:  # again, on the tape this time
-                _, _, _, _, (vjp,) = read_draws(task, theta, sim, [env], with_vjp=True,
-                                                starts=None if starts is None else [starts[k]])
-            grads = sim.backward(vjp(dL_dh / len(envs)))
+        if one_pass and B > 1:
+            seeds = [vjp(dL_dh / K) for vjp in vjps] + [None] * (B - K)
+            for grads in sim.backward_batch(seeds)[:K]:
+                grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
+        elif one_pass:
+            grads = sim.backward(vjps[0](dL_dh))
             grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
-    return RolloutResult(
-        task=task.name, theta=plan.theta, physical=task.skill.physical(plan.theta),
-        waypoints=plan.waypoints(), controls=controls, particles=first, heights=heights,
-        features=task.features(heights), loss=loss, wall_time_s=time.perf_counter() - t0,
-        grad_theta=grad_theta, samplings=len(envs), timing="ideal" if tool_poses is None else "planned",
-        sample_losses=np.array([task.loss(h)[0] for h in maps]), floor_m=reading_floor(maps, sim.scene),
-    )
+        else:  # again, on the tape this time: B draws at a time
+            step = max(B, 1)
+            for lo in range(0, K, step):
+                chunk_starts = None if starts is None else starts[lo : lo + step]
+                _, _, _, _, chunk_vjps = read_draws(task, theta, sim, envs[lo : lo + step], with_vjp=True,
+                                                    starts=chunk_starts)
+                seeds = [vjp(dL_dh / K) for vjp in chunk_vjps]
+                batch = sim.backward_batch(seeds + [None] * (B - len(seeds))) if B > 1 else [
+                    sim.backward(seeds[0])]
+                for grads in batch[: len(seeds)]:
+                    grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
+    return _result(task, plan, controls, first, maps, loss, grad_theta, t0, sim,
+                   "ideal" if tool_poses is None else "planned")
+
+
+def rollout_many(task: Task, thetas: Sequence, envs: Sequence[EnvironmentSample | None] | None = None,
+                 sim=None, with_grad: bool = False, on_result=None) -> list[RolloutResult]:
+    """One rollout of each Θ in ``thetas``, each from its own draw (``envs``: one per Θ; None: the
+    nominal start for all), with dL/dΘ if ``with_grad``: the rollouts of a causal map, a population,
+    central differences. A batch simulator (`make_simulator` with ``n_envs``) runs them ``n_envs``
+    at a time in the same launches; otherwise one after another, as `rollout`. ``on_result(i,
+    result)`` is called as each result is ready (a progress bar)."""
+    thetas = [np.asarray(t, dtype=float) for t in thetas]
+    envs = [None] * len(thetas) if envs is None else list(envs)
+    if len(envs) != len(thetas):
+        raise ConfigError(f"rollout_many: {len(envs)} environment draws for {len(thetas)} Θ: give one "
+                          "per Θ")
+    sim = sim if sim is not None else make_simulator(task)
+    B, out = _batch(sim), []
+    if B == 1:
+        for i, (theta, env) in enumerate(zip(thetas, envs, strict=True)):
+            out.append(expected_rollout(task, theta, [env], sim=sim, with_grad=with_grad))
+            if on_result is not None:
+                on_result(i, out[-1])
+        return out
+    surface = task.height_map
+    for lo in range(0, len(thetas), B):
+        t0 = time.perf_counter()
+        chunk = zip(thetas[lo : lo + B], envs[lo : lo + B], strict=True)
+        items = [(theta, env, None) for theta, env in chunk]
+        runs = _run_batch(task, items, sim, with_grad)
+        read = [surface.heights_and_vjp(x) if with_grad else (surface.heights(x), None) for _, _, x in runs]
+        losses = [task.loss(h) for h, _ in read]
+        grads = [None] * len(runs)
+        if with_grad:
+            seeds = [vjp(dL_dh) for (_, vjp), (_, dL_dh) in zip(read, losses, strict=True)]
+            grads = sim.backward_batch(seeds + [None] * (B - len(seeds)))[: len(seeds)]
+        for j, ((plan, controls, x), (h, _), (loss, _), g) in enumerate(
+            zip(runs, read, losses, grads, strict=True)
+        ):
+            grad_theta = None if g is None else controls.chain(np.asarray(g.controls, dtype=np.float64))
+            out.append(_result(task, plan, controls, x, h[None], loss, grad_theta, t0, sim, "ideal"))
+            if on_result is not None:
+                on_result(lo + j, out[-1])
+    return out

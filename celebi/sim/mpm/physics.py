@@ -231,10 +231,15 @@ class Physics:
 
     @ti.func
     def clear_slab_counts(self):
-        """Unrolled, so that it joins a kernel's serial part: a parallel loop of a few stores would
-        cost a launch on the thread pool (~40 µs on a CPU) for nothing."""
-        for i in ti.static(range(self.n_slabs)):
-            self.slab_count[i] = 0
+        """Unrolled for one environment, so that it joins a kernel's serial part: a parallel loop of a
+        few stores would cost a launch on the thread pool (~40 µs on a CPU) for nothing. A batch has
+        B times the slabs, too many to unroll (compile time): a loop."""
+        if ti.static(self.n_envs == 1):
+            for i in ti.static(range(self.n_slabs)):
+                self.slab_count[i] = 0
+        else:
+            for i in range(self.n_slabs):
+                self.slab_count[i] = 0
 
     @ti.func
     def slab_at(self, i, colour: ti.template()):

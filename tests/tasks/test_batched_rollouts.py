@@ -1,0 +1,82 @@
+"""Rollouts in batches (`make_simulator(n_envs=B)`): `expected_rollout`, `rollout_many` and
+`read_starts` on a batch simulator give what they give one draw at a time, to rounding (float64,
+one thread), gradients included — the K draws of an expected rollout with their gradient in one
+batch (one pass) or in several (two passes), and a list of Θ, each from its own draw."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from celebi.tasks import Task, default_batch_size, expected_rollout, make_simulator, rollout_many
+from celebi.tasks.environment import environment_draws
+from celebi.tasks.profiles import load_profile
+from celebi.tasks.rollout import read_starts
+
+pytestmark = pytest.mark.slow
+TINY = Path(__file__).parents[1] / "experiments" / "tiny" / "tiny.toml"
+RUNTIME = dict(arch="cpu", precision="f64", deterministic=True)
+
+
+@pytest.fixture(scope="module")
+def task():
+    return Task.load(load_profile(TINY).ensure_tasks() / "excavate-1.toml")
+
+
+@pytest.fixture(scope="module")
+def sims(task):
+    made = {B: make_simulator(task, n_envs=B, **RUNTIME) for B in (1, 2, 4)}
+    yield made
+    for sim in made.values():
+        sim.close()
+
+
+def assert_same_result(got, want) -> None:
+    np.testing.assert_allclose(got.heights, want.heights, rtol=0, atol=1e-9)
+    assert got.loss == pytest.approx(want.loss, rel=1e-7, abs=1e-12)
+    np.testing.assert_allclose(got.sample_losses, want.sample_losses, rtol=1e-7, atol=1e-12)
+    if want.grad_theta is not None:
+        np.testing.assert_allclose(got.grad_theta, want.grad_theta, rtol=1e-6,
+                                   atol=1e-8 * np.abs(want.grad_theta).max())
+    assert got.samplings == want.samplings
+    assert got.floor_m == (None if want.floor_m is None else pytest.approx(want.floor_m, rel=1e-6))
+
+
+@pytest.mark.parametrize("B", [2, 4], ids=["two-passes", "one-pass"])
+def test_an_expected_rollout_with_its_gradient_in_batches_is_the_one_draw_at_a_time(task, sims, B):
+    """Three draws: in a batch of 4 they run and reverse together; in a batch of 2, forward in two
+    batches, then again with the tape, in two batches."""
+    theta, draws = np.array([0.3, -0.2, 0.1, 0.0, 0.2]), environment_draws(0, 3)
+    want = expected_rollout(task, theta, draws, sim=sims[1], with_grad=True)
+    got = expected_rollout(task, theta, draws, sim=sims[B], with_grad=True)
+    assert_same_result(got, want)
+
+
+def test_many_thetas_each_from_its_own_draw_in_batches(task, sims):
+    """Five Θ on a batch of 2 (the last batch half full), with gradients, against one at a time."""
+    rng = np.random.default_rng(0)
+    thetas = rng.uniform(-0.5, 0.5, (5, task.skill.n_params))
+    draws = environment_draws(1, 5)
+    seen = []
+    got = rollout_many(task, thetas, draws, sim=sims[2], with_grad=True, on_result=lambda i, r: seen.append(i))
+    want = rollout_many(task, thetas, draws, sim=sims[1], with_grad=True)
+    assert seen == [0, 1, 2, 3, 4]
+    for g, w in zip(got, want, strict=True):
+        np.testing.assert_array_equal(g.theta, w.theta)
+        assert_same_result(g, w)
+
+
+def test_start_soils_are_read_in_batches(task, sims):
+    draws = environment_draws(2, 3)
+    np.testing.assert_allclose(read_starts(task, sims[2], draws), read_starts(task, sims[1], draws),
+                               rtol=0, atol=1e-9)
+
+
+def test_the_default_batch_holds_the_rollouts_within_a_particle_budget():
+    assert default_batch_size(1, 1440) == 1
+    assert default_batch_size(3, 1440) == 4
+    assert default_batch_size(75, 1440) == 8      # at most MAX_BATCH
+    assert default_batch_size(75, 5776) == 2      # about 12,000 particles in all
+    assert default_batch_size(75, 50_000) == 1
