@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from celebi.causal.ace import AceConfig, estimate_ace
 from celebi.causal.maps import CausalMap
-from celebi.tasks import Task, make_simulator, rollout
+from celebi.tasks import Task, default_batch_size, make_simulator, rollout_many
 from celebi.tasks.environment import EnvironmentNoise, EnvironmentSample
 from celebi.tasks.sources import update_with_physics_sources
 
@@ -54,20 +54,28 @@ def cache_key(task: Task, scene, config: AceConfig, noise: EnvironmentNoise, ref
 
 def sample_interventions(task: Task, sim, config: AceConfig, reference: np.ndarray,
                          noise: EnvironmentNoise, progress: bool = True) -> np.ndarray:
-    """(P, B, K, M) features of every do(θn = β) rollout; NaN where a feature does not exist."""
+    """(P, B, K, M) features of every do(θn = β) rollout; NaN where a feature does not exist. The
+    rollouts go through `rollout_many`: a batch simulator runs them ``n_envs`` at a time."""
     params = task.skill.param_names
     names = type(task.target_features()).NAMES
     out = np.full((len(params), len(config.betas), config.samples, len(names)), np.nan)
-    total = out.shape[0] * out.shape[1] * out.shape[2]
-    with tqdm(total=total, desc=f"do-interventions {task.name}", unit="rollout", disable=not progress) as bar:
-        for k in range(config.samples):          # outer: one soil settling per environment sample
-            env = EnvironmentSample(ENV_SEED_BASE + k, noise)
-            for n in range(len(params)):
-                for b, beta in enumerate(config.betas):
-                    theta = np.array(reference, dtype=float)
-                    theta[n] = beta
-                    out[n, b, k] = rollout(task, theta, sim, env=env).features.as_array()
-                    bar.update()
+    cells, thetas, envs = [], [], []
+    for k in range(config.samples):          # outer: one soil settling per environment sample
+        env = EnvironmentSample(ENV_SEED_BASE + k, noise)
+        for n in range(len(params)):
+            for b, beta in enumerate(config.betas):
+                theta = np.array(reference, dtype=float)
+                theta[n] = beta
+                cells.append((n, b, k))
+                thetas.append(theta)
+                envs.append(env)
+    with tqdm(total=len(cells), desc=f"do-interventions {task.name}", unit="rollout",
+              disable=not progress) as bar:
+        def record(i, result) -> None:
+            out[cells[i]] = result.features.as_array()
+            bar.update()
+
+        rollout_many(task, thetas, envs, sim=sim, on_result=record)
     return out
 
 
@@ -88,7 +96,10 @@ def causal_map(task: Task, *, sim=None, config: AceConfig | None = None,
         cached = CausalMap.load(path)
         cached.task = task.name
         return cached
-    sim = sim if sim is not None else make_simulator(task, scene=scene)
+    if sim is None:  # a batch of the map's rollouts at a time (`default_batch_size`)
+        n_rollouts = len(task.skill.param_names) * len(config.betas) * config.samples
+        n_envs = default_batch_size(n_rollouts, task.n_particles(scene))
+        sim = make_simulator(task, scene=scene, n_envs=n_envs)
     t0 = time.perf_counter()
     samples = sample_interventions(task, sim, config, reference, noise, progress)
     features = list(type(task.target_features()).NAMES)

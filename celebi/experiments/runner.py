@@ -115,8 +115,9 @@ def is_finished(spec: RunSpec, out: Path, settings: dict) -> bool:
     return bool(data.get("complete")) and data.get("settings") == settings
 
 
-def simulator_for(task, arch: str = "auto"):
-    """One simulator per worker process, scene and ``arch`` (each new scene compiles its kernels).
+def simulator_for(task, arch: str = "auto", n_envs: int = 1):
+    """One simulator per worker process, scene, ``arch`` and batch size ``n_envs`` (each new scene
+    compiles its kernels).
 
     Shared by every task of the scene with the same particle count; valid only for rollouts that
     pass their start particles explicitly, as every rollout with an environment sample does. A
@@ -128,13 +129,13 @@ def simulator_for(task, arch: str = "auto"):
 
     scene = load_scene(task.scene_path())
     arch = resolve_arch(arch, arch != "cpu" and cuda_available())  # "auto" and what it stands for: one
-    key = (scene.model_dump_json(), task.spec.particle_volume_m3, arch)
+    key = (scene.model_dump_json(), task.spec.particle_volume_m3, arch, n_envs)
     sim = _SIMULATORS.get(key)
     n = None if task.initial_particles is None else len(task.initial_particles)
     live = current_runtime()
     stale = sim is not None and (live is None or live.generation != sim.runtime.generation)
     if sim is None or stale or (n is not None and n != sim.n_particles):
-        sim = _SIMULATORS[key] = make_simulator(task, arch=arch, scene=scene)
+        sim = _SIMULATORS[key] = make_simulator(task, arch=arch, scene=scene, n_envs=n_envs)
     return sim
 
 
@@ -219,12 +220,16 @@ def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, arch: st
     """The causal maps of ``tasks`` (one process: tasks with the same start state share a map)."""
     from celebi.causal.interventions import causal_map
     from celebi.causal.plots import save_heatmap_png, save_response_png
+    from celebi.sim import load_scene
+    from celebi.tasks import default_batch_size
 
     keys = {}
     for name in tasks:
         task = _task(task_dir, name)
-        cmap = causal_map(task, sim=simulator_for(task, arch), config=AceConfig(**settings["ace"]),
-                          progress=False)
+        ace = AceConfig(**settings["ace"])
+        rollouts = task.skill.n_params * len(ace.betas) * ace.samples  # in batches (`rollout_many`)
+        batch = default_batch_size(rollouts, task.n_particles(load_scene(task.scene_path())))
+        cmap = causal_map(task, sim=simulator_for(task, arch, batch), config=ace, progress=False)
         stem = Path(out) / "causal" / f"{name}"
         cmap.save(f"{stem}.json")
         save_heatmap_png(cmap, f"{stem}_map.png")

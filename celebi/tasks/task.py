@@ -128,6 +128,15 @@ class Task:
     def target(self) -> np.ndarray:
         return self.grid.check(self._array(self.spec.target, "target height map"), f"{self.name} target")
 
+    def n_particles(self, scene) -> int:
+        """Particles of the task's start soil: its own, or ``scene``'s soil box sampled."""
+        if self.initial_particles is not None:
+            return len(self.initial_particles)
+        from celebi.sim.sampling import sample_box
+
+        soil = scene.soil
+        return len(sample_box(soil.box_min, soil.box_max, scene.lattice_spacing, soil.jitter, soil.seed)[0])
+
     @cached_property
     def initial_particles(self) -> np.ndarray | None:
         """(N, 3) start positions, or None for the scene's own soil box."""

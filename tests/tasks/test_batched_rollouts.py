@@ -80,3 +80,15 @@ def test_the_default_batch_holds_the_rollouts_within_a_particle_budget():
     assert default_batch_size(75, 1440) == 8      # at most MAX_BATCH
     assert default_batch_size(75, 5776) == 2      # about 12,000 particles in all
     assert default_batch_size(75, 50_000) == 1
+
+
+def test_a_causal_maps_interventions_in_batches_are_the_one_at_a_time(task, sims):
+    """The do-interventions of a map (5 parameters × 3 β × 2 soils = 30 rollouts) on a batch of 4."""
+    from celebi.causal.ace import AceConfig
+    from celebi.causal.interventions import sample_interventions
+    from celebi.tasks.environment import EnvironmentNoise
+
+    config, reference = AceConfig(betas=[-1.0, 0.0, 1.0], samples=2), np.zeros(task.skill.n_params)
+    got = sample_interventions(task, sims[4], config, reference, EnvironmentNoise(), progress=False)
+    want = sample_interventions(task, sims[1], config, reference, EnvironmentNoise(), progress=False)
+    np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-10)
