@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from celebi.errors import ConfigError
 from celebi.tasks.environment import EnvironmentSample
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
-from celebi.tasks.rollout import expected_rollout, rollout, rollout_with_grad
+from celebi.tasks.rollout import expected_rollout, rollout, rollout_many, rollout_with_grad
 from celebi.tasks.task import Task
 
 
@@ -138,23 +138,32 @@ def check_gradient(
     theta, steps = check_inputs(task, theta, eps)
     names = task.skill.param_names
     envs = _environments(samples)
-    if sim is None:
-        from celebi.tasks.rollout import make_simulator
-
-        sim = make_simulator(task)
     grads, forwards = estimator.rollouts(len(names))
-    total = len(envs) * (grads + forwards + 2 * len(steps) * len(names))
+    sides = [(e, n, sign) for e in steps for n in range(len(names)) for sign in (1.0, -1.0)]
+    if sim is None:  # the differences' rollouts in batches (one draw each: `rollout_many`)
+        from celebi.sim import load_scene
+        from celebi.tasks.rollout import default_batch_size, make_simulator
+
+        n_particles = task.n_particles(load_scene(task.scene_path()))
+        sim = make_simulator(task, n_envs=default_batch_size(len(sides) if len(envs) == 1 else len(envs),
+                                                             n_particles))
+    total = len(envs) * (grads + forwards + len(sides))
     bar = tqdm(total=total, desc=f"gradient check {task.name}", unit="rollout", disable=not progress)
     estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs)
     bar.update(len(envs) * (grads + forwards))
-    fd = {e: np.zeros(len(names)) for e in steps}
-    for e in steps:
-        for n in range(len(names)):
+    losses = {}
+    if len(envs) == 1:  # Θ ± ε eₙ, every side its own rollout, as many at a time as the simulator holds
+        thetas = [theta + sign * e * np.eye(len(names))[n] for e, n, sign in sides]
+        results = rollout_many(task, thetas, envs * len(thetas), sim=sim,
+                               on_result=lambda i, r: bar.update())
+        losses = {side: r.loss for side, r in zip(sides, results, strict=True)}
+    else:  # each side an expected rollout over the K draws (which a batch simulator runs together)
+        for e, n, sign in sides:
             delta = np.eye(len(names))[n] * e
-            up = expected_rollout(task, theta + delta, envs, sim=sim).loss
-            down = expected_rollout(task, theta - delta, envs, sim=sim).loss
-            fd[e][n] = (up - down) / (2 * e)
-            bar.update(2 * len(envs))
+            losses[e, n, sign] = expected_rollout(task, theta + sign * delta, envs, sim=sim).loss
+            bar.update(len(envs))
+    fd = {e: np.array([(losses[e, n, 1.0] - losses[e, n, -1.0]) / (2 * e) for n in range(len(names))])
+          for e in steps}
     bar.close()
     return GradientCheck(task=task.name, theta=theta, names=tuple(names), samples=len(envs),
                          loss=estimate.result.loss, analytic=estimate.grad, finite_differences=fd,

@@ -92,3 +92,14 @@ def test_a_causal_maps_interventions_in_batches_are_the_one_at_a_time(task, sims
     got = sample_interventions(task, sims[4], config, reference, EnvironmentNoise(), progress=False)
     want = sample_interventions(task, sims[1], config, reference, EnvironmentNoise(), progress=False)
     np.testing.assert_allclose(got, want, rtol=1e-7, atol=1e-10)
+
+
+def test_gradchecks_central_differences_in_batches_are_the_one_at_a_time(task, sims):
+    from celebi.tasks.gradcheck import check_gradient
+
+    theta = np.array([0.2, 0.1, -0.1, 0.0, 0.3])
+    got = check_gradient(task, theta, eps=(0.05,), sim=sims[4])
+    want = check_gradient(task, theta, eps=(0.05,), sim=sims[1])
+    np.testing.assert_allclose(got.finite_differences[0.05], want.finite_differences[0.05], rtol=1e-6,
+                               atol=1e-9)
+    np.testing.assert_allclose(got.analytic, want.analytic, rtol=1e-6, atol=1e-9)
