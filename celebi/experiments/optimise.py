@@ -45,7 +45,7 @@ from celebi.optim.methods import (
     make_optimiser,
 )
 from celebi.optim.methods import method as method_row
-from celebi.tasks import Task, expected_rollout
+from celebi.tasks import Task, expected_rollout, rollout_many
 from celebi.tasks.environment import EnvironmentNoise, environment_draws
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
 from celebi.tasks.rollout import read_starts
@@ -154,23 +154,40 @@ def run_epochs(task: Task, optimiser: Optimiser, sim, epochs: int, *, envs=(None
     their start soils ``starts``, default the task's); one record per epoch.
 
     A gradient method's epoch is one gradient estimate (``estimator``; default reverse mode) at
-    the Θ it asks; CMA-ES's one forward expected rollout. Each record carries the cost so far in
+    the Θ it asks; CMA-ES's one forward expected rollout — on a batch simulator with one draw, the
+    running generation's candidates are asked and rolled out a batch at a time (`rollout_many`)
+    and told one per epoch, as they would be alone. Each record carries the cost so far in
     forward-rollout equivalents, a gradient rollout at ``gradient_cost_ratio``."""
     estimator = estimator or GradientEstimator()
     rng = rng if rng is not None else np.random.default_rng(0)
     envs = list(envs)
     t0, records, spent = (time.perf_counter(), time.process_time()), [], 0.0
+    # a population method on a batch simulator, one draw per candidate: as many of the running
+    # generation's candidates at a time as the batch holds (asked together, told one by one as before)
+    batched = (not optimiser.method.needs_gradient and getattr(sim, "n_envs", 1) > 1 and len(envs) == 1
+               and (starts is None or len(starts) == 1))
+    ready: list = []  # (Θ, its result) asked and rolled out, not told yet
     for epoch in range(1, epochs + 1):
-        (theta,) = optimiser.ask(1)
-        if optimiser.method.needs_gradient:
-            estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs, starts=starts)
-            result, grad = estimate.result, estimate.grad
-            cost = result.samplings + estimate.forward_rollouts
-            spent += epoch_cost(True, result.samplings, gradient_cost_ratio, estimate.forward_rollouts)
-        else:
-            result = expected_rollout(task, theta, envs, sim=sim, starts=starts)
+        if batched:
+            if not ready:
+                thetas = optimiser.ask(min(sim.n_envs, epochs - epoch + 1))
+                per_theta = None if starts is None else list(starts) * len(thetas)
+                results = rollout_many(task, thetas, envs * len(thetas), sim=sim, starts=per_theta)
+                ready = list(zip(thetas, results, strict=True))
+            theta, result = ready.pop(0)
             grad, cost = None, result.samplings
             spent += epoch_cost(False, result.samplings, gradient_cost_ratio)
+        else:
+            (theta,) = optimiser.ask(1)
+            if optimiser.method.needs_gradient:
+                estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs, starts=starts)
+                result, grad = estimate.result, estimate.grad
+                cost = result.samplings + estimate.forward_rollouts
+                spent += epoch_cost(True, result.samplings, gradient_cost_ratio, estimate.forward_rollouts)
+            else:
+                result = expected_rollout(task, theta, envs, sim=sim, starts=starts)
+                grad, cost = None, result.samplings
+                spent += epoch_cost(False, result.samplings, gradient_cost_ratio)
         step = optimiser.tell([Evaluation(theta, float(result.loss), grad, result.features)], cost=cost)
         extra = {}
         if grad is not None:

@@ -313,30 +313,33 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
 
 
 def rollout_many(task: Task, thetas: Sequence, envs: Sequence[EnvironmentSample | None] | None = None,
-                 sim=None, with_grad: bool = False, on_result=None) -> list[RolloutResult]:
+                 sim=None, with_grad: bool = False, on_result=None, *,
+                 starts: Sequence[np.ndarray | None] | None = None) -> list[RolloutResult]:
     """One rollout of each Θ in ``thetas``, each from its own draw (``envs``: one per Θ; None: the
-    nominal start for all), with dL/dΘ if ``with_grad``: the rollouts of a causal map, a population,
-    central differences. A batch simulator (`make_simulator` with ``n_envs``) runs them ``n_envs``
-    at a time in the same launches; otherwise one after another, as `rollout`. ``on_result(i,
-    result)`` is called as each result is ready (a progress bar)."""
+    nominal start for all; ``starts``: one start soil per Θ instead of the task's), with dL/dΘ if
+    ``with_grad``: the rollouts of a causal map, a population, central differences. A batch
+    simulator (`make_simulator` with ``n_envs``) runs them ``n_envs`` at a time in the same launches;
+    otherwise one after another, as `rollout`. ``on_result(i, result)`` is called as each result is
+    ready (a progress bar)."""
     thetas = [np.asarray(t, dtype=float) for t in thetas]
     envs = [None] * len(thetas) if envs is None else list(envs)
-    if len(envs) != len(thetas):
-        raise ConfigError(f"rollout_many: {len(envs)} environment draws for {len(thetas)} Θ: give one "
-                          "per Θ")
+    starts = [None] * len(thetas) if starts is None else list(starts)
+    if not len(envs) == len(starts) == len(thetas):
+        raise ConfigError(f"rollout_many: {len(envs)} environment draws and {len(starts)} start soils for "
+                          f"{len(thetas)} Θ: give one per Θ")
     sim = sim if sim is not None else make_simulator(task)
     B, out = _batch(sim), []
     if B == 1:
-        for i, (theta, env) in enumerate(zip(thetas, envs, strict=True)):
-            out.append(expected_rollout(task, theta, [env], sim=sim, with_grad=with_grad))
+        for i, (theta, env, start) in enumerate(zip(thetas, envs, starts, strict=True)):
+            out.append(expected_rollout(task, theta, [env], sim=sim, with_grad=with_grad,
+                                        starts=None if start is None else [start]))
             if on_result is not None:
                 on_result(i, out[-1])
         return out
     surface = task.height_map
     for lo in range(0, len(thetas), B):
         t0 = time.perf_counter()
-        chunk = zip(thetas[lo : lo + B], envs[lo : lo + B], strict=True)
-        items = [(theta, env, None) for theta, env in chunk]
+        items = list(zip(thetas[lo : lo + B], envs[lo : lo + B], starts[lo : lo + B], strict=True))
         runs = _run_batch(task, items, sim, with_grad)
         read = [surface.heights_and_vjp(x) if with_grad else (surface.heights(x), None) for _, _, x in runs]
         losses = [task.loss(h) for h, _ in read]

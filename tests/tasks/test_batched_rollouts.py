@@ -103,3 +103,18 @@ def test_gradchecks_central_differences_in_batches_are_the_one_at_a_time(task, s
     np.testing.assert_allclose(got.finite_differences[0.05], want.finite_differences[0.05], rtol=1e-6,
                                atol=1e-9)
     np.testing.assert_allclose(got.analytic, want.analytic, rtol=1e-6, atol=1e-9)
+
+
+def test_cma_es_asks_a_batch_of_its_generation_at_a_time_and_learns_the_same(task, sims):
+    """CMA-ES at a budget of 2 gradient epochs (its rollouts planned in generations) on a batch of 4:
+    the same candidates and, to rounding, the same losses as one rollout at a time."""
+    from celebi.experiments.optimise import RunSettings, run_method
+
+    settings = RunSettings(epochs=2)
+    got = run_method(task, "cma-es", 3, sims[4], settings)
+    want = run_method(task, "cma-es", 3, sims[1], settings)
+    assert len(got.records) == len(want.records) > sims[4].n_envs
+    for g, w in zip(got.records, want.records, strict=True):
+        np.testing.assert_allclose(g.theta, w.theta, rtol=1e-9, atol=1e-12)
+        assert g.loss_m == pytest.approx(w.loss_m, rel=1e-7, abs=1e-12)
+    assert got.optimiser.state() == want.optimiser.state()
