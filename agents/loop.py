@@ -67,10 +67,14 @@ class ModelConfig(ConfigModel):
 class LoopIdentifyConfig(ConfigModel):
     """After each measurement the model's soil is refitted to every execution measured so far
     (`celebi.identify`), so the next Θ is optimised on the soil the world showed. ``enabled``:
-    off, the model keeps the scene's soil throughout. The rest is `celebi.identify.IdentifyConfig`'s,
-    sized for a round: a few steps, no loss profiles (``celebi-agent calibrate soil`` reports those)."""
+    off, the model keeps the scene's soil throughout. ``after_last_round``: also refit after the last
+    round, whose fit no round uses (the costliest refit of a run: every execution; off by default —
+    ``celebi-agent calibrate soil --bags`` fits the round bags offline). The rest is
+    `celebi.identify.IdentifyConfig`'s, sized for a round: a few steps, no loss profiles (``celebi-agent
+    calibrate soil`` reports those)."""
 
     enabled: bool = True
+    after_last_round: bool = False
     parameters: list[str] = Field(default_factory=lambda: list(DEFAULT_PARAMETERS))
     # each step rolls out every execution so far with its gradient along the robot's real timing (~580
     # steps for an excavation, ~40 s at 1 particle per cell on 2 cores): a few steps per round
@@ -151,6 +155,8 @@ class RoundRecord:
     # the soil the next round's model holds: refitted to every execution so far (None: not refitted)
     identified: dict[str, float] | None = None
     identification: dict | None = None  # its losses before / after the fit and their floor (m)
+    # the soil this round's predictions were made with (the start's, or the last round's refit)
+    model_soil: dict[str, float] | None = None
 
 
 def level_task_from(measured: np.ndarray, particles: np.ndarray, excavation: Task, root: Path) -> Task:
@@ -251,6 +257,7 @@ def run_loop(
         if config.level_rounds:
             phases.append(("level", None, config.level, config.level_rounds))
         index, executions = 0, []
+        total_rounds = sum(n for *_, n in phases)
         for phase, phase_task, pc, n_rounds in phases:
             if phase_task is None:
                 start = model.restart_from(measured, task.grid, seed=index + 1)
@@ -270,6 +277,7 @@ def run_loop(
                 theta, losses, reasons = model.optimise(theta, pc.iterations, seed=index, desc=desc)
                 echo(f"round {index} ({phase}): Θ = {np.round(theta, 3).tolist()}; predicting both timings")
                 ideal, planned = model.predict(theta)
+                model_soil = model.soil(config.identify.parameters)
                 bag = rdir / "bag" if config.record else None
                 recorder = Recorder(client.session, client.keys, bag).start() if bag is not None else None
                 try:
@@ -295,6 +303,7 @@ def run_loop(
                 if config.identify.enabled:
                     executions.append(round_execution(model, phase_task, theta, measured, meas.heights,
                                                       bag, result.request_id, scene.time.dt, index))
+                if config.identify.enabled and (index < total_rounds or config.identify.after_last_round):
                     echo(f"round {index} ({phase}): refitting the model's soil to {len(executions)} "
                          f"execution(s) ({', '.join(config.identify.parameters)})")
                     fit = model.refit(executions, config.identify.identify_config(seed=index))
@@ -307,6 +316,9 @@ def run_loop(
                          + ", ".join(f"{k} {v:.3g}" for k, v in identified.items())
                          + f" (fit loss {fit.loss_start_m * 1e3:.2f} → {fit.loss_fit_m * 1e3:.2f} mm, "
                          f"{format_floor(fit.floor_m)})")
+                elif config.identify.enabled:
+                    echo(f"round {index} ({phase}): the last round; its soil refit, which no round uses, "
+                         "is skipped ([identify] after_last_round)")
                 measured = meas.heights
                 rec = RoundRecord(
                     phase=phase,
@@ -328,6 +340,7 @@ def run_loop(
                     guidance=reasons,
                     identified=identified,
                     identification=identification,
+                    model_soil=model_soil,
                 )
                 records.append(rec)
                 for name, h in (
@@ -365,4 +378,18 @@ def run_loop(
                         indent=2,
                     )
                 )
+        for line in round_table(records):
+            echo(line)
     return report
+
+
+def round_table(records: list[RoundRecord]) -> list[str]:
+    """Per round: the prediction errors of both timings against the prediction's floor, and the soil
+    the model predicted with (the start's in round 1, then each round's refit)."""
+    lines = ["round  phase     prediction error ideal / planned (mm)  floor (mm)  model soil predicted with"]
+    for r in records:
+        floor = "—" if r.prediction_floor_planned_m is None else f"{r.prediction_floor_planned_m * 1e3:.2f}"
+        soil = ", ".join(f"{k} {v:.3g}" for k, v in (r.model_soil or {}).items()) or "—"
+        lines.append(f"{r.index:>5}  {r.phase:<8}  {r.prediction_error_ideal_m * 1e3:>17.2f} / "
+                     f"{r.prediction_error_planned_m * 1e3:<18.2f}  {floor:>10}  {soil}")
+    return lines

@@ -84,7 +84,8 @@ class LoopModel:
     def __init__(self, config: LoopConfig, scene, hardware: HardwareConfig):
         self.config = config
         m = config.model
-        self.model = SoilModel(scene, hardware, arch=m.arch, precision=m.precision, deterministic=m.deterministic)
+        self.model = SoilModel(scene, hardware, arch=m.arch, precision=m.precision,
+                               deterministic=m.deterministic)
         self.task: Task | None = None
         self.guide = None
 
@@ -133,6 +134,13 @@ class LoopModel:
     def planned_poses(self, theta: np.ndarray) -> np.ndarray:
         return self.model.planned_poses(self.task, theta)
 
+    def soil(self, names) -> dict[str, float]:
+        """The model's soil parameters ``names`` as it holds them now (what its next prediction uses)."""
+        from celebi.identify.parameters import current_values
+
+        held = current_values(self.model.sim)
+        return {name: float(held[name]) for name in names}
+
     def refit(self, executions, config):
         """Fit the model's soil to ``executions`` (`celebi.identify.identify` on the model's own
         simulator, whose particle count it keeps); the simulator holds the fit afterwards."""
@@ -169,6 +177,9 @@ class ModelProcess(WorkerProcess):
 
     def planned_poses(self, theta: np.ndarray) -> np.ndarray:
         return self.call("planned_poses", theta)
+
+    def soil(self, names) -> dict[str, float]:
+        return self.call("soil", list(names))
 
     def refit(self, executions, config):
         return self.call("refit", executions, config)

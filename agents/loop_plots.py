@@ -67,10 +67,11 @@ def save_round_plot(
 
 
 def save_loss_plot(path: Path, records) -> Path:
-    """Measured and predicted loss per round, and each timing's prediction error beside the
-    prediction's floor (what two predictions from other samplings of the soil differ by)."""
+    """Measured and predicted loss per round, each timing's prediction error beside the prediction's
+    floor (what two predictions from other samplings of the soil differ by), and the soil the model
+    predicted each round with (the friction angle; the Coulomb frictions on the right axis)."""
     k = [r.index for r in records]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.6))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 3.6))
     a.plot(k, [1e3 * r.measured_loss for r in records], "o-", label="measured")
     a.plot(k, [1e3 * r.predicted_loss_ideal for r in records], "s--", label="predicted (ideal timing)")
     a.plot(k, [1e3 * r.predicted_loss_planned for r in records], "^--", label="predicted (planned timing)")
@@ -85,10 +86,30 @@ def save_loss_plot(path: Path, records) -> Path:
     b.set_xlabel("round")
     b.set_ylabel("mean |predicted − measured| (mm)")
     b.legend(fontsize=8)
-    for ax in (a, b):
+    _soil_panel(c, records)
+    for ax in (a, b, c):
         ax.set_xticks(k)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _soil_panel(ax, records) -> None:
+    """The model's soil per round (``model_soil``: what the round predicted with)."""
+    k = [r.index for r in records]
+    names = list(records[0].model_soil or {}) if records else []
+    twin = ax.twinx() if any(n != "friction_angle_deg" for n in names) else None
+    for i, name in enumerate(names):
+        on = ax if name == "friction_angle_deg" else twin
+        on.plot(k, [(r.model_soil or {}).get(name, np.nan) for r in records], "o-" if on is ax else "x--",
+                color=f"C{i}", label=name)
+    ax.set_xlabel("round")
+    ax.set_ylabel("friction angle (°)")
+    ax.set_title("model soil predicted with", fontsize=9)
+    if twin is not None:
+        twin.set_ylabel("Coulomb friction")
+        twin.legend(fontsize=7, loc="lower right")
+    if names:
+        ax.legend(fontsize=7, loc="upper left")

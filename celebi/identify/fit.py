@@ -202,15 +202,18 @@ class Identification:
         apply_values(self.sim, values)
         return [m.evaluate(self.sim, with_grad=with_grad, names=self.names) for m in self.models]
 
-    def objective(self, z: np.ndarray) -> tuple[float, float, list, np.ndarray]:
-        """(data loss, prior, evaluations, d(objective)/dz) at ``z``."""
+    def objective(self, z: np.ndarray,
+                  with_grad: bool = True) -> tuple[float, float, list, np.ndarray | None]:
+        """(data loss, prior, evaluations, d(objective)/dz — None without ``with_grad``) at ``z``."""
         values = self.values_at(z)
-        evals = self.evaluate(values, with_grad=True)
+        evals = self.evaluate(values, with_grad=with_grad)
         k = len(evals)
         loss = sum(e.loss for e in evals) / k
+        prior, g_prior = self.prior(z)
+        if not with_grad:
+            return loss, prior, evals, None
         half = np.array([(self.ranges[n][1] - self.ranges[n][0]) / 2.0 for n in self.names])
         g = np.array([sum(e.gradient[n] for e in evals) / k for n in self.names]) * half
-        prior, g_prior = self.prior(z)
         return loss, prior, evals, g + g_prior
 
     def run(self, progress: bool = False,
@@ -223,10 +226,12 @@ class Identification:
         bar = tqdm(range(c.iterations), desc="identifying", unit="it", disable=not progress, leave=False)
         for it in bar:
             t = time.perf_counter()
-            loss, prior, evals, g = self.objective(z)
+            # the last iterate takes no step: it is read forward only (a reverse pass is ~2/3 of a step)
+            last = it == c.iterations - 1
+            loss, prior, evals, g = self.objective(z, with_grad=not last)
+            gradient = None if g is None else {n: float(gi) for n, gi in zip(self.names, g, strict=True)}
             rec = IterationRecord(iteration=it, loss_m=loss, prior_m=prior, losses_m=[e.loss for e in evals],
-                                  values=self.values_at(z),
-                                  gradient_z={n: float(gi) for n, gi in zip(self.names, g, strict=True)},
+                                  values=self.values_at(z), gradient_z=gradient,
                                   wall_s=time.perf_counter() - t)
             records.append(rec)
             if it == 0:
@@ -237,7 +242,7 @@ class Identification:
                 best = (loss + prior, it, z.copy(), evals)
             bar.set_postfix(loss_mm=f"{loss * 1e3:.3f}",
                             **{n[:12]: f"{val:.3g}" for n, val in rec.values.items()})
-            if it == c.iterations - 1:
+            if last:
                 break
             b1, b2 = ADAM_BETAS
             m = b1 * m + (1 - b1) * g

@@ -12,14 +12,14 @@ from pydantic import BaseModel
 class IterationRecord(BaseModel):
     """One iteration: the data loss (mean over executions, m), the prior's penalty (m), the
     parameters (physical units) it was evaluated at, and the gradient of the objective per
-    normalised unit."""
+    normalised unit (None for the last iteration, which takes no step: read forward only)."""
 
     iteration: int
     loss_m: float
     prior_m: float
     losses_m: list[float]
     values: dict[str, float]
-    gradient_z: dict[str, float]
+    gradient_z: dict[str, float] | None = None
     wall_s: float
 
 
@@ -102,5 +102,6 @@ class IdentificationResult(BaseModel):
             for r in self.iterations:
                 w.writerow([r.iteration, f"{r.loss_m:.9g}", f"{r.prior_m:.9g}",
                             *(f"{r.values[n]:.9g}" for n in names),
-                            *(f"{r.gradient_z[n]:.9g}" for n in names), f"{r.wall_s:.3f}"])
+                            *(f"{r.gradient_z[n]:.9g}" if r.gradient_z else "" for n in names),
+                            f"{r.wall_s:.3f}"])
         return path
