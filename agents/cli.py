@@ -272,18 +272,22 @@ def demo(
     task: Annotated[str, typer.Option("--task")] = "excavate-1",
     rounds: Annotated[int, typer.Option("--rounds", min=1)] = 1,
     method: Annotated[
-        str, typer.Option("--method", help="The loop's optimiser (causal estimates causal maps first).")
-    ] = "rmsprop-0.1",
+        str | None, typer.Option("--method", help="The loop's optimiser (causal estimates causal maps first; "
+                                                  "default: rmsprop-0.1, or --loop-config's).")
+    ] = None,
     calibrate: Annotated[bool, typer.Option(
         "--calibrate/--no-calibrate", help="Calibrate the simulated cell (hand-eye, container) before the "
                                            "loop; without it the loop runs on the nominal frames.")] = True,
+    loop_config: Annotated[Path | None, typer.Option(
+        "--loop-config", help="A loop TOML run as it is (default: the packaged one with the demo's method, "
+                              "2 rollouts a round and one levelling round).")] = None,
 ) -> None:
     """Start a simulated robot agent and camera agent as processes, calibrate the cell, run the loop end to
     end, stop them."""
     from agents.demo import run_demo
 
     _logging(False)
-    run_demo(out, task, rounds, echo=typer.echo, method=method, calibrate=calibrate)
+    run_demo(out, task, rounds, echo=typer.echo, method=method, calibrate=calibrate, loop_config=loop_config)
 
 
 @app.command()

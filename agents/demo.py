@@ -35,10 +35,17 @@ DEMO_CAMERA = ("[camera]\nwidth_px = 960\nheight_px = 540\nfx_px = 690.0\nfy_px 
                "wall_thickness_m = 0.008\n")
 
 
-def demo_loop_config(method: str = DEMO_METHOD, cell: str | None = None) -> LoopConfig:
+def demo_loop_config(method: str | None = None, cell: str | None = None,
+                     loop_config: Path | None = None) -> LoopConfig:
+    """The demo's loop: the packaged loop TOML with ``method`` (default rmsprop-0.1), 2 rollouts per
+    excavation round and one levelling round of 1 — or the loop TOML ``loop_config`` as it is (its own
+    method unless ``method`` is given) — on ``cell``."""
+    if loop_config is not None:
+        config = load_loop_config(loop_config).replace(cell=cell)
+        return config if method is None else config.replace(method=method)
     return load_loop_config().replace(
-        method=method, excavate=PhaseConfig(iterations=2), level=PhaseConfig(iterations=1), level_rounds=1,
-        cell=cell,
+        method=method or DEMO_METHOD, excavate=PhaseConfig(iterations=2), level=PhaseConfig(iterations=1),
+        level_rounds=1, cell=cell,
     )
 
 
@@ -60,8 +67,9 @@ def run_demo(
     task: str = "excavate-1",
     rounds: int = 1,
     echo: Callable[[str], None] = print,
-    method: str = DEMO_METHOD,
+    method: str | None = None,
     calibrate: bool = True,
+    loop_config: Path | None = None,
 ) -> Path:
     out = Path(out)
     prepare_out(out)
@@ -78,9 +86,8 @@ def run_demo(
             line = f'cell = "{cell_file.resolve()}"'
             cell = start_sim_cell(out / "agents-calibrated", PREFIX, robot_extra=line, camera_extra=line,
                                   sim_extra=DEMO_CAMERA)
-        report = run_loop(cell.settings, PREFIX, task, rounds,
-                          demo_loop_config(method, str(cell_file.resolve()) if cell_file else None),
-                          out=out, wait_s=10.0, echo=echo)
+        loop = demo_loop_config(method, str(cell_file.resolve()) if cell_file else None, loop_config)
+        report = run_loop(cell.settings, PREFIX, task, rounds, loop, out=out, wait_s=10.0, echo=echo)
     finally:
         codes = cell.close()
     _check_codes(codes, cell.folder)

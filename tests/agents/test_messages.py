@@ -147,3 +147,21 @@ def test_the_loop_offers_celebi_optimises_methods_and_defaults_to_the_causal_one
     with pytest.raises(ConfigError, match="causal, rmsprop-0.1, rmsprop-0.01, cma-es"):
         method("causal+smoothed", COMPARISON)
     assert method("causal+smoothed").smoothed and "causal+smoothed" in METHODS
+
+
+def test_the_demo_runs_its_own_loop_or_a_loop_toml_as_it_is(tmp_path):
+    """`celebi-agent demo --loop-config FILE` runs the file's loop (its method, rounds of levelling, model),
+    only the cell replaced by the calibration's; without it the demo's lighter loop."""
+    from agents.demo import DEMO_METHOD, demo_loop_config
+    from agents.loop import DEFAULT_LOOP_CONFIG
+
+    own = demo_loop_config(cell="lab.toml")
+    assert (own.method, own.excavate.iterations, own.level_rounds) == (DEMO_METHOD, 2, 1)
+    assert own.cell == "lab.toml"
+    file = tmp_path / "loop.toml"
+    file.write_text(DEFAULT_LOOP_CONFIG.read_text().replace("level_rounds = 1 ", "level_rounds = 0 "))
+    given = demo_loop_config(cell="lab.toml", loop_config=file)
+    assert (given.method, given.excavate.iterations, given.level_rounds) == ("causal", 3, 0)
+    assert given.cell == "lab.toml"
+    assert given.model.scene_overrides == own.model.scene_overrides  # the file's model, the packaged one here
+    assert demo_loop_config(method="cma-es", loop_config=file).method == "cma-es"
