@@ -15,6 +15,7 @@ At most `MAX_IDLE` instances wait (the oldest is destroyed first); `clear` frees
 from __future__ import annotations
 
 import json
+import os
 
 from celebi.sim.config import SceneConfig
 from celebi.sim.kernels import MPMKernels
@@ -29,7 +30,8 @@ def layout_key(scene: SceneConfig, n_particles: int, dtype, generation: int, n_e
     """What `MPMKernels` compiles in (`MPMKernels.compiled_scene`, the particle count, the
     precision, the batch size) and the Taichi runtime it lives in."""
     data = MPMKernels.compiled_scene(scene)
-    return generation, int(n_particles), str(dtype), int(n_envs), json.dumps(data, sort_keys=True)
+    scatter = os.environ.get("CELEBI_SCATTER", "auto")  # compiled in (`celebi.sim.mpm.storage.scatter_mode`)
+    return generation, int(n_particles), str(dtype), int(n_envs), scatter, json.dumps(data, sort_keys=True)
 
 
 def _drop_dead() -> int | None:

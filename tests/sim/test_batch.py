@@ -157,3 +157,25 @@ def test_batch_inputs_are_checked_per_environment(batch):
         batch.set_material({"friction_angle_deg": 30.0}, env=3)
     with pytest.raises(ConfigError, match="use run_batch"):
         batch.run(np.zeros((2, 6)))
+
+
+def test_the_gpus_atomic_scatter_gives_the_slabs_result(monkeypatch, envs):
+    """The scatter a GPU runs (every particle at once, atomic adds: `CELEBI_SCATTER=atomic`), here on
+    the CPU's one thread, against the CPU's slab-coloured scatter: the same dig to rounding (the sums
+    add in another order), gradients included."""
+    monkeypatch.setenv("CELEBI_SCATTER", "atomic")
+    atomic = make_sim(case_scene(True), n_envs=B)
+    try:
+        assert atomic.k.atomic_scatter
+        got = run_together(atomic, envs[:B])
+    finally:
+        atomic.close()
+    monkeypatch.delenv("CELEBI_SCATTER")
+    slabs = make_sim(case_scene(True), n_envs=B)
+    try:
+        assert not slabs.k.atomic_scatter
+        want = run_together(slabs, envs[:B])
+    finally:
+        slabs.close()
+    for e in range(B):
+        assert_same((got[0][e], got[1][e], got[2][e]), (want[0][e], want[1][e], want[2][e]))

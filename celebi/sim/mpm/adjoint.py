@@ -151,12 +151,18 @@ class Adjoint:
         Its scatter into grid_v.grad runs without atomics (an atomic float add costs more than the
         rest of the stencil on a CPU): the particles are listed by the x-slab of their stencil
         (`adjoint_inputs`), slabs in parallel, every other slab at a time — their stencils are
-        disjoint — and each slab's particles in order."""
-        for colour in ti.static(range(2)):
-            for i in range(self.slab_loop[colour]):
-                slab, count = self.slab_at(i, colour)
-                for q in range(count):
-                    self.gather_adjoint_particle(a, self.slab_ids[slab, q])
+        disjoint — and each slab's particles in order. On a GPU every moved particle at once, with
+        atomic adds (`Storage.atomic_scatter`)."""
+        if ti.static(self.atomic_scatter):
+            for p in range(self.NP):
+                if not self.frozen(p):
+                    self.gather_adjoint_particle(a, p, False)
+        else:
+            for colour in ti.static(range(2)):
+                for i in range(self.slab_loop[colour]):
+                    slab, count = self.slab_at(i, colour)
+                    for q in range(count):
+                        self.gather_adjoint_particle(a, self.slab_ids[slab, q], True)
 
     @ti.func
     def times_offset(self, x, k: ti.template()):
@@ -176,7 +182,7 @@ class Adjoint:
         return r
 
     @ti.func
-    def gather_adjoint_particle(self, a, p):
+    def gather_adjoint_particle(self, a, p, exclusive: ti.template()):
         base, fx = self.stencil(self.x[a, p], self.env_of(p))
         w, dw = self.weights(fx), self.dweights(fx)
         gv_pic, gC_pic = self.v_pic.grad[p], self.C_pic.grad[p]
@@ -188,7 +194,10 @@ class Adjoint:
             weight, dweight = self.weight_and_gradient(w, dw, offset[0], offset[1], offset[2])
             node = base + offset
             g_node = self.at_offset(g0, kG, offset)
-            self.grid_v.grad[node] = self.grid_v.grad[node] + weight * g_node  # no other thread's node
+            if ti.static(exclusive):  # no other thread's node
+                self.grid_v.grad[node] = self.grid_v.grad[node] + weight * g_node
+            else:
+                self.grid_v.grad[node] += weight * g_node
             g_w += dweight * self.grid_v[node].dot(g_node)
         self.x.grad[a, p] += self.inv_dx * g_w - k * (gC_pic.transpose() @ self.v_pic[p])
 

@@ -56,14 +56,19 @@ class Forward:
             else:
                 self.stress_update(a, p, s, row, particles)
                 self.list_by_slab(a, p)
-        # P2G without atomics (a CPU's atomic float add costs more than the rest of the stencil):
+        # P2G without atomics on a CPU (its atomic float add costs more than the rest of the stencil):
         # slabs in parallel (`slab_at` deals them to the threads), every other slab at a time (their
-        # stencils are disjoint), each slab's particles in order
-        for colour in ti.static(range(2)):
-            for i in range(self.slab_loop[colour]):
-                slab, count = self.slab_at(i, colour)
-                for q in range(count):
-                    self.scatter(a, self.slab_ids[slab, q], self.grid_mv, self.grid_m, True)
+        # stencils are disjoint), each slab's particles in order. On a GPU: every particle, atomics
+        if ti.static(self.atomic_scatter):
+            for p in range(self.NP):
+                if not self.frozen(p):
+                    self.scatter(a, p, self.grid_mv, self.grid_m, False)
+        else:
+            for colour in ti.static(range(2)):
+                for i in range(self.slab_loop[colour]):
+                    slab, count = self.slab_at(i, colour)
+                    for q in range(count):
+                        self.scatter(a, self.slab_ids[slab, q], self.grid_mv, self.grid_m, True)
         for I in ti.grouped(self.grid_m):  # grid update: gravity, the tool, the walls
             e = self.node_env(I)
             v = self.free_velocity(I)
@@ -79,6 +84,14 @@ class Forward:
                     self.g2p(a, p, row, particles)
             else:
                 self.g2p(a, p, row, particles)
+
+    @ti.func
+    def frozen(self, p):
+        """Whether particle p is frozen this step (never, without the frozen-particle code)."""
+        if ti.static(self.sleep):
+            return self.asleep[p] == 1
+        else:
+            return False
 
     @ti.func
     def stress_update(self, a, p, s, row, particles: ti.template()):

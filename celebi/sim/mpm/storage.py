@@ -11,11 +11,13 @@ probe results) are indexed by the environment. B = 1 is the single-environment s
 
 # (no `from __future__ import annotations`: Taichi reads kernel annotations at definition time)
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
 import taichi as ti
 
+from celebi.errors import ConfigError
 from celebi.sim.config import SceneConfig
 from celebi.sim.shovel import ShovelGeometry
 from celebi.sim.svd import make_svd
@@ -46,6 +48,19 @@ CPU_MIN_BLOCK = 512
 ENV_SLEEP = 0  # the sleeping rule (solver.sleep): calm particles sleep
 ENV_AWAKE = 1  # every particle awake (a batch whose scene does not sleep)
 ENV_HELD = 2  # every particle frozen: the environment is not simulated this step (free air, finished)
+
+
+SCATTER_MODES = ("auto", "slabs", "atomic")
+
+
+def scatter_mode(on_cpu: bool) -> str:
+    """How P2G and the gather's adjoint scatter: ``CELEBI_SCATTER`` (``auto``: slab-coloured without
+    atomics on a CPU, atomic adds on a GPU; ``slabs`` or ``atomic`` force one, e.g. to test the GPU's
+    scheme on a CPU). Compiled in (`kernel_pool` keys on it)."""
+    mode = os.environ.get("CELEBI_SCATTER", "auto").strip() or "auto"
+    if mode not in SCATTER_MODES:
+        raise ConfigError(f"CELEBI_SCATTER must be one of {', '.join(SCATTER_MODES)}, got {mode!r}")
+    return ("slabs" if on_cpu else "atomic") if mode == "auto" else mode
 
 
 @dataclass(frozen=True)
@@ -109,6 +124,9 @@ class Storage:
         on_cpu = cfg.arch in (ti.x64, ti.arm64)
         self.slab_threads = cfg.cpu_max_num_threads if on_cpu else 1  # see `slab_at`
         self.slab_spread = CPU_MIN_BLOCK if on_cpu else 1
+        # On a GPU the slab-coloured scatters run nearly serially (a slab per thread, a few dozen
+        # threads): there every particle scatters with atomic adds instead, all in parallel
+        self.atomic_scatter = scatter_mode(on_cpu) == "atomic"
         # compiled in: without it the substep has no code for frozen particles. A batch always has it:
         # an environment that is not simulated in a step (free air, finished) is frozen whole
         self.sleep = scene.solver.sleep or self.n_envs > 1
