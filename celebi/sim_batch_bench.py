@@ -88,7 +88,8 @@ def batch_rate(scene_name: str, n_envs: int, arch: str, repeats: int = 2) -> dic
 
 def fixed_cost(scene_name: str, arch: str) -> dict:
     """Wall time of the same dig on a near-empty scene (a 6 × 4 cm container, 24 particles) with the same
-    time step and tool: what a substep costs whatever its work — what a batch shares out."""
+    time step and tool, the tool 20 cm above it (no contact work): what a substep and a step cost
+    whatever their work — kernel launches, the per-step work in Python — which a batch shares out."""
     from celebi.sim import Simulator, with_overrides
 
     scene = _bench_scene(scene_name)
@@ -97,7 +98,7 @@ def fixed_cost(scene_name: str, arch: str) -> dict:
         container={"size": [0.06, 0.04, 0.04]},
         soil={"box_min": [0.0, 0.0, 0.0], "box_max": [0.06, 0.04, 0.01], "particles_per_cell": 1},
         grid={"dx": 0.01},
-        tool={"position": [0.015, 0.02, 0.015]},
+        tool={"position": [0.015, 0.02, 0.2]},
     )
     sim = Simulator(tiny, arch=arch)
     u = _dig(scene)

@@ -141,7 +141,8 @@ class SolverConfig(ConfigModel):
 
     ``tape_memory_mb``: memory for time. A recorded run keeps its last simulated steps whole on a
     tape of at most this many MB (every substep's replay slots, about 55 numbers per particle and
-    7 per grid node: 32 MB a step for the default scene in float32), so the backward pass replays
+    7 per grid node: 32 MB a step for the default scene in float32; per environment in a batch), so
+    the backward pass replays
     only the steps before them; a run that fits back-propagates without any replay (about a third
     less time). Allocated by the first recorded run that needs it and held until the simulator
     is closed; forward-only runs never allocate it. 0: no tape, the least memory.

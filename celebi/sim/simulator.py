@@ -637,7 +637,8 @@ class Simulator:
             P[e, len(P_e) :], R[e, len(R_e) :] = P_e[-1], R_e[-1]
         tape = None
         if requires_grad:
-            capacity = int(self.scene.solver.tape_memory_mb * 2**20 // self.tape_step_bytes)
+            # the budget is per environment: a batch keeps as many steps whole as one environment would
+            capacity = int(self.scene.solver.tape_memory_mb * 2**20 * B // self.tape_step_bytes)
             tape = _Tape(
                 [c.copy() for c in controls], self._positions.copy(), rotvec0, R, P, capacity=capacity
             )
