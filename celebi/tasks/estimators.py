@@ -37,7 +37,7 @@ from pydantic import Field
 
 from celebi.config_io import ConfigModel
 from celebi.tasks.environment import EnvironmentSample
-from celebi.tasks.rollout import RolloutResult, expected_rollout
+from celebi.tasks.rollout import RolloutResult, expected_rollout, rollout_many
 from celebi.tasks.task import Task
 
 
@@ -86,7 +86,7 @@ def estimate_gradient(
     result = expected_rollout(task, theta, envs, sim=sim, with_grad=True, starts=starts)
     draws = result.samplings
     exact = np.asarray(result.grad_theta, dtype=float)
-    extra = draws if draws > 1 else 0  # the mean map's gradient runs each draw forward first
+    extra = result.untaped_forwards  # the mean map's gradient may run each draw forward first
     if estimator.method == "exact":
         return GradientEstimate(result, exact, exact, extra)
     theta = np.asarray(result.theta, dtype=float)
@@ -94,8 +94,18 @@ def estimate_gradient(
     k = min(estimator.directions, n)
     s = estimator.sigma
     correction = np.zeros(n)
-    for q in random_subspace(n, k, rng):
-        up = expected_rollout(task, np.clip(theta + s * q, -1.0, 1.0), envs, sim=sim, starts=starts).loss
-        down = expected_rollout(task, np.clip(theta - s * q, -1.0, 1.0), envs, sim=sim, starts=starts).loss
+    directions = list(random_subspace(n, k, rng))
+    if getattr(sim, "n_envs", 1) > 1 and len(envs) == 1:  # the 2k probes in batches, one draw each
+        probes = [np.clip(theta + sign * s * q, -1.0, 1.0) for q in directions for sign in (1.0, -1.0)]
+        per = None if starts is None else list(starts) * len(probes)
+        results = rollout_many(task, probes, list(envs) * len(probes), sim=sim, starts=per)
+        losses = [r.loss for r in results]
+        pairs = zip(losses[0::2], losses[1::2], strict=True)
+    else:
+        def loss(t):
+            return expected_rollout(task, np.clip(t, -1.0, 1.0), envs, sim=sim, starts=starts).loss
+
+        pairs = ((loss(theta + s * q), loss(theta - s * q)) for q in directions)
+    for q, (up, down) in zip(directions, pairs, strict=True):
         correction += ((up - down) / (2 * s) - exact @ q) * q
     return GradientEstimate(result, exact + (n / k) * correction, exact, extra + 2 * k * draws)

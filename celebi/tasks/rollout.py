@@ -61,6 +61,7 @@ class RolloutResult:
     sample_losses: np.ndarray | None = field(default=None)
     floor_m: float | None = None
     timing: str = "ideal"  # the skill's own controls, or "planned": given tool poses
+    untaped_forwards: int = 0  # forward passes run only to learn the mean map before the taped ones
 
     @property
     def loss_spread_m(self) -> float:
@@ -308,8 +309,10 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
                     sim.backward(seeds[0])]
                 for grads in batch[: len(seeds)]:
                     grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
-    return _result(task, plan, controls, first, maps, loss, grad_theta, t0, sim,
-                   "ideal" if tool_poses is None else "planned")
+    result = _result(task, plan, controls, first, maps, loss, grad_theta, t0, sim,
+                     "ideal" if tool_poses is None else "planned")
+    result.untaped_forwards = K if with_grad and not one_pass else 0
+    return result
 
 
 def rollout_many(task: Task, thetas: Sequence, envs: Sequence[EnvironmentSample | None] | None = None,

@@ -118,3 +118,13 @@ def test_cma_es_asks_a_batch_of_its_generation_at_a_time_and_learns_the_same(tas
         np.testing.assert_allclose(g.theta, w.theta, rtol=1e-9, atol=1e-12)
         assert g.loss_m == pytest.approx(w.loss_m, rel=1e-7, abs=1e-12)
     assert got.optimiser.state() == want.optimiser.state()
+
+
+def test_the_smoothed_estimators_probes_in_batches_are_the_one_at_a_time(task, sims):
+    from celebi.tasks.estimators import GradientEstimator, estimate_gradient
+
+    estimator, theta = GradientEstimator(method="smoothed"), np.array([0.1, -0.2, 0.3, 0.0, 0.1])
+    got = estimate_gradient(task, theta, sims[4], estimator, np.random.default_rng(5))
+    want = estimate_gradient(task, theta, sims[1], estimator, np.random.default_rng(5))
+    np.testing.assert_allclose(got.grad, want.grad, rtol=1e-6, atol=1e-9)
+    assert got.forward_rollouts == want.forward_rollouts
