@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import get_type_hints
 
@@ -128,11 +129,14 @@ def _features(result) -> dict:
         k: v for k, v in f.items() if isinstance(v, bool)})
 
 
-def _record(epoch, result, best, t0, rollouts, cost_fre, **extra) -> EpochRecord:
+def _record(epoch, result, best, t0, rollouts, cost_fre, share: float = 1.0, **extra) -> EpochRecord:
+    """An epoch's record; ``share``: this run's part of the time since ``t0`` (1/R of R runs in
+    lockstep, which share the simulator's launches)."""
     wall0, cpu0 = t0
     return EpochRecord(epoch=epoch, loss_m=float(result.loss), best_loss_m=float(best),
                        theta=[float(t) for t in result.theta], features=_features(result),
-                       wall_time_s=time.perf_counter() - wall0, cpu_time_s=time.process_time() - cpu0,
+                       wall_time_s=(time.perf_counter() - wall0) * share,
+                       cpu_time_s=(time.process_time() - cpu0) * share,
                        rollouts=rollouts, floor_m=result.floor_m, loss_spread_m=result.loss_spread_m,
                        cost_fre=float(cost_fre), **extra)
 
@@ -188,17 +192,23 @@ def run_epochs(task: Task, optimiser: Optimiser, sim, epochs: int, *, envs=(None
                 result = expected_rollout(task, theta, envs, sim=sim, starts=starts)
                 grad, cost = None, result.samplings
                 spent += epoch_cost(False, result.samplings, gradient_cost_ratio)
-        step = optimiser.tell([Evaluation(theta, float(result.loss), grad, result.features)], cost=cost)
-        extra = {}
-        if grad is not None:
-            extra = dict(grad=grad.tolist(), lr=None if step.lr is None else [float(a) for a in step.lr],
-                         signs=None if step.signs is None else [int(v) for v in step.signs], phase=step.phase,
-                         reasons=list(step.reasons))
-        rec = _record(epoch, result, optimiser.best.loss, t0, optimiser.cost, spent, **extra)
-        records.append(rec)
-        if on_epoch is not None:
-            on_epoch(rec)
+        records.append(_tell(optimiser, epoch, theta, result, grad, cost, t0, spent, on_epoch))
     return records
+
+
+def _tell(optimiser: Optimiser, epoch: int, theta, result, grad, cost: int, t0, spent: float, on_epoch,
+          share: float = 1.0) -> EpochRecord:
+    """Tell ``optimiser`` the epoch's result and make its record (passed to ``on_epoch``)."""
+    step = optimiser.tell([Evaluation(theta, float(result.loss), grad, result.features)], cost=cost)
+    extra = {}
+    if grad is not None:
+        extra = dict(grad=grad.tolist(), lr=None if step.lr is None else [float(a) for a in step.lr],
+                     signs=None if step.signs is None else [int(v) for v in step.signs], phase=step.phase,
+                     reasons=list(step.reasons))
+    rec = _record(epoch, result, optimiser.best.loss, t0, optimiser.cost, spent, share, **extra)
+    if on_epoch is not None:
+        on_epoch(rec)
+    return rec
 
 
 @dataclass
@@ -215,6 +225,26 @@ def run_method(task: Task, method: str, seed: int, sim, settings: RunSettings | 
     ``settings.epochs`` gradient epochs: a gradient method runs that many epochs, CMA-ES as many
     forward rollouts as they cost (`celebi.experiments.budget.cma_evaluations`), planned so that it
     learns from every one."""
+    plan = _plan_run(task, method, seed, sim, settings, causal_map)
+    records = run_epochs(task, plan.optimiser, sim, plan.epochs, envs=plan.envs, estimator=plan.estimator,
+                         rng=plan.rng, on_epoch=on_epoch,
+                         gradient_cost_ratio=plan.settings.gradient_cost_ratio)
+    return MethodRun(records, plan.optimiser)
+
+
+@dataclass
+class _RunPlan:
+    """What `run_method` sets up for a (task, method, seed) before its first epoch."""
+
+    optimiser: Optimiser
+    epochs: int
+    envs: list
+    estimator: GradientEstimator
+    rng: np.random.Generator
+    settings: RunSettings
+
+
+def _plan_run(task: Task, method: str, seed: int, sim, settings: RunSettings | None, causal_map) -> _RunPlan:
     m = method_row(method)
     settings = settings or RunSettings()
     if settings.epochs < 1:
@@ -235,9 +265,41 @@ def run_method(task: Task, method: str, seed: int, sim, settings: RunSettings | 
                                cma_sigma0=settings.cma_sigma0, evaluations=epochs)
     estimator = settings.estimator if m.smoothed else GradientEstimator()
     rng = np.random.default_rng([int(seed), 11])  # the smoothed estimator's directions
-    records = run_epochs(task, optimiser, sim, epochs, envs=envs, estimator=estimator, rng=rng,
-                         on_epoch=on_epoch, gradient_cost_ratio=settings.gradient_cost_ratio)
-    return MethodRun(records, optimiser)
+    return _RunPlan(optimiser, epochs, envs, estimator, rng, settings)
+
+
+def run_methods(task: Task, method: str, seeds: Sequence[int], sim, settings: RunSettings | None = None,
+                causal_map=None, on_epoch=None) -> list[MethodRun]:
+    """`run_method` for several seeds of one method, in lockstep on a batch simulator: each epoch,
+    every run asks its Θ and all of them are rolled out together (`rollout_many`, with dL/dΘ for a
+    gradient method), then each is told its own result. The same records as one run at a time, to
+    rounding (the rollouts are the same; their launches are shared). Runs one at a time instead
+    where lockstep does not apply: a simulator of one environment, K > 1 draws per epoch, or the
+    smoothed estimator (its probes batch inside each run). ``on_epoch(i, record)`` with i the
+    seed's index. Each record's times are its share (1/R) of the lockstep's."""
+    seeds = [int(s) for s in seeds]
+    settings = settings or RunSettings()
+    m = method_row(method)
+    if getattr(sim, "n_envs", 1) == 1 or settings.samplings != 1 or m.smoothed or len(seeds) == 1:
+        return [run_method(task, method, seed, sim, settings, causal_map,
+                           None if on_epoch is None else (lambda rec, i=i: on_epoch(i, rec)))
+                for i, seed in enumerate(seeds)]
+    plans = [_plan_run(task, method, seed, sim, settings, causal_map) for seed in seeds]
+    ratio, share = settings.gradient_cost_ratio, 1.0 / len(seeds)
+    t0 = (time.perf_counter(), time.process_time())
+    records: list[list[EpochRecord]] = [[] for _ in seeds]
+    spent = [0.0] * len(seeds)
+    for epoch in range(1, plans[0].epochs + 1):
+        thetas = [plan.optimiser.ask(1)[0] for plan in plans]
+        results = rollout_many(task, thetas, [plan.envs[0] for plan in plans], sim=sim,
+                               with_grad=m.needs_gradient)
+        for i, (plan, theta, result) in enumerate(zip(plans, thetas, results, strict=True)):
+            grad = None if result.grad_theta is None else np.asarray(result.grad_theta, dtype=float)
+            spent[i] += epoch_cost(m.needs_gradient, result.samplings, ratio)
+            report = None if on_epoch is None else (lambda rec, i=i: on_epoch(i, rec))
+            records[i].append(_tell(plan.optimiser, epoch, theta, result, grad, result.samplings, t0,
+                                    spent[i], report, share))
+    return [MethodRun(recs, plan.optimiser) for recs, plan in zip(records, plans, strict=True)]
 
 
 def optimise(task: Task, method: str, seed: int, sim, settings: RunSettings | None = None, causal_map=None,

@@ -29,6 +29,7 @@ batch of environments or a budget counted in rollouts is the caller's choice, no
 
 from __future__ import annotations
 
+import contextlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -252,6 +253,9 @@ class CMAESOptimiser(Optimiser):
         theta0 = _theta(theta0)
         self.theta0 = np.clip(theta0, -1.0, 1.0)
         self.es = strategy(theta0, seed, sigma0, popsize)
+        # `cma` draws its samples from numpy's global random state, which its constructor seeds: each
+        # optimiser keeps its own copy, so that runs side by side (`run_methods`) do not draw from one
+        self._random_state = np.random.get_state()
         self.es.inject([self.theta0], force=True)   # Θ0 is the first generation's first candidate
         self.evaluations = None if evaluations is None else int(evaluations)
         self._sizes = (None if evaluations is None
@@ -273,7 +277,9 @@ class CMAESOptimiser(Optimiser):
     def ask(self, n: int = 1) -> list[np.ndarray]:
         _check_n(n)
         if self._asked == len(self._generation):
-            self._generation, self._asked, self._losses = self.es.ask(self._next_generation_size()), 0, []
+            with self._own_random_state():
+                generation = self.es.ask(self._next_generation_size())
+            self._generation, self._asked, self._losses = generation, 0, []
         chunk = self._generation[self._asked: self._asked + n]
         start, self._asked = self._asked, self._asked + len(chunk)
         out = [np.clip(np.asarray(x, float), -1.0, 1.0) for x in chunk]
@@ -286,13 +292,25 @@ class CMAESOptimiser(Optimiser):
         if len(self._losses) > self._asked:
             raise ConfigError(f"told {len(self._losses)} losses for {self._asked} candidates asked")
         if len(self._losses) == len(self._generation) and len(self._losses) >= self.es.sp.weights.mu:
-            self.es.tell(self._generation, list(self._losses))
+            with self._own_random_state():
+                self.es.tell(self._generation, list(self._losses))
             self.told += len(self._losses)
             self._generation, self._asked, self._losses = [], 0, []
         return Step()
 
     def recommendation(self) -> np.ndarray:
         return (self.theta0 if self.best is None else np.asarray(self.best.theta, float)).copy()
+
+    @contextlib.contextmanager
+    def _own_random_state(self):
+        """numpy's global random state is this optimiser's while `cma` draws, and the caller's after."""
+        outside = np.random.get_state()
+        np.random.set_state(self._random_state)
+        try:
+            yield
+        finally:
+            self._random_state = np.random.get_state()
+            np.random.set_state(outside)
 
     def state(self) -> dict:
         return {"generations_told": int(self.es.countiter), "evaluations_told": int(self.told),

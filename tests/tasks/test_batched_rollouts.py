@@ -128,3 +128,24 @@ def test_the_smoothed_estimators_probes_in_batches_are_the_one_at_a_time(task, s
     want = estimate_gradient(task, theta, sims[1], estimator, np.random.default_rng(5))
     np.testing.assert_allclose(got.grad, want.grad, rtol=1e-6, atol=1e-9)
     assert got.forward_rollouts == want.forward_rollouts
+
+
+@pytest.mark.parametrize("method", ["rmsprop-0.1", "cma-es"])
+def test_runs_of_several_seeds_in_lockstep_are_the_runs_alone(task, sims, method):
+    """Three seeds of a method at a budget of 2 epochs, in lockstep on a batch of 4, against each run
+    alone on one environment: the same Θ, losses and gradients, epoch by epoch, to rounding."""
+    from celebi.experiments.optimise import RunSettings, run_method, run_methods
+
+    settings, seeds = RunSettings(epochs=2), [0, 1, 2]
+    seen = []
+    got = run_methods(task, method, seeds, sims[4], settings, on_epoch=lambda i, rec: seen.append(i))
+    assert sorted(set(seen)) == [0, 1, 2]
+    for run, seed in zip(got, seeds, strict=True):
+        want = run_method(task, method, seed, sims[1], settings)
+        assert len(run.records) == len(want.records)
+        for g, w in zip(run.records, want.records, strict=True):
+            np.testing.assert_allclose(g.theta, w.theta, rtol=1e-7, atol=1e-10)
+            assert g.loss_m == pytest.approx(w.loss_m, rel=1e-7, abs=1e-12)
+            if w.grad is not None:
+                np.testing.assert_allclose(g.grad, w.grad, rtol=1e-6, atol=1e-9 * np.abs(w.grad).max())
+            assert g.cost_fre == w.cost_fre
