@@ -101,6 +101,8 @@ def experiment_run(
     = "local",
     arch: ArchOption = "auto",
     workers: Annotated[int, typer.Option(help="Local pool size.")] = 1,
+    batch: Annotated[int, typer.Option(
+        help="Seeds of a task and method run in lockstep on one batch simulator (1: one run per job).")] = 1,
     report_only: Annotated[bool, typer.Option(help="Only rewrite summary and figures.")] = False,
     samplings: Annotated[int | None, typer.Option(
         help="Environment draws per epoch (default: the profile's).")] = None,
@@ -121,7 +123,7 @@ def experiment_run(
         run_experiment(out, profile=profile, tasks=parse_list(tasks), seeds=_int_list(seeds, "--seeds"),
                        methods=parse_list(methods), epochs=epochs, executor=executor, workers=workers,
                        samplings=samplings, gradient_cost_ratio=gradient_cost_ratio, evaluation=evaluation,
-                       held_out=_int_list(held_out, "--held-out"), arch=arch)
+                       held_out=_int_list(held_out, "--held-out"), arch=arch, batch=batch)
     result = write_report(out, docs)
     typer.echo((out / "summary.md").read_text())
     typer.echo(f"{result['runs']} complete runs; figures in {out / 'figures'}")

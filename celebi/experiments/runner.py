@@ -182,38 +182,61 @@ def run_one(task_dir: str, spec: RunSpec, out: str, settings: dict, arch: str = 
     every run of it uses the same tasks even if the source changes while it runs. ``arch`` is not a
     setting: the backends agree to rounding, and a run is kept whichever made it (its JSON says).
     """
-    from celebi.causal.interventions import causal_map
+    return run_group(task_dir, [spec], out, settings, arch)[0]
 
-    out_dir, ace_config = Path(out), AceConfig(**settings["ace"])
-    task = _task(task_dir, spec.task)
-    sim = simulator_for(task, arch)
+
+def run_group(task_dir: str, specs: list[RunSpec], out: str, settings: dict,
+              arch: str = "auto") -> list[dict]:
+    """Runs of one task and method, several seeds, in this process: one at a time for one spec
+    (`run_one`), else in lockstep on a batch simulator of their number (`run_methods`: the same
+    records as one at a time, to rounding; ``--batch``). Returns each run's last record."""
+    from celebi.causal.interventions import causal_map
+    from celebi.experiments.optimise import run_methods
+    from celebi.sim import load_scene
+    from celebi.tasks import default_batch_size
+
+    spec0, out_dir, ace_config = specs[0], Path(out), AceConfig(**settings["ace"])
+    if any((s.task, s.method) != (spec0.task, spec0.method) for s in specs):
+        raise ConfigError("run_group: every run of a group has the same task and method")
+    task = _task(task_dir, spec0.task)
+    n_envs = 1 if len(specs) == 1 else default_batch_size(
+        len(specs), task.n_particles(load_scene(task.scene_path())), max_envs=len(specs) + 1)
+    sim = simulator_for(task, arch, n_envs)
     cmap = None
-    if spec.method.partition("+")[0] == "causal":
+    if spec0.method.partition("+")[0] == "causal":
         cmap = causal_map(task, sim=sim, config=ace_config, progress=False)
-    records: list[dict] = []
-    path = spec.json_path(out_dir)
+    records: list[list[dict]] = [[] for _ in specs]
     t0 = time.perf_counter()
 
-    def on_epoch(rec) -> None:
-        records.append(rec.to_dict())
-        write_run(path, spec, settings, records, complete=False)
+    def on_epoch(i: int, rec) -> None:
+        records[i].append(rec.to_dict())
+        write_run(specs[i].json_path(out_dir), specs[i], settings, records[i], complete=False)
 
     run_settings = RunSettings.from_dict(settings["epochs"], settings["run"])
-    done = run_method(task, spec.method, spec.seed, sim, run_settings, causal_map=cmap, on_epoch=on_epoch)
-    wall_s = time.perf_counter() - t0
-    opt = done.optimiser
-    evaluation = evaluate_run(task, opt.recommendation(), opt.best.theta, spec.seed, sim,
-                              EvaluationConfig(**settings["evaluation"]), run_settings.noise)
-    meta = {"wall_time_s": wall_s, "sim_cpu_time_s": records[-1]["cpu_time_s"],
-            "physics_fingerprint": settings["fingerprint"],
-            "causal_map": None if cmap is None else cmap.key,
-            "causal_map_cost": (None if cmap is None
-                                else map_cost(cmap.rollouts, tasks_sharing_map(spec.task))),
-            "method_state": opt.state(), "evaluation": evaluation,
-            "target_features": task.target_features().to_dict(), "n_particles": sim.n_particles,
-            "runtime": {"arch": sim.runtime.arch, "cpu_threads": sim.runtime.cpu_threads}}
-    write_run(path, spec, settings, records, complete=True, meta=meta)
-    return {"spec": [spec.task, spec.method, spec.seed], **records[-1]}
+    if len(specs) == 1:
+        done = [run_method(task, spec0.method, spec0.seed, sim, run_settings, causal_map=cmap,
+                           on_epoch=lambda rec: on_epoch(0, rec))]
+    else:
+        done = run_methods(task, spec0.method, [s.seed for s in specs], sim, run_settings, causal_map=cmap,
+                           on_epoch=on_epoch)
+    wall_s = (time.perf_counter() - t0) / len(specs)
+    out_records = []
+    for spec, run, recs in zip(specs, done, records, strict=True):
+        opt = run.optimiser
+        evaluation = evaluate_run(task, opt.recommendation(), opt.best.theta, spec.seed, sim,
+                                  EvaluationConfig(**settings["evaluation"]), run_settings.noise)
+        meta = {"wall_time_s": wall_s, "sim_cpu_time_s": recs[-1]["cpu_time_s"],
+                "physics_fingerprint": settings["fingerprint"],
+                "causal_map": None if cmap is None else cmap.key,
+                "causal_map_cost": (None if cmap is None
+                                    else map_cost(cmap.rollouts, tasks_sharing_map(spec.task))),
+                "method_state": opt.state(), "evaluation": evaluation,
+                "target_features": task.target_features().to_dict(), "n_particles": sim.n_particles,
+                "runtime": {"arch": sim.runtime.arch, "cpu_threads": sim.runtime.cpu_threads},
+                "lockstep_runs": len(specs)}
+        write_run(spec.json_path(out_dir), spec, settings, recs, complete=True, meta=meta)
+        out_records.append({"spec": [spec.task, spec.method, spec.seed], **recs[-1]})
+    return out_records
 
 
 def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, arch: str = "auto") -> dict:
@@ -244,14 +267,19 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
                    workers: int = 1, progress: bool = True, samplings: int | None = None,
                    gradient_cost_ratio: float = DEFAULT_GRADIENT_COST_RATIO,
                    evaluation: EvaluationConfig | None = None,
-                   held_out: Iterable[int] = HELD_OUT_SEEDS, arch: str = "auto") -> list[RunSpec]:
+                   held_out: Iterable[int] = HELD_OUT_SEEDS, arch: str = "auto",
+                   batch: int = 1) -> list[RunSpec]:
     """Run every (task, method, seed) not finished yet; returns the specs that were run now.
 
     ``samplings`` (default: the profile's): the environment draws each epoch's expected rollout
     averages over (1: one rollout per epoch). ``gradient_cost_ratio``: a gradient rollout's cost in
     forward rollouts, which sets CMA-ES's budget (`celebi.experiments.budget`). ``held_out``: the
     seeds the report keeps apart from the others (recorded in experiment.json before any run).
-    ``arch``: auto (CUDA where the pool's machine or the Ray cluster has a GPU), cpu or cuda."""
+    ``arch``: auto (CUDA where the pool's machine or the Ray cluster has a GPU), cpu or cuda.
+    ``batch``: up to this many seeds of a task and method run in lockstep in one job, on one batch
+    simulator (`run_group`; 1: every run its own job, seeds before methods)."""
+    if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
+        raise ConfigError(f"--batch must be an integer >= 1 (seeds run in lockstep), got {batch!r}")
     prof = load_profile(profile)
     tasks, seeds, methods = list(tasks), [int(s) for s in seeds], list(methods)
     for t in tasks:
@@ -276,10 +304,23 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     if any(m.partition("+")[0] == "causal" for m in methods) and pending:
         for _ in executor.map(maps_job, [(task_dir, tasks, str(out), settings)]):
             pass
-    jobs = [(task_dir, s, str(out), settings) for s in pending]
     with tqdm(total=len(specs), initial=len(specs) - len(pending), desc="runs", unit="run",
               disable=not progress) as bar:
-        for result in executor.map(run_one, jobs):
+        if batch == 1:
+            results = executor.map(run_one, [(task_dir, s, str(out), settings) for s in pending])
+        else:
+            results = (r for group in executor.map(run_group, [(task_dir, g, str(out), settings)
+                                                              for g in lockstep_groups(pending, batch)])
+                       for r in group)
+        for result in results:
             bar.set_postfix_str(f"{'/'.join(map(str, result['spec']))}: {result['best_loss_m'] * 1e3:.2f} mm")
             bar.update()
     return pending
+
+
+def lockstep_groups(specs: list[RunSpec], batch: int) -> list[list[RunSpec]]:
+    """``specs`` as groups of at most ``batch`` seeds of one task and method, in their order."""
+    by_run: dict[tuple[str, str], list[RunSpec]] = {}
+    for s in specs:
+        by_run.setdefault((s.task, s.method), []).append(s)
+    return [runs[i : i + batch] for runs in by_run.values() for i in range(0, len(runs), batch)]

@@ -130,3 +130,26 @@ def test_a_run_is_made_with_the_settings_its_experiment_recorded(tiny, tmp_path,
     settings["run"]["estimator"]["directions"] = 99
     with pytest.raises(ConfigError, match="directions"):
         RunSettings.from_dict(1, settings["run"])
+
+
+@pytest.mark.slow
+def test_seeds_run_in_lockstep_as_one_job(tiny, tmp_path):
+    """``batch=2``: both seeds of a task and method in one job on one batch simulator (run_group),
+    each written as its own complete run; a finished experiment runs nothing more."""
+    from celebi.errors import ConfigError
+    from celebi.experiments.runner import lockstep_groups
+
+    out = tmp_path / "lockstep"
+    kw = dict(profile=str(TINY), tasks=["excavate-1"], seeds=[0, 1], methods=["rmsprop-0.1"], epochs=2,
+              progress=False)
+    assert len(run_experiment(out, batch=2, **kw)) == 2
+    for seed in (0, 1):
+        run = json.loads(RunSpec("excavate-1", "rmsprop-0.1", seed).json_path(out).read_text())
+        assert run["complete"] and len(run["records"]) == 2 and run["lockstep_runs"] == 2
+        assert run["records"][-1]["grad"] is not None
+    assert run_experiment(out, batch=2, **kw) == []
+    with pytest.raises(ConfigError, match="--batch must be an integer >= 1"):
+        run_experiment(out, batch=0, **kw)
+    specs = [RunSpec("excavate-1", m, s) for s in range(3) for m in ("causal", "cma-es")]
+    assert [[(g.method, g.seed) for g in group] for group in lockstep_groups(specs, 2)] == [
+        [("causal", 0), ("causal", 1)], [("causal", 2)], [("cma-es", 0), ("cma-es", 1)], [("cma-es", 2)]]
