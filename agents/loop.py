@@ -76,8 +76,8 @@ class LoopIdentifyConfig(ConfigModel):
     enabled: bool = True
     after_last_round: bool = False
     parameters: list[str] = Field(default_factory=lambda: list(DEFAULT_PARAMETERS))
-    # each step rolls out every execution so far with its gradient along the robot's real timing (~580
-    # steps for an excavation, ~40 s at 1 particle per cell on 2 cores): a few steps per round
+    # each iterate but the last rolls out every execution so far with its gradient along the robot's real
+    # timing (~350 steps for an excavation, 33-44 s at 2 particles per cell on 2 loaded cores): a few a round
     iterations: Annotated[int, Field(ge=1, le=200)] = 3
     learning_rate: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
     samplings: Annotated[int, Field(ge=1, le=16)] = 1
