@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from celebi.errors import ConfigError
+from celebi.errors import ConfigError, SimulationError
 from celebi.geometry import Pose
 from celebi.identify.execution import Execution
 from celebi.identify.parameters import gradient_of
@@ -75,6 +75,40 @@ class ExecutionModel:
         self.pose0 = Pose.from_matrix(execution.tool_poses[0])
         self.controls = controls_from_poses(execution.tool_poses)
 
+    def _evaluate_batch(self, sim, with_grad: bool, names: tuple[str, ...], starts: list[np.ndarray]):
+        """`evaluate` on a batch simulator: the starts ``n_envs`` at a time (the spare environments
+        held), each batch forward with its tape when one batch holds them all (the mean map's dL/dh is
+        known before any reverse pass), else forward first and again with the tape."""
+        B = sim.n_envs
+        one_pass = with_grad and len(starts) <= B
+
+        def run(chunk, requires_grad):
+            pad = B - len(chunk)
+            sim.reset(particles=list(chunk) + [chunk[0]] * pad, tool_pose=self.pose0)
+            states = sim.run_batch([self.controls] * len(chunk) + [np.zeros((0, 6))] * pad,
+                                   requires_grad=requires_grad)
+            failed = [e for e in sim.env_errors[: len(chunk)] if e is not None]
+            if failed:
+                raise SimulationError(f"execution {self.execution.name!r}: {failed[0]}")
+            return [np.asarray(st.x, dtype=np.float64) for st in states[: len(chunk)]]
+
+        xs = [x for i in range(0, len(starts), B) for x in run(starts[i : i + B], one_pass)]
+        read = [self.surface.heights_and_vjp(x) if one_pass else (self.surface.heights(x), None) for x in xs]
+        maps = np.stack([h for h, _ in read])
+        loss, dL_dh = l1_loss(maps.mean(axis=0), self.execution.heights_after)
+        if not with_grad:
+            return Evaluation(loss, maps)
+        gradient = dict.fromkeys(names, 0.0)
+        for i in range(0, len(starts), B):
+            chunk = starts[i : i + B]
+            vjps = ([v for _, v in read[i : i + B]] if one_pass
+                    else [self.surface.heights_and_vjp(x)[1] for x in run(chunk, True)])
+            seeds = [vjp(dL_dh / len(starts)) for vjp in vjps] + [None] * (B - len(chunk))
+            for grads in sim.backward_batch(seeds)[: len(chunk)]:
+                for name in names:
+                    gradient[name] += gradient_of(grads, name)
+        return Evaluation(loss, maps, gradient)
+
     def simulate(self, sim, start: np.ndarray, requires_grad: bool = False) -> np.ndarray:
         """The final particles of the executed path from soil ``start`` (settled under ``sim``'s soil)."""
         sim.reset(particles=start, tool_pose=self.pose0)
@@ -82,8 +116,11 @@ class ExecutionModel:
 
     def evaluate(self, sim, with_grad: bool = False, names: tuple[str, ...] = (),
                  starts: list[np.ndarray] | None = None) -> Evaluation:
-        """The loss of the mean simulated map against the measured one (and dL/d``names``)."""
+        """The loss of the mean simulated map against the measured one (and dL/d``names``). A batch
+        simulator that holds every start runs them together, with their tapes (`_evaluate_batch`)."""
         starts = self.starts if starts is None else starts
+        if getattr(sim, "n_envs", 1) > 1:
+            return self._evaluate_batch(sim, with_grad, names, starts)
         single = with_grad and len(starts) == 1
         maps, vjps = [], []
         for start in starts:
