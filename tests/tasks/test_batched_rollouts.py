@@ -27,7 +27,7 @@ def task():
 
 @pytest.fixture(scope="module")
 def sims(task):
-    made = {B: make_simulator(task, n_envs=B, **RUNTIME) for B in (1, 2, 4)}
+    made = {B: make_simulator(task, n_envs=B, **RUNTIME) for B in (1, 4)}  # (each size compiles once)
     yield made
     for sim in made.values():
         sim.close()
@@ -44,23 +44,25 @@ def assert_same_result(got, want) -> None:
     assert got.floor_m == (None if want.floor_m is None else pytest.approx(want.floor_m, rel=1e-6))
 
 
-@pytest.mark.parametrize("B", [2, 4], ids=["two-passes", "one-pass"])
-def test_an_expected_rollout_with_its_gradient_in_batches_is_the_one_draw_at_a_time(task, sims, B):
-    """Three draws: in a batch of 4 they run and reverse together; in a batch of 2, forward in two
-    batches, then again with the tape, in two batches."""
-    theta, draws = np.array([0.3, -0.2, 0.1, 0.0, 0.2]), environment_draws(0, 3)
+@pytest.mark.parametrize("K", [3, 5], ids=["one-pass", "two-passes"])
+def test_an_expected_rollout_with_its_gradient_in_batches_is_the_one_draw_at_a_time(task, sims, K):
+    """Three draws in a batch of 4 run and reverse together; five run forward in two batches, then
+    again with the tape, in two batches."""
+    theta, draws = np.array([0.3, -0.2, 0.1, 0.0, 0.2]), environment_draws(0, K)
     want = expected_rollout(task, theta, draws, sim=sims[1], with_grad=True)
-    got = expected_rollout(task, theta, draws, sim=sims[B], with_grad=True)
+    got = expected_rollout(task, theta, draws, sim=sims[4], with_grad=True)
     assert_same_result(got, want)
+    assert got.untaped_forwards == (0 if K <= 4 else K) and want.untaped_forwards == K
 
 
 def test_many_thetas_each_from_its_own_draw_in_batches(task, sims):
-    """Five Θ on a batch of 2 (the last batch half full), with gradients, against one at a time."""
+    """Five Θ on a batch of 4 (the last batch holds one), with gradients, against one at a time."""
     rng = np.random.default_rng(0)
     thetas = rng.uniform(-0.5, 0.5, (5, task.skill.n_params))
     draws = environment_draws(1, 5)
     seen = []
-    got = rollout_many(task, thetas, draws, sim=sims[2], with_grad=True, on_result=lambda i, r: seen.append(i))
+    got = rollout_many(task, thetas, draws, sim=sims[4], with_grad=True,
+                       on_result=lambda i, r: seen.append(i))
     want = rollout_many(task, thetas, draws, sim=sims[1], with_grad=True)
     assert seen == [0, 1, 2, 3, 4]
     for g, w in zip(got, want, strict=True):
@@ -70,7 +72,7 @@ def test_many_thetas_each_from_its_own_draw_in_batches(task, sims):
 
 def test_start_soils_are_read_in_batches(task, sims):
     draws = environment_draws(2, 3)
-    np.testing.assert_allclose(read_starts(task, sims[2], draws), read_starts(task, sims[1], draws),
+    np.testing.assert_allclose(read_starts(task, sims[4], draws), read_starts(task, sims[1], draws),
                                rtol=0, atol=1e-9)
 
 
