@@ -6,7 +6,9 @@ backward, relative to B = 1 in the same run, and the simulator's memory per envi
 the share of a B = 1 substep that a batch can remove: a substep's fixed cost (kernel launches and the
 per-step work in Python) measured on a near-empty scene of the same solver settings, over the B = 1
 substep of the scene; with that share s, Amdahl's bound on the speed-up is 1 / ((1 − s) + s / B).
-Each size runs in a fresh process (its kernels compiled, then timed on a second run).
+Each scene runs in a fresh process that builds every size, compiles it, then times the sizes in
+turn, three rounds (alternating their order), the best of each: a slow phase of a shared machine
+hits every size alike.
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ from celebi.report import update_benchmarks_doc
 from celebi.sim_bench import _in_child
 
 SIZES = (1, 2, 4, 8)
+# the tape budget per environment where the scene's own (1 GB) would hold every size of one process
+# beyond the machine's memory: the default scene's dig keeps 8 of its 40 steps whole
+TAPE_MB = {"default": 256.0}
 DIG_STEPS = (15, 25)  # steps down into the soil, then along it (0.1 m/s)
 
 
@@ -46,44 +51,54 @@ def _bench_scene(name: str, overrides: dict | None = None):
     return with_overrides(scene, tool=tool, solver=solver, **(overrides or {}))
 
 
-def batch_rate(scene_name: str, n_envs: int, arch: str, repeats: int = 2) -> dict:
-    """Forward and forward + backward wall time of a dig in a batch of ``n_envs`` (different soil
-    samplings), the best of ``repeats`` after a first run that compiles."""
-    from celebi.sim import Simulator
+def scene_rates(scene_name: str, sizes: tuple[int, ...], arch: str, repeats: int = 3,
+                tape_memory_mb: float | None = None) -> list[dict]:
+    """Forward and forward + backward wall time of a dig in a batch of each size (each environment
+    its own soil sampling), all sizes built in this process and measured in turn, ``repeats`` rounds
+    after a first run that compiles: the best of each, so that a slow phase of a shared machine hits
+    every size alike. ``tape_memory_mb``: the scene's tape budget per environment (None: the scene's)."""
+    from celebi.sim import Simulator, with_overrides
     from celebi.sim.sampling import sample_box
 
     scene = _bench_scene(scene_name)
-    soil = scene.soil
+    if tape_memory_mb is not None:
+        scene = with_overrides(scene, solver={"tape_memory_mb": tape_memory_mb})
+    soil, u = scene.soil, _dig(scene)
     samplings = [
         sample_box(soil.box_min, soil.box_max, scene.lattice_spacing, soil.jitter, soil.seed + e)[0]
-        for e in range(n_envs)
+        for e in range(max(sizes))
     ]
-    sim = Simulator(scene, arch=arch, n_envs=n_envs)
-    u = _dig(scene)
-    sim.reset(samplings)
-    sim.run_batch(u, requires_grad=True)
-    seeds = [np.ones((sim.n_particles, 3))] * n_envs
-    sim.backward_batch(seeds)  # compiles everything
-    forward, gradient = [], []
-    for _ in range(repeats):
-        sim.reset(samplings)
-        t0 = time.perf_counter()
-        sim.run_batch(u)
-        forward.append(time.perf_counter() - t0)
-        sim.reset(samplings)
-        t0 = time.perf_counter()
+    sims = {B: Simulator(scene, arch=arch, n_envs=B) for B in sizes}
+    seeds = {B: [np.ones((sims[B].n_particles, 3))] * B for B in sizes}
+    for B, sim in sims.items():  # compiles everything
+        sim.reset(samplings[:B])
         sim.run_batch(u, requires_grad=True)
-        sim.backward_batch(seeds)
-        gradient.append(time.perf_counter() - t0)
-    memory = sum(sim.memory_bytes().values())
-    substeps = n_envs * len(u) * scene.time.substeps
-    sim.close()
-    return {
-        "n_envs": n_envs, "particles": sim.n_particles, "substeps": substeps,
-        "forward_s": min(forward), "gradient_s": min(gradient),
-        "forward_rate": substeps / min(forward), "gradient_rate": substeps / min(gradient),
-        "memory_per_env_bytes": memory / n_envs,
-    }
+        sim.backward_batch(seeds[B])
+    forward: dict[int, list[float]] = {B: [] for B in sizes}
+    gradient: dict[int, list[float]] = {B: [] for B in sizes}
+    for r in range(repeats):
+        for B in sizes if r % 2 == 0 else sizes[::-1]:
+            sim = sims[B]
+            sim.reset(samplings[:B])
+            t0 = time.perf_counter()
+            sim.run_batch(u)
+            forward[B].append(time.perf_counter() - t0)
+            sim.reset(samplings[:B])
+            t0 = time.perf_counter()
+            sim.run_batch(u, requires_grad=True)
+            sim.backward_batch(seeds[B])
+            gradient[B].append(time.perf_counter() - t0)
+    rows = []
+    for B, sim in sims.items():
+        substeps = B * len(u) * scene.time.substeps
+        rows.append({
+            "n_envs": B, "particles": sim.n_particles, "substeps": substeps,
+            "forward_s": min(forward[B]), "gradient_s": min(gradient[B]),
+            "forward_rate": substeps / min(forward[B]), "gradient_rate": substeps / min(gradient[B]),
+            "memory_per_env_bytes": sum(sim.memory_bytes().values()) / B,
+        })
+        sim.close()
+    return rows
 
 
 def fixed_cost(scene_name: str, arch: str) -> dict:
@@ -126,11 +141,9 @@ def run_batch_benchmark(
     for name in scenes:
         with console.status(f"{name}: a substep's fixed cost ..."):
             fixed = _in_child(fixed_cost, name, arch)
-        rows = []
-        for B in sizes:
-            with console.status(f"{name}: batch of {B} ..."):
-                rows.append(_in_child(batch_rate, name, B, arch))
-        results[name] = {"fixed": fixed, "rows": rows}
+        with console.status(f"{name}: batches of {', '.join(map(str, sizes))} ..."):
+            rows = _in_child(scene_rates, name, tuple(sizes), arch, 3, TAPE_MB.get(name))
+        results[name] = {"fixed": fixed, "rows": rows, "tape_memory_mb": TAPE_MB.get(name)}
     markdown = render(results, arch)
     console.print(markdown)
     update_benchmarks_doc("batch", markdown, *([doc] if doc else []))
@@ -155,9 +168,11 @@ def render(results: dict, arch: str) -> str:
         rows, fixed = r["rows"], r["fixed"]
         base = rows[0]
         s = min(1.0, (fixed["forward_s"] / fixed["substeps"]) / (base["forward_s"] / base["substeps"]))
+        tape = r.get("tape_memory_mb")
+        tape = "" if tape is None else f"; tape budget {tape:.0f} MB per environment"
         lines += [
             f"**{name} scene** ({base['particles']:,} particles per environment; fixed share of a B = 1 "
-            f"forward substep s = {s:.2f})",
+            f"forward substep s = {s:.2f}{tape})",
             "",
             "| B | forward (env-substeps/s) | × B = 1 | bound | of bound "
             "| forward + backward (env-substeps/s) | × B = 1 | memory per environment |",
