@@ -33,7 +33,7 @@ def tiny_cell(tmp_path_factory, request):
         yield cell
 
 
-@pytest.mark.slow  # ~1.5 min: agents start, two rounds of 4 + 4 predictions and an execution, one refit
+@pytest.mark.slow  # ~1 min: agents start, two rounds of 4 + 4 predictions and an execution, one refit
 def test_the_loops_prediction_error_falls_once_it_has_refitted_the_soil(tiny_cell, tmp_path):
     """Round 1 predicts with the scene's soil (φ 30°), round 2 with the soil refitted to round 1's
     execution. Without the refit this set-up's error falls by 0.14 mm (7.68 → 7.54 mm: round 2 digs the
