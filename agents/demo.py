@@ -25,7 +25,8 @@ from celebi.errors import ConfigError
 PREFIX = "celebi/demo"
 
 
-DEMO_METHOD = "rmsprop-0.1"  # the causal maps of the loop's model cost ~54 rollouts, ~15 min on 2 cores
+DEMO_METHOD = "rmsprop-0.1"  # the causal maps of the loop's model cost 54 rollouts (excavation's 30: 5.5 min
+                             # at 2 particles per cell on 2 loaded cores; cached after the first)
 
 
 DEMO_HAND_EYE_VIEWS = 8  # the end-to-end calibration test's: within 2 mm / 0.5° of the truth
