@@ -21,16 +21,12 @@ from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from multiprocessing import get_context
+from typing import TYPE_CHECKING
 
 from celebi.errors import ConfigError
-from celebi.sim.runtime import (
-    THREADS_VARIABLE,
-    LiveArch,
-    check_arch,
-    cpu_threads,
-    cuda_available,
-    resolve_arch,
-)
+
+if TYPE_CHECKING:  # the runtime module imports Taichi, whose banner a command line's error must not print
+    from celebi.sim.runtime import LiveArch
 
 logger = logging.getLogger(__name__)
 
@@ -48,6 +44,8 @@ class TaskResources:
     def ray_options(self) -> dict:
         """Options of ``ray.remote``: the reservation, and on the CPU the worker's Taichi pool pinned
         to the CPUs reserved (Taichi reads ``TI_CPU_MAX_NUM_THREADS`` when it initialises)."""
+        from celebi.sim.runtime import THREADS_VARIABLE
+
         options: dict = {"num_cpus": self.num_cpus, "num_gpus": self.num_gpus}
         if self.arch == "cpu":
             options["runtime_env"] = {"env_vars": {THREADS_VARIABLE: str(self.num_cpus)}}
@@ -62,6 +60,8 @@ def task_resources(arch: str, *, cluster_gpus: float, node_cpus: Sequence[float]
     the cluster has a GPU. On the CPU the run reserves ``threads`` CPUs (`cpu_threads` of the
     driver), at most the largest node's: Ray would wait for ever for a task no node can hold.
     """
+    from celebi.sim.runtime import check_arch, resolve_arch
+
     if check_arch(arch, field) == "cuda" and cluster_gpus < 1:
         raise ConfigError(f"{field}='cuda' was requested but the Ray cluster has no GPU; use 'auto' or 'cpu'")
     if resolve_arch(arch, cluster_gpus >= 1, field) == "cuda":
@@ -82,6 +82,8 @@ class LocalExecutor:
     one would share the parent's) and keeps one simulator for all its runs."""
 
     def __init__(self, workers: int, arch: str = "auto"):
+        from celebi.sim.runtime import check_arch, cuda_available, resolve_arch
+
         if workers < 1:
             raise ConfigError(f"--workers must be >= 1, got {workers}")
         self.workers = workers
@@ -105,6 +107,8 @@ class RayExecutor:
             import ray  # noqa: F401
         except ImportError as e:
             raise ConfigError("--executor ray needs Ray: pip install 'celebi[cluster]'") from e
+        from celebi.sim.runtime import check_arch
+
         self.address = address
         self.requested = check_arch(arch, "--arch")
         self.resources: TaskResources | None = None
@@ -112,6 +116,8 @@ class RayExecutor:
     def start(self) -> TaskResources:
         """Join (or start) Ray and size a run's reservation from what the cluster offers."""
         import ray
+
+        from celebi.sim.runtime import cpu_threads
 
         if not ray.is_initialized():
             ray.init(address=self.address, log_to_driver=False, include_dashboard=False)
