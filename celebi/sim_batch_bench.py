@@ -13,7 +13,10 @@ hits every size alike.
 
 from __future__ import annotations
 
+import json
+import os
 import time
+from pathlib import Path
 
 import numpy as np
 from rich.console import Console
@@ -22,6 +25,7 @@ from celebi.report import update_benchmarks_doc
 from celebi.sim_bench import _in_child
 
 SIZES = (1, 2, 4, 8)
+DATA = Path("docs/data/batch_benchmark.json")
 # the tape budget per environment where the scene's own (1 GB) would hold every size of one process
 # beyond the machine's memory: the default scene's dig keeps 8 of its 40 steps whole
 TAPE_MB = {"default": 256.0}
@@ -134,10 +138,12 @@ def run_batch_benchmark(
     arch: str = "auto",
     doc=None,
     console: Console | None = None,
+    data: str | Path | None = DATA,
 ) -> dict:
     """Measure every scene at every size, print and write the block."""
     console = console or Console()
-    results = {}
+    results: dict = {}
+    load_before = os.getloadavg()
     for name in scenes:
         with console.status(f"{name}: a substep's fixed cost ..."):
             fixed = _in_child(fixed_cost, name, arch)
@@ -147,6 +153,12 @@ def run_batch_benchmark(
     markdown = render(results, arch)
     console.print(markdown)
     update_benchmarks_doc("batch", markdown, *([doc] if doc else []))
+    data = Path(data) if data is not None else None
+    if data is not None:  # the run's numbers, and how busy the machine was (a shared one is noisy)
+        data.parent.mkdir(parents=True, exist_ok=True)
+        data.write_text(json.dumps({"arch": arch, "sizes": list(sizes), "load_average_before": load_before,
+                                    "load_average_after": os.getloadavg(), "scenes": results}, indent=1))
+        console.print(f"data: {data}")
     return results
 
 
