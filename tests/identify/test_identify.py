@@ -176,19 +176,20 @@ def test_the_soil_goes_into_the_calibration_file_only_when_the_fit_passes_its_ch
     assert cell.soil.scene_overrides() == {"material": {"friction_angle_deg": cell.soil.friction_angle_deg}}
 
 
-@pytest.mark.parametrize("B", [2, 3], ids=["two-passes", "one-pass"])
-def test_an_executions_fit_on_a_batch_simulator_is_the_one_at_a_time(fitted, B):
-    """Three reconstructions of the start soil, with dL/dφ: in a batch of 3 in one taped pass, in a
-    batch of 2 forward and again with the tape — as on one environment, to rounding."""
+@pytest.mark.parametrize("samplings", [2, 3], ids=["one-pass", "two-passes"])
+def test_an_executions_fit_on_a_batch_simulator_is_the_one_at_a_time(fitted, samplings):
+    """Reconstructions of the start soil with dL/dφ on a batch of 2: two in one taped pass, three
+    forward and again with the tape — as on one environment, to rounding."""
     from celebi.identify.model import ExecutionModel
     from celebi.sim import Simulator
 
-    sim, scene, _, _, executions = fitted
-    model = ExecutionModel(executions[0], scene, sim.n_particles, samplings=3)
-    names = ("friction_angle_deg",)
-    want = model.evaluate(sim, with_grad=True, names=names)
-    with Simulator(scene, n_envs=B, **RUNTIME) as batch:
-        batch.set_material({"friction_angle_deg": sim.scene.material.friction_angle_deg})
+    _, scene, _, _, executions = fitted  # (the fixture's simulator may have been closed by now)
+    names, phi = ("friction_angle_deg",), {"friction_angle_deg": 33.0}
+    with Simulator(scene, **RUNTIME) as alone, Simulator(scene, n_envs=2, **RUNTIME) as batch:
+        model = ExecutionModel(executions[0], scene, alone.n_particles, samplings=samplings)
+        alone.set_material(phi)
+        batch.set_material(phi)
+        want = model.evaluate(alone, with_grad=True, names=names)
         got = model.evaluate(batch, with_grad=True, names=names)
     assert got.loss == pytest.approx(want.loss, rel=1e-7)
     np.testing.assert_allclose(got.maps, want.maps, rtol=0, atol=1e-9)

@@ -105,12 +105,19 @@ def assert_same(got, want) -> None:
         stats0.skipped_at, stats0.simulated_steps, stats0.awake_particle_steps)
 
 
-def test_every_environment_of_a_batch_is_its_run_alone(batch, alone, envs):
+@pytest.fixture(scope="module")
+def together(batch, envs):
+    """The batch's run of the three environments (slab-coloured scatters), and its stats."""
     states, grads, stats = run_together(batch, envs)
-    assert batch.env_errors == [None] * B
+    return states, grads, stats, list(batch.env_errors), batch.stats.steps
+
+
+def test_every_environment_of_a_batch_is_its_run_alone(together, alone, envs):
+    states, grads, stats, errors, steps = together
+    assert errors == [None] * B
     skipped = [s.skipped_at for s in stats]
     assert skipped[1] != skipped[0], "the environments touch the soil at different steps"
-    assert [s.steps for s in stats] == [45, 38, 20] and batch.stats.steps == 45, "ended ones idle"
+    assert [s.steps for s in stats] == [45, 38, 20] and steps == 45, "ended ones idle"
     for e, env in enumerate(envs):
         assert_same((states[e], grads[e], stats[e]), run_alone(alone, env))
 
@@ -159,7 +166,7 @@ def test_batch_inputs_are_checked_per_environment(batch):
         batch.run(np.zeros((2, 6)))
 
 
-def test_the_gpus_atomic_scatter_gives_the_slabs_result(monkeypatch, envs):
+def test_the_gpus_atomic_scatter_gives_the_slabs_result(monkeypatch, envs, together):
     """The scatter a GPU runs (every particle at once, atomic adds: `CELEBI_SCATTER=atomic`), here on
     the CPU's one thread, against the CPU's slab-coloured scatter: the same dig to rounding (the sums
     add in another order), gradients included."""
@@ -170,12 +177,6 @@ def test_the_gpus_atomic_scatter_gives_the_slabs_result(monkeypatch, envs):
         got = run_together(atomic, envs[:B])
     finally:
         atomic.close()
-    monkeypatch.delenv("CELEBI_SCATTER")
-    slabs = make_sim(case_scene(True), n_envs=B)
-    try:
-        assert not slabs.k.atomic_scatter
-        want = run_together(slabs, envs[:B])
-    finally:
-        slabs.close()
+    want = together
     for e in range(B):
         assert_same((got[0][e], got[1][e], got[2][e]), (want[0][e], want[1][e], want[2][e]))

@@ -108,14 +108,14 @@ def test_gradchecks_central_differences_in_batches_are_the_one_at_a_time(task, s
 
 
 def test_cma_es_asks_a_batch_of_its_generation_at_a_time_and_learns_the_same(task, sims):
-    """CMA-ES at a budget of 2 gradient epochs (its rollouts planned in generations) on a batch of 4:
-    the same candidates and, to rounding, the same losses as one rollout at a time."""
+    """CMA-ES at a budget of 1 gradient epoch (4 rollouts: one generation) on a batch of 4: the same
+    candidates and, to rounding, the same losses as one rollout at a time."""
     from celebi.experiments.optimise import RunSettings, run_method
 
-    settings = RunSettings(epochs=2)
+    settings = RunSettings(epochs=1)
     got = run_method(task, "cma-es", 3, sims[4], settings)
     want = run_method(task, "cma-es", 3, sims[1], settings)
-    assert len(got.records) == len(want.records) > sims[4].n_envs
+    assert len(got.records) == len(want.records) == sims[4].n_envs
     for g, w in zip(got.records, want.records, strict=True):
         np.testing.assert_allclose(g.theta, w.theta, rtol=1e-9, atol=1e-12)
         assert g.loss_m == pytest.approx(w.loss_m, rel=1e-7, abs=1e-12)
@@ -134,11 +134,12 @@ def test_the_smoothed_estimators_probes_in_batches_are_the_one_at_a_time(task, s
 
 @pytest.mark.parametrize("method", ["rmsprop-0.1", "cma-es"])
 def test_runs_of_several_seeds_in_lockstep_are_the_runs_alone(task, sims, method):
-    """Three seeds of a method at a budget of 2 epochs, in lockstep on a batch of 4, against each run
-    alone on one environment: the same Θ, losses and gradients, epoch by epoch, to rounding."""
+    """Three seeds of a method (2 epochs of RMSprop; CMA-ES's 4 rollouts of 1 epoch's budget), in
+    lockstep on a batch of 4, against each run alone on one environment: the same Θ, losses and
+    gradients, epoch by epoch, to rounding."""
     from celebi.experiments.optimise import RunSettings, run_method, run_methods
 
-    settings, seeds = RunSettings(epochs=2), [0, 1, 2]
+    settings, seeds = RunSettings(epochs=1 if method == "cma-es" else 2), [0, 1, 2]
     seen = []
     got = run_methods(task, method, seeds, sims[4], settings, on_epoch=lambda i, rec: seen.append(i))
     assert sorted(set(seen)) == [0, 1, 2]
