@@ -132,11 +132,11 @@ def reset_to(task: Task, sim, env: EnvironmentSample | None, tool_pose=None, sta
 
 def read_starts(task: Task, sim, envs: Sequence[EnvironmentSample | None]) -> np.ndarray:
     """The task's settled start soil from each draw, read with the task's surface (K, nx, ny)."""
-    maps = []
-    if _batch(sim) > 1:  # settled together, `_batch(sim)` at a time
-        for lo in range(0, len(envs), _batch(sim)):
-            chunk = [_draw_start(task, sim, env, None, None)[0] for env in envs[lo : lo + _batch(sim)]]
-            sim.reset(particles=chunk + [chunk[0]] * (_batch(sim) - len(chunk)))
+    maps, B = [], _batch(sim)
+    if B > 1:  # settled together, B at a time
+        for lo in range(0, len(envs), B):
+            chunk = [_draw_start(task, sim, env, None, None)[0] for env in envs[lo : lo + B]]
+            sim.reset(particles=chunk + [chunk[0]] * (B - len(chunk)))
             maps += [task.height_map.heights(sim.particles(e)) for e in range(len(chunk))]
         return np.stack(maps)
     for env in envs:
