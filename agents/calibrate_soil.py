@@ -33,9 +33,10 @@ MIN_PROFILE_POINTS = 3
 
 def run_soil(run: CalibrationRun, bags: Sequence[Path], config, task: str | None = None,
              before: np.ndarray | None = None, scene_path: Path | None = None,
-             echo: Callable[[str], None] | None = None):
+             echo: Callable[[str], None] | None = None, runtime: dict | None = None):
     """Identify the soil from ``bags`` (`config`: a `celebi.identify.IdentifyConfig`) on the model
-    scene ``scene_path`` (default: the task's, else the default scene); the new cell."""
+    scene ``scene_path`` (default: the task's, else the default scene), its simulator built with
+    ``runtime`` (`Simulator`'s arch, precision, deterministic); the new cell."""
     from agents.recorded_executions import executions_from_bag
     from celebi.perception import default_grid
     from celebi.sim import load_scene
@@ -58,7 +59,8 @@ def run_soil(run: CalibrationRun, bags: Sequence[Path], config, task: str | None
         found = executions_from_bag(bag, grid, scene.time.dt, heights_before=before)
         echo(f"{bag}: {len(found)} execution(s)")
         executions += found
-    return soil_into_cell(run, executions, scene, config, echo=echo, about={"bags": [str(b) for b in bags]})
+    return soil_into_cell(run, executions, scene, config, runtime=runtime, echo=echo,
+                          about={"bags": [str(b) for b in bags]})
 
 
 def soil_into_cell(run: CalibrationRun, executions: Sequence, scene, config, *, runtime: dict | None = None,

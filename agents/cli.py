@@ -29,7 +29,7 @@ import typer
 
 from agents.transport.keys import DEFAULT_PREFIX
 from agents.transport.zenoh_config import CAMERA_ENDPOINT, ROBOT_ENDPOINT, ZenohSettings
-from celebi.cli import version_option
+from celebi.cli import ArchOption, DeterministicOption, PrecisionOption, runtime_options, version_option
 from celebi.config_io import parse_floats, parse_list
 from celebi.errors import ConfigError, exit_codes
 from celebi.report import RUNS_DIR
@@ -497,6 +497,9 @@ def calibrate_soil(
     profile_points: Annotated[int, typer.Option(
         help="Points of each parameter's loss profile (>= 3: they decide what is determined).")] = 5,
     out: ReportOut = None,
+    arch: ArchOption = "auto",
+    precision: PrecisionOption = "f32",
+    deterministic: DeterministicOption = False,
 ) -> None:
     """Identify the soil from recorded executions (offline) by gradient descent through the simulator;
     the determined parameters go into the calibration file's soil table (the loop's model takes them),
@@ -507,13 +510,15 @@ def calibrate_soil(
     from celebi.identify.cli import config_from_options
 
     config = config_from_options(parameters, iterations, 0.1, samplings, profile_points, 0.02, 0)
+    runtime = runtime_options(arch, precision, deterministic)
     soil_before = None
     if before is not None:
         if not before.is_file():
             raise ConfigError(f"--before: no such file {before}")
         soil_before = np.load(before)
     run = _calibration_run("soil", ZenohSettings(), DEFAULT_PREFIX, cell, file, out, 0.0)
-    run_soil(run, [Path(b) for b in parse_list(",".join(bags))], config, task, soil_before, scene)
+    run_soil(run, [Path(b) for b in parse_list(",".join(bags))], config, task, soil_before, scene,
+             runtime=runtime)
 
 
 @calibrate_app.command("board")

@@ -22,11 +22,13 @@ from __future__ import annotations
 import functools
 import importlib
 from importlib.metadata import entry_points
+from typing import Annotated
 
 import typer
 from typer.core import TyperCommand, TyperGroup
 
 import celebi
+from celebi.errors import ConfigError
 
 #: command name → ("module:attribute" or None for a group made only of its `GROUP_COMMANDS`,
 #: one-line help shown by ``celebi --help``)
@@ -127,6 +129,21 @@ def version_option(program: str):
             raise typer.Exit()
 
     return typer.Option(False, "--version", callback=show, is_eager=True, help="Print the version and exit.")
+
+
+#: the simulator's runtime on a command line (`runtime_options` checks them)
+ArchOption = Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")]
+PrecisionOption = Annotated[str, typer.Option(help="f32 (default) or f64.")]
+DeterministicOption = Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")]
+
+
+def runtime_options(arch: str, precision: str, deterministic: bool) -> dict:
+    """The simulator's runtime keywords from the command line's options, checked."""
+    if precision not in ("f32", "f64"):
+        raise ConfigError(f"--precision must be f32 or f64, got {precision!r}")
+    if arch not in ("auto", "cpu", "cuda"):
+        raise ConfigError(f"--arch must be auto, cpu or cuda, got {arch!r}")
+    return {"arch": arch, "precision": precision, "deterministic": deterministic}
 
 
 app = typer.Typer(

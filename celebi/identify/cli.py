@@ -18,15 +18,12 @@ from typing import Annotated
 
 import typer
 
+from celebi.cli import ArchOption, DeterministicOption, PrecisionOption, runtime_options
 from celebi.config_io import parse_list
 from celebi.errors import ConfigError, exit_codes
 from celebi.report import new_run_folder
 
 identify_app = typer.Typer(help="Identify the soil from executions: fit, study.", no_args_is_help=True)
-
-ArchOption = Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")]
-PrecisionOption = Annotated[str, typer.Option(help="f32 (default) or f64.")]
-
 
 def config_from_options(parameters: str | None, iterations: int, learning_rate: float, samplings: int,
                         profile_points: int, prior_weight_mm: float, seed: int, particles: int | None = None):
@@ -41,14 +38,6 @@ def config_from_options(parameters: str | None, iterations: int, learning_rate: 
     if parameters:
         data["parameters"] = tuple(parse_list(parameters))
     return validate_config(IdentifyConfig, data, "identification settings")
-
-
-def _runtime(arch: str, precision: str, deterministic: bool) -> dict:
-    if precision not in ("f32", "f64"):
-        raise ConfigError(f"--precision must be f32 or f64, got {precision!r}")
-    if arch not in ("auto", "cpu", "cuda"):
-        raise ConfigError(f"--arch must be auto, cpu or cuda, got {arch!r}")
-    return {"arch": arch, "precision": precision, "deterministic": deterministic}
 
 
 @identify_app.command("fit")
@@ -75,7 +64,7 @@ def fit_command(
         help="Output folder (default: a new runs/identify-<time>).")] = None,
     arch: ArchOption = "auto",
     precision: PrecisionOption = "f32",
-    deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
+    deterministic: DeterministicOption = False,
 ) -> None:
     """Fit the model's soil to executions; write the result, the fit per iteration and the plots."""
     from celebi.identify.execution import load_execution
@@ -84,7 +73,7 @@ def fit_command(
 
     config = config_from_options(parameters, iterations, learning_rate, samplings, profile_points,
                                  prior_weight_mm, seed, particles)
-    runtime = _runtime(arch, precision, deterministic)
+    runtime = runtime_options(arch, precision, deterministic)
     loaded = [load_execution(p) for p in executions]
     fit_and_report(loaded, load_scene(scene), config, out if out is not None else new_run_folder("identify"),
                    runtime=runtime, echo=typer.echo)
@@ -102,7 +91,7 @@ def study_command(
     several: Annotated[int, typer.Option(help="Executions of the several-execution fit (1-3).")] = 3,
     arch: ArchOption = "auto",
     precision: PrecisionOption = "f32",
-    deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
+    deterministic: DeterministicOption = False,
 ) -> None:
     """Known soil in a simulated world, fitted back from one push and from several; a held-out push
     predicted before and after, beside the floor of the world's true soil (docs/identification.md)."""
@@ -113,8 +102,8 @@ def study_command(
     config = config_from_options(None, iterations, 0.1, samplings, 5, 0.02, 0)
     out = out if out is not None else new_run_folder("identify-study")
     out.mkdir(parents=True, exist_ok=True)
-    numbers = run_study(config, several=several, out=out, runtime=_runtime(arch, precision, deterministic),
-                        progress=True)
+    runtime = runtime_options(arch, precision, deterministic)
+    numbers = run_study(config, several=several, out=out, runtime=runtime, progress=True)
     text = json.dumps(numbers, indent=2)
     (out / "study.json").write_text(text)
     if json_path is not None:

@@ -25,8 +25,11 @@ board_error = { position = [0.0, 0.0, 0.0], rotvec = [0.0, 0.0, 0.0] }
 
 #: a world of 1 particle per cell (1,440 particles) instead of the packaged 4 (5,776): these tests measure
 #: the agents, the transport and the orchestration, not the soil, and a 4-per-cell world simulates an
-#: excavation ~2.5x slower (30 against 76 control steps/s on 2 cores), which every execution waits for
-COARSE_WORLD = "[world.scene_overrides.soil]\nparticles_per_cell = 1\n"
+#: excavation ~2.5x slower (30 against 76 control steps/s on 2 cores), which every execution waits for.
+#: On one CPU thread (``deterministic``): the same motion digs the same soil, so what a test reads off
+#: a dig (its depth, a soil fit from its bag) does not depend on the machine's load
+#: (the simulated hardware's TOML opens with its ``[world]`` table: this goes first in it)
+COARSE_WORLD = "deterministic = true\n[world.scene_overrides.soil]\nparticles_per_cell = 1\n"
 
 
 def module_cell(tmp_path_factory, request, sim_extra: str = "", exact: bool = True,

@@ -284,15 +284,14 @@ def test_a_bare_skill_is_measured_against_the_surface_before_it_without_a_loss(a
                                               {"soil": {"particles_per_cell": 1}})))
     file = tmp_path / "calibrated.toml"
     args = ["calibrate", "soil", "--bags", str(bag), "--scene", str(scene), "--file", str(file),
-            "--parameters", "friction_angle_deg", "--profile-points", "3"]
+            "--parameters", "friction_angle_deg", "--profile-points", "3", "--deterministic"]
     fitted = CliRunner().invoke(app, [*args, "--iterations", "3", "--out", str(tmp_path / "soil")])
     result = json.loads((tmp_path / "soil" / "result.json").read_text())
     phi = result["values"]["friction_angle_deg"]
     assert abs(phi - 34.0) < 4.0 - 1.0 and result["loss_fit_m"] < result["loss_start_m"]  # toward the world's
     assert (tmp_path / "soil" / "profiles.png").stat().st_size > 0
-    # whether one execution of this world (multi-threaded, not bit-reproducible) passes the checks
-    # depends on its loss noise: written with its record, or refused naming a check with nothing written
-    # (the checks themselves, deterministically: tests/identify/test_identify.py)
+    # whether one execution passes the checks depends on its loss noise: written with its record, or
+    # refused naming a check with nothing written (the checks themselves: tests/identify/test_identify.py)
     if fitted.exit_code == 0:
         cell = load_cell(file)
         assert cell.soil.friction_angle_deg == pytest.approx(phi) and cell.calibration["soil"].views == 1
@@ -645,7 +644,8 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
     # the coarser model (1 particle per cell, half the packaged model's time: this test is about the
     # loop's process and records, not its accuracy), refitted after its one round too
     config = config.replace(identify=config.identify.replace(iterations=2, after_last_round=True),
-                            model=config.model.replace(scene_overrides={"soil": {"particles_per_cell": 1}}))
+                            model=config.model.replace(scene_overrides={"soil": {"particles_per_cell": 1}},
+                                                       deterministic=True))
     tokens = ClientTokens(agent_cell)
     try:
         settings = ZenohSettings(connect=(*agent_cell.settings.connect, tokens.endpoint))
