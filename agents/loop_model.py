@@ -4,8 +4,9 @@ The model is a thin user of the core: a simulator of the task's scene (with the 
 e.g. a coarser sampling) whose soil is rebuilt from each measured height map
 (`celebi.perception.reconstruct.reconstruct_fixed_count`: the particle count is held at the
 scene's own, since a new count recompiles every Taichi kernel), rolled out by
-`celebi.tasks.rollout.expected_rollout` from those start soils and optimised by the comparison's own
-optimiser (`celebi.optim.make_optimiser` driven by `celebi.experiments.optimise.run_epochs`). It
+`celebi.tasks.rollout.expected_rollout` from those start soils (all K in one batch of environments)
+and optimised by the comparison's own optimiser (`celebi.optim.make_optimiser` driven by
+`celebi.experiments.optimise.run_epochs`). It
 predicts a skill two ways: with the paper's ideal timing (the skill's controls, the one with a
 gradient) and with the robot's planned trajectory (`hw.plan_skill`'s jerk-limited joint samples,
 through FK, resampled at the simulator's control step) — the timing the robot really executes.
@@ -35,7 +36,10 @@ if TYPE_CHECKING:
 
 
 class SoilModel:
-    """One simulator of ``scene`` with the scene's particle count, restarted from measurements."""
+    """A simulator of ``scene`` with the scene's particle count, restarted from measurements: the
+    optimiser's rollouts and the soil fits run on it; the predictions over K samplings and the causal
+    map's interventions run on a batch simulator of the same scene (`batch_sim`: its K soils in the
+    same launches), kept at the soil the first one holds."""
 
     def __init__(self, scene, hardware: HardwareConfig, *, arch: str = "auto", precision: str = "f32",
                  deterministic: bool = False):
@@ -43,12 +47,37 @@ class SoilModel:
         from hw.kinematics import CellKinematics, load_model
 
         self.scene, self.hardware = scene, hardware
-        self.sim = Simulator(scene, arch=arch, precision=precision, deterministic=deterministic)
+        self.runtime = {"arch": arch, "precision": precision, "deterministic": deterministic}
+        self.sim = Simulator(scene, **self.runtime)
         self.n = self.sim.n_particles
         self.starts = [self.sim.particles()]
+        self._batch = None
         self.kin = CellKinematics(
             load_model(hardware.cell.shovel.flange_T_tool), hardware.cell.container.base_T_container
         )
+
+    def batch_sim(self):
+        """The simulator that rolls out the samplings of the last restart together: ``self.sim`` for
+        one; else a batch simulator of the same scene (`celebi.tasks.default_batch_size` environments,
+        built once, forward kernels only as long as nothing asks it for a gradient), set to the soil
+        ``self.sim`` holds now — a refit changes that one's material and frictions, and a prediction
+        must be made on the fitted soil."""
+        from celebi.identify.parameters import apply_values, current_values
+        from celebi.sim import Simulator
+        from celebi.tasks.rollout import default_batch_size
+
+        size = default_batch_size(len(self.starts), self.n)
+        if size == 1:
+            return self.sim
+        if self._batch is None or self._batch.n_envs != size:
+            if self._batch is not None:
+                self._batch.close()
+            self._batch = Simulator(self.scene, n_envs=size, **self.runtime)
+        held, wanted = current_values(self._batch), current_values(self.sim)
+        changed = {name: v for name, v in wanted.items() if held.get(name) != v}
+        if changed:
+            apply_values(self._batch, changed)
+        return self._batch
 
     def restart_from(self, heights: np.ndarray, grid: HeightMapGrid, seed: int = 0, samplings: int = 1):
         """Rebuild the model's soil from a measured height map, ``samplings`` ways (the first, from
@@ -75,7 +104,7 @@ class SoilModel:
         from celebi.tasks.rollout import expected_rollout
 
         poses = self.planned_poses(task, theta) if planned else None
-        return expected_rollout(task, theta, sim=self.sim, starts=self.starts, tool_poses=poses)
+        return expected_rollout(task, theta, sim=self.batch_sim(), starts=self.starts, tool_poses=poses)
 
 
 class LoopModel:
@@ -106,7 +135,7 @@ class LoopModel:
         self.task = task.read_on(self.model.scene)
         self.guide = None
         if c.method == "causal":
-            cmap = causal_map(task, sim=self.model.sim, config=c.causal)
+            cmap = causal_map(task, sim=self.model.batch_sim(), config=c.causal)
             initial = task.features(measured) if task.kind == "level" else None
             self.guide = causal_guide(task, cmap, initial_features=initial)
 

@@ -25,8 +25,8 @@ from tests.agents.conftest import COARSE_WORLD
 
 # a D435-like view (960 × 540, 77° wide) and the container's walls; the truth stays the packaged one:
 # the camera mount ~1 cm and 2° off the cell's, the container a few mm; the coarse world (frames, not soil)
-SIM = (COARSE_WORLD
-       + "[camera]\nwidth_px = 960\nheight_px = 540\nfx_px = 690.0\nfy_px = 690.0\nwall_thickness_m = 0.008\n")
+SIM = (COARSE_WORLD + "[camera]\nwidth_px = 960\nheight_px = 540\nfx_px = 690.0\nfy_px = 690.0\n"
+       "wall_thickness_m = 0.008\n")
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
