@@ -25,6 +25,8 @@ environment in free air, whose particles all sleep, or whose controls have ended
 whole for the step, as if the step had not happened to it — while the others are simulated; a step
 that no environment simulates is skipped. Each environment's result is the one it gets alone (in
 float64 on one thread, bit for bit): only the launches are shared. B = 1 is the simulator as it was.
+`reset`, `run_batch` and `backward_batch` take per-environment lists of up to B items: environment e
+gets item e, and the environments beyond the list are held (a partial batch needs no padding).
 """
 
 from __future__ import annotations
@@ -162,6 +164,9 @@ class Simulator:
         batch.set_material({"friction_angle_deg": 34.0}, env=2)
         states = batch.run_batch([c0, c1, c2, c3], requires_grad=True)   # lengths may differ
         grads = batch.backward_batch([g0, g1, g2, g3])
+
+        batch.reset(particles=[x0, x1])              # a partial batch: environments 2 and 3 are held
+        states = batch.run_batch([c0, c1])           # two states
     """
 
     def __init__(
@@ -236,17 +241,24 @@ class Simulator:
         return list(range(self.n_envs)) if env is None else [self._env(env)]
 
     def _per_env(self, name: str, value, ndim: int) -> list:
-        """``value`` for every environment: one value (None, a `Pose`, or an array of ``ndim``
-        dimensions) for all of them, or a sequence of one per environment."""
+        """``value`` per environment: one value (None, a `Pose`, or an array of ``ndim`` dimensions)
+        for all of them (a list of ``n_envs``), or a sequence of one per environment for the first
+        1 … ``n_envs`` of them (the caller holds the others)."""
         if _is_single(value, ndim):
             return [value] * self.n_envs
-        if not isinstance(value, Sequence) or len(value) != self.n_envs:
+        return list(self._sequence(name, value, "one value for every environment or "))
+
+    def _sequence(self, name: str, value, alternative: str = "") -> Sequence:
+        """``value`` if it is a sequence of 1 … ``n_envs`` items (one per environment, from
+        environment 0), else a `ConfigError` naming ``name`` and the lengths allowed."""
+        if not isinstance(value, Sequence) or not 1 <= len(value) <= self.n_envs:
+            allowed = "1" if self.n_envs == 1 else f"1 to {self.n_envs}"
             raise ConfigError(
-                f"{name} must be one value for every environment or a sequence of {self.n_envs} (one per "
-                f"environment), got {type(value).__name__}"
+                f"{name} must be {alternative}a sequence of {allowed} (one per environment, the ones "
+                f"beyond it held; n_envs = {self.n_envs}), got {type(value).__name__}"
                 + (f" of length {len(value)}" if isinstance(value, Sequence) else "")
             )
-        return list(value)
+        return value
 
     def _initial_state(self, particles, particle_volume) -> tuple[np.ndarray, float]:
         if particles is None:
@@ -363,36 +375,44 @@ class Simulator:
         progress: bool = False,
     ) -> None:
         """Settled soil from ``particles`` (default: the initial particles), the tool at ``tool_pose``
-        (default: the scene's); in a batch, one of each for every environment or a sequence of one per
-        environment. Every environment is reset.
+        (default: the scene's); in a batch, one of each for every environment, or a sequence of one
+        per environment for environments 0 … K−1 (K ≤ ``n_envs``; a sequence of one and a single value
+        of the other: the value for each of the K; two sequences: of the same length).
+
+        Environments beyond K are held: back at the soil they were last settled to (restored, not
+        settled again — settled under the material and friction they had then), their tool where it
+        was; `run_batch` with K controls then holds them through the run. A sequence longer than
+        ``n_envs`` is a `ConfigError`.
 
         The soil is settled once (``soil.settle_steps``, with a progress bar if ``progress``; the
         environments that need it together, the others held) and kept: resetting to the same
         particles under the same material restores that rest state without simulating again.
         """
         k = self._live()
-        xs = [
-            self._initial_particles if x is None else self._check_particles(x)
-            for x in self._per_env("particles", particles, 2)
-        ]
+        xs = self._per_env("particles", particles, 2)
+        poses = self._per_env("tool_pose", tool_pose, 0)
+        K = min(len(xs), len(poses))
+        if not (_is_single(particles, 2) or _is_single(tool_pose, 0)) and len(xs) != len(poses):
+            raise ConfigError(f"reset: particles for {len(xs)} environments but tool_pose for {len(poses)}: "
+                              "give both for the same environments (or one value of either for all)")
+        xs = [self._initial_particles if x is None else self._check_particles(x) for x in xs[:K]]
         for x in xs:
             if len(x) != self.n_particles:
                 raise ConfigError(
                     f"particles has {len(x)} rows but this simulator was built for {self.n_particles}; "
                     "build a new Simulator for a different particle count"
                 )
-        poses = self._per_env("tool_pose", tool_pose, 0)
         pending = [
             e for e, x in enumerate(xs)
             if self._rest_sources[e] is None or not np.array_equal(x, self._rest_sources[e])
         ]
         if pending:
             self._settle(xs, pending, progress)
-        k.load_checkpoint(0, self._rest, 0)
+        k.load_checkpoint(0, self._rest, 0)  # every environment's rest state, the held ones' too
         self._failed_states, self.env_errors = {}, [None] * self.n_envs
         self._at_rest = list(self._rest_equilibrium)
         self._wake_all(calm=self._at_rest)
-        for e, pose in enumerate(poses):
+        for e, pose in enumerate(poses[:K]):
             pose = pose if pose is not None else Pose(self.scene.tool.position, self.scene.tool.rotvec)
             self._positions[e] = np.array(pose.position, dtype=float)
             self._rotations[e] = pose.rotation
@@ -587,7 +607,7 @@ class Simulator:
             k.copy_frame(1, 0)
 
     def _check_controls(self, controls) -> list[np.ndarray]:
-        """One (T_e, 6) array per environment (one array: the same for all)."""
+        """One (T_e, 6) array per environment given (one array: the same for all)."""
         batch = self._per_env("controls", controls, 2)
         out = []
         for e, c in enumerate(batch):
@@ -617,8 +637,12 @@ class Simulator:
         self, controls: np.ndarray | Sequence[np.ndarray], requires_grad: bool = False, progress: bool = False
     ) -> list[SimState]:
         """`run` for every environment at once: ``controls`` is one (T, 6) array for all of them or one
-        (T_e, 6) array per environment (lengths may differ: an environment whose controls have ended
-        is held until the longest ends; T_e = 0 holds it throughout). Returns every environment's state.
+        (T_e, 6) array per environment for environments 0 … K−1 (K ≤ ``n_envs``; lengths may differ:
+        an environment whose controls have ended is held until the longest ends; T_e = 0 holds it
+        throughout, and so are the environments beyond K: no controls, their state unchanged, no
+        gradient). Returns the state of each environment given controls (all of them for one array),
+        in order; `states` gives every environment's. A sequence longer than ``n_envs`` is a
+        `ConfigError`.
 
         An environment whose rollout fails (diverges, or ends with non-finite positions) is held from
         then on and reported in `env_errors` (its message; None for the others), which finish; its
@@ -626,7 +650,9 @@ class Simulator:
         when every environment failed (a single environment raises as it always did)."""
         k = self._live()
         controls = self._check_controls(controls)
+        given = len(controls)
         n, B, N = k.n_sub, self.n_envs, self.n_particles
+        controls += [np.zeros((0, 6))] * (B - given)  # the environments beyond the list: held
         T = max(len(c) for c in controls)
         rotvec0 = np.array([Rotation.from_matrix(R).as_rotvec() for R in self._rotations])
         P = np.empty((B, T * n + 1, 3))
@@ -727,7 +753,7 @@ class Simulator:
         self.env_errors = failed
         if all(f is not None for f in failed):
             raise SimulationError("every environment of the batch failed: " + "; ".join(failed))
-        return states
+        return states[:given]
 
     # ------------------------------------------------------------------ backward
 
@@ -745,20 +771,24 @@ class Simulator:
         grad_v: Sequence[np.ndarray | None] | None = None,
         progress: bool = False,
     ) -> list[SimGradients | None]:
-        """`backward` for every environment of the last `run_batch`: one dL/dx_T (N×3) per environment
-        (and optionally dL/dv_T; None for an environment that failed: `env_errors`); one `SimGradients`
-        per environment, None for one that failed."""
+        """`backward` for the environments of the last `run_batch`: one dL/dx_T (N×3) per environment
+        for environments 0 … K−1 (K ≤ ``n_envs``; None: no loss of its final positions), optionally
+        dL/dv_T for at most as many; one `SimGradients` per environment given, None for one that failed
+        (`env_errors`). The environments beyond K get no gradient (their seed is zero and nothing of
+        theirs is returned). A sequence longer than ``n_envs`` is a `ConfigError`."""
         k = self._live()
         tape = self._tape
         if tape is None:
             raise SimulationError("backward() needs a preceding run(..., requires_grad=True) on this state")
         B, N = self.n_envs, self.n_particles
-        grad_v = [None] * B if grad_v is None else grad_v
+        given = len(self._sequence("grad_x", grad_x))
+        grad_v = [None] * given if grad_v is None else grad_v
+        if len(self._sequence("grad_v", grad_v)) > given:
+            raise ConfigError(f"grad_v has {len(grad_v)} arrays but grad_x {given}: give dL/dv_T for at "
+                              "most the environments given dL/dx_T")
         seeds = {"grad_x": np.zeros((2, B * N, 3), dtype=self._np_dtype), "grad_v": None}
         seeds["grad_v"] = np.zeros_like(seeds["grad_x"])
         for name, per_env in (("grad_x", grad_x), ("grad_v", grad_v)):
-            if not isinstance(per_env, Sequence) or len(per_env) != B:
-                raise ConfigError(f"{name} must be a sequence of {B} arrays (one per environment)")
             for e, g in enumerate(per_env):
                 if self.env_errors[e] is not None:
                     continue  # held since it failed: no gradient flows through it
@@ -808,7 +838,7 @@ class Simulator:
         g_params = k.particle_params.grad.to_numpy().astype(float)
         g_mu = [np.atleast_1d(f.grad.to_numpy()).astype(float) for f in self._mu_fields]
         out: list[SimGradients | None] = []
-        for e in range(B):
+        for e in range(given):
             if self.env_errors[e] is not None:
                 out.append(None)
                 continue

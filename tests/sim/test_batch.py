@@ -156,14 +156,55 @@ def test_a_batch_computes_its_own_central_differences(batch, envs):
 def test_batch_inputs_are_checked_per_environment(batch):
     with pytest.raises(ConfigError, match="n_envs must be an integer >= 1"):
         make_sim(case_scene(True), n_envs=0)
-    with pytest.raises(ConfigError, match=r"a sequence of 3 \(one per environment\)"):
-        batch.run_batch([np.zeros((2, 6))] * 2)
+    with pytest.raises(ConfigError, match=r"controls must be one value for every environment or a "
+                                          r"sequence of 1 to 3 \(one per environment.*n_envs = 3\), "
+                                          r"got list of length 4"):
+        batch.run_batch([np.zeros((2, 6))] * 4)
     with pytest.raises(ConfigError, match=r"shape \(T, 6\) \(environment 1\)"):
         batch.run_batch([np.zeros((2, 6)), np.zeros((2, 5)), np.zeros((2, 6))])
     with pytest.raises(ConfigError, match=r"env must be an environment index in \[0, 2\]"):
         batch.set_material({"friction_angle_deg": 30.0}, env=3)
     with pytest.raises(ConfigError, match="use run_batch"):
         batch.run(np.zeros((2, 6)))
+
+
+def test_a_short_list_holds_the_environments_beyond_it(batch, envs, together, monkeypatch):
+    """A partial batch needs no padding: `reset`, `run_batch` and `backward_batch` given two
+    environments of three hold the third — not settled again (its material changed since it was), its
+    particles its rest state's through the run, its tool where it was, no gradient — while the two get
+    the runs they got in the full batch; a list longer than the batch is an error naming its argument."""
+    for e, env in enumerate(envs):
+        configure(batch, env, e)
+    batch.reset([env["particles"] for env in envs], [env["pose"] for env in envs])
+    rest, pose = batch.particles(2), batch.states()[2].tool_pose
+    batch.run_batch([np.zeros((0, 6)), np.zeros((0, 6)), envs[2]["controls"]])  # environment 2 moves
+    moved_pose = batch.states()[2].tool_pose
+    assert moved_pose != pose
+    batch.set_material({"friction_angle_deg": 31.0}, env=2)  # its rest is stale now: a full reset resettles
+    settled = []
+    settle = batch._settle
+    monkeypatch.setattr(batch, "_settle", lambda xs, pending, progress: (settled.append(pending),
+                                                                       settle(xs, pending, progress)))
+    batch.reset([env["particles"] for env in envs[:2]], [env["pose"] for env in envs[:2]])
+    assert settled == [], "environments 0 and 1 rest as cached; the held one is not settled again"
+    np.testing.assert_array_equal(batch.particles(2), rest)  # its rest state, restored
+    assert batch.states()[2].tool_pose == moved_pose
+    states = batch.run_batch([env["controls"] for env in envs[:2]], requires_grad=True)
+    assert len(states) == 2 and batch.env_errors == [None] * B
+    np.testing.assert_array_equal(batch.particles(2), rest)
+    assert (batch.env_stats[2].steps, batch.env_stats[2].simulated_steps) == (0, 0)
+    grads = batch.backward_batch([loss_seed(batch.n_particles)] * 2)
+    assert len(grads) == 2
+    for e in range(2):
+        want = together[0][e], together[1][e], together[2][e]
+        assert_same((states[e], grads[e], batch.env_stats[e]), want)
+    with pytest.raises(ConfigError, match=r"particles must be one value for every environment or a sequence "
+                                          r"of 1 to 3 .*length 4"):
+        batch.reset([envs[0]["particles"]] * 4)
+    with pytest.raises(ConfigError, match="particles for 2 environments but tool_pose for 1"):
+        batch.reset([envs[0]["particles"]] * 2, [envs[0]["pose"]])
+    with pytest.raises(ConfigError, match=r"grad_x must be a sequence of 1 to 3 .*length 4"):
+        batch.backward_batch([loss_seed(batch.n_particles)] * 4)
 
 
 def test_the_gpus_atomic_scatter_gives_the_slabs_result(monkeypatch, envs, together):
