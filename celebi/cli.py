@@ -39,7 +39,7 @@ COMMANDS: dict[str, tuple[str | None, str]] = {
     "gradient-report": ("celebi.tasks.cli:gradient_report_command",
                         "Gradient quality on every task at a few Θ (JSON, CSV, PNG, markdown)."),
     "tasks": ("celebi.tasks.cli:tasks_app", "The eight excavation and levelling tasks."),
-    "perception": (None, "Height maps: bench the yardstick's noise floors by resolution."),
+    "perception": (None, "Height maps: the yardstick's noise floors by resolution; the surface definitions."),
     "causal": ("celebi.causal.cli:causal_command", "Compute (or show) a task's causal map."),
     "optimise": ("celebi.experiments.cli:optimise_command", "Optimise a skill on a task."),
     "experiment": ("celebi.experiments.cli:experiment_command", "The paper's tasks × seeds × methods."),
@@ -50,7 +50,8 @@ COMMANDS: dict[str, tuple[str | None, str]] = {
 #: group → {command: "module:function"}: commands a module above the group adds to it
 GROUP_COMMANDS: dict[str, dict[str, str]] = {
     "sim": {"bench": "celebi.sim_bench:bench_sim_command"},
-    "perception": {"bench": "celebi.heightmap_bench:bench_heightmap_command"},
+    "perception": {"bench": "celebi.heightmap_bench:bench_heightmap_command",
+                   "definitions": "celebi.perception.definitions:definitions_command"},
 }
 
 #: the entry-point group through which packages above the core add commands

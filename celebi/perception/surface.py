@@ -67,7 +67,9 @@ class SoilSurface:
     """Heights on ``grid`` of the soil that particles of spacing ``spacing_m`` stand for.
 
     ``kernel_spacings``: the kernel width ``h`` in particle spacings (1: the lattice's own
-    partition of unity; wider is smoother but fills narrow pits). ``particle_volume_m3``: the
+    partition of unity; wider is smoother but fills narrow pits). ``level``: the volume fraction
+    the surface is read at (½: a flat lattice reads its own top; other levels read above or below
+    it — kept for the study of definitions, `celebi.perception.definitions`). ``particle_volume_m3``: the
     volume each particle stands for (default spacing³). ``bounds_m``: the container's walls
     ``(x_min, x_max, y_min, y_max)`` the soil is mirrored at (default: the grid's rectangle);
     ``floor_m``: the floor it is mirrored at, and what a cell without soil reads.
@@ -79,8 +81,11 @@ class SoilSurface:
     particle_volume_m3: float | None = None
     bounds_m: tuple[float, float, float, float] | None = None
     floor_m: float = 0.0
+    level: float = 0.5
 
     def __post_init__(self) -> None:
+        if not (np.isfinite(self.level) and 0.0 < self.level < 1.0):
+            raise ConfigError(f"SoilSurface.level must be a volume fraction in (0, 1), got {self.level}")
         for name in ("spacing_m", "kernel_spacings"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
@@ -167,9 +172,9 @@ class SoilSurface:
         return phi, dphi
 
     def _roots(self, pairs: _Pairs) -> tuple[np.ndarray, np.ndarray]:
-        """Height of the highest φ = ½ crossing per cell and whether the cell has soil."""
+        """Height of the highest φ = level crossing per cell and whether the cell has soil."""
         n_cells = self.grid.shape[0] * self.grid.shape[1]
-        h, level = self.kernel_width_m, 0.5
+        h, level = self.kernel_width_m, self.level
         top = np.full(n_cells, -np.inf)
         np.maximum.at(top, pairs.cell, pairs.z + KERNEL_REACH * h)   # φ = 0 from here up
         found = np.zeros(n_cells, dtype=bool)
@@ -185,7 +190,7 @@ class SoilSurface:
             found |= hit
             active &= ~hit & (z > self.floor_m)
             above = np.where(active, z, above)
-        lo, hi = below, above            # φ(lo) ≥ ½ > φ(hi)
+        lo, hi = below, above            # φ(lo) ≥ level > φ(hi)
         z = 0.5 * (lo + hi)
         for _ in range(NEWTON_ITERATIONS):
             phi, dphi = self._field(pairs, z, n_cells)

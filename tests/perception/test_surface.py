@@ -8,30 +8,26 @@ import pytest
 
 from celebi.errors import ConfigError
 from celebi.perception import HeightMapGrid, SoilSurface, default_grid
+from celebi.perception.definitions import DEFINITIONS, flat_soil, measure, pit_soil, spacing_m
 from celebi.perception.floor import mean_floor, pairwise_distance
 from celebi.perception.particle_tops import ParticleTopsHeightMap
-from celebi.sim.sampling import sample_box
 
 GRID = default_grid()  # 5 mm cells over the default 0.24 × 0.12 m container
-DEPTH = 0.05
-
-
-def _spacing(ppc: int, dx: float = 0.01) -> float:
-    return dx / ppc ** (1.0 / 3.0)
+DEPTH = 0.05  # the flat soil's top (`celebi.perception.definitions.DEPTH_M`)
 
 
 def _soil(ppc: int, seed: int, jitter: float = 0.5, top: float = DEPTH):
     """The simulator's own sampling of a flat soil box (positions, volume per particle)."""
-    return sample_box((0.0, 0.0, 0.0), (0.24, 0.12, top), _spacing(ppc), jitter, seed)
+    return flat_soil(ppc, seed, jitter, top)
 
 
 def _surface(ppc: int, volume: float) -> SoilSurface:
-    return SoilSurface(GRID, _spacing(ppc), particle_volume_m3=volume)
+    return SoilSurface(GRID, spacing_m(ppc), particle_volume_m3=volume)
 
 
 def _tops(ppc: int) -> ParticleTopsHeightMap:
     """The estimator the tasks used before: 8 mm footprint, τ = 1 mm, offset half a spacing."""
-    return ParticleTopsHeightMap(GRID, footprint_m=0.008, tau_m=0.001, surface_offset_m=_spacing(ppc) / 2)
+    return ParticleTopsHeightMap(GRID, footprint_m=0.008, tau_m=0.001, surface_offset_m=spacing_m(ppc) / 2)
 
 
 @pytest.mark.parametrize("ppc", [1, 4, 8])
@@ -61,25 +57,6 @@ def test_two_samplings_of_a_flat_soil_are_closer_than_with_particle_tops_at_the_
     assert pairwise_distance(surface) < pairwise_distance(tops)   # measured: 1.40 against 1.47 mm
 
 
-def _pit(ppc: int, seed: int, jitter: float = 0.5, grid: HeightMapGrid = GRID):
-    """A square pit two lattice spacings wide, 20 mm deep to a lattice layer, in a flat soil: the
-    particles of the 2 × 2 lattice columns around the container's centre above that layer are
-    taken out. Returns particles, volume, the pit's bottom and the cells inside the pit."""
-    s, size = _spacing(ppc), np.array([0.24, 0.12, DEPTH])
-    x, volume = _soil(ppc, seed, jitter)
-    sites, _ = _soil(ppc, seed, 0.0)                       # the same lattice, in the same order
-    step = size / np.round(size / s)
-    first = [int(np.floor(c / st - 0.5)) for c, st in zip((0.12, 0.06), step[:2], strict=True)]
-    column = [np.floor(sites[:, a] / step[a]).astype(int) for a in range(2)]
-    bottom = step[2] * round((DEPTH - 0.02) / step[2])
-    inside = (np.isin(column[0], [first[0], first[0] + 1]) & np.isin(column[1], [first[1], first[1] + 1])
-              & (sites[:, 2] > bottom))
-    xs, ys = grid.cell_centres()
-    in_x = (xs > first[0] * step[0]) & (xs < (first[0] + 2) * step[0])
-    in_y = (ys > first[1] * step[1]) & (ys < (first[1] + 2) * step[1])
-    return x[~inside], volume, bottom, in_x[:, None] & in_y[None, :]
-
-
 @pytest.mark.parametrize("ppc", [1, 4, 8])
 def test_a_pit_two_spacings_wide_reads_back_within_1mm_of_its_depth(ppc):
     """Without jitter, and as the mean of several samplings (one sampling adds its noise floor).
@@ -88,21 +65,40 @@ def test_a_pit_two_spacings_wide_reads_back_within_1mm_of_its_depth(ppc):
     grid = GRID if ppc < 8 else HeightMapGrid((0.0, 0.0), 0.0025, (96, 48))
 
     def pit_bottom(x, volume, cells):
-        return SoilSurface(grid, _spacing(ppc), particle_volume_m3=volume).heights(x)[cells]
+        return SoilSurface(grid, spacing_m(ppc), particle_volume_m3=volume).heights(x)[cells]
 
-    x, volume, bottom, cells = _pit(ppc, 0, jitter=0.0, grid=grid)
+    x, volume, bottom, cells = pit_soil(ppc, 0, jitter=0.0, grid=grid)
     assert abs(pit_bottom(x, volume, cells).min() - bottom) < 1e-3
     maps = []
     for seed in range(8):
-        x, volume, _, _ = _pit(ppc, seed, grid=grid)
+        x, volume, _, _ = pit_soil(ppc, seed, grid=grid)
         maps.append(pit_bottom(x, volume, cells))
     assert abs(np.mean(maps, axis=0).min() - bottom) < 1e-3
+
+
+def test_at_4_per_cell_every_definition_quieter_than_the_yardstick_fills_the_pit_in():
+    """The trade-off the yardstick was chosen on (`celebi perception definitions`): a wider kernel, a
+    lower level or the max of centres reads a flat soil more steadily, and each of them fills a pit two
+    spacings wide by more than the 1 mm the yardstick keeps it within."""
+    got = measure(4, samplings=3, pit_samplings=8)["definitions"]
+    yardstick = got["surface (h 1, level ½): the yardstick"]
+    assert abs(yardstick["pit_error_m"]) < 1e-3 and abs(yardstick["flat_bias_m"]) < 0.1e-3
+    quieter = [label for label, d in got.items() if d["flat_noise_m"] < yardstick["flat_noise_m"]]
+    assert set(quieter) == set(DEFINITIONS) - {"surface (h 1, level ½): the yardstick"}
+    for label in quieter:
+        assert got[label]["pit_error_m"] > 1e-3, label
+
+
+def test_the_level_is_a_volume_fraction():
+    for bad in (0.0, 1.0, float("nan")):
+        with pytest.raises(ConfigError, match="SoilSurface.level must be a volume fraction in \\(0, 1\\)"):
+            SoilSurface(GRID, 0.01, level=bad)
 
 
 @pytest.mark.parametrize("ppc", [4, 8])
 def test_particle_tops_fill_the_same_pit_in(ppc):
     """What the surface was chosen over: the tops estimator's footprint dilates the walls."""
-    x, _, bottom, cells = _pit(ppc, 0, jitter=0.0)
+    x, _, bottom, cells = pit_soil(ppc, 0, jitter=0.0)
     assert _tops(ppc).heights(x)[cells].min() - bottom > 10e-3
 
 
