@@ -39,8 +39,9 @@ DEMO_CAMERA = ("[camera]\nwidth_px = 960\nheight_px = 540\nfx_px = 690.0\nfy_px 
 def demo_loop_config(method: str | None = None, cell: str | None = None,
                      loop_config: Path | None = None) -> LoopConfig:
     """The demo's loop: the packaged loop TOML with ``method`` (default rmsprop-0.1), 2 rollouts per
-    excavation round and one levelling round of 1 — or the loop TOML ``loop_config`` as it is (its own
-    method unless ``method`` is given) — on ``cell``."""
+    excavation round and one levelling round of 1 — or the loop TOML ``loop_config`` (laid over the
+    packaged one, as `celebi-agent loop --config` reads it; its own method unless ``method`` is given) —
+    on ``cell``."""
     if loop_config is not None:
         config = load_loop_config(loop_config).replace(cell=cell)
         return config if method is None else config.replace(method=method)

@@ -36,7 +36,7 @@ from agents.transport.client import CelebiClient
 from agents.transport.recorder import Recorder, publish_own
 from agents.transport.zenoh_config import ZenohSettings
 from celebi.causal.ace import AceConfig
-from celebi.config_io import ConfigModel, load_config
+from celebi.config_io import ConfigModel, load_config_over_defaults
 from celebi.errors import ConfigError
 from celebi.identify.fit import check_parameter_names
 from celebi.identify.parameters import DEFAULT_PARAMETERS
@@ -130,7 +130,10 @@ class LoopConfig(ConfigModel):
 
 
 def load_loop_config(path: str | Path | None = None) -> LoopConfig:
-    return load_config(LoopConfig, path if path is not None else DEFAULT_LOOP_CONFIG, "loop config")
+    """The packaged ``agents/defaults/loop.toml`` with the file at ``path`` laid over it, table by table:
+    a loop TOML lists only what differs (a ``[model]`` table of its own keeps the packaged model's
+    2 particles per cell unless it sets ``particles_per_cell``)."""
+    return load_config_over_defaults(LoopConfig, DEFAULT_LOOP_CONFIG, path, "loop config")
 
 
 @dataclass

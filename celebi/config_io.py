@@ -129,6 +129,15 @@ def load_config(model: type[M], path: str | Path, what: str) -> M:
     return validate_config(model, read_toml(path, what), f"{what} ({path})")
 
 
+def load_config_over_defaults(model: type[M], defaults: str | Path, path: str | Path | None, what: str) -> M:
+    """The packaged TOML ``defaults`` with the file at ``path`` (if any) laid over it, table by table
+    (`deep_merge`: a file lists only what differs from the defaults), validated as ``model``."""
+    data = read_toml(defaults, what)
+    if path is not None:
+        data = deep_merge(data, read_toml(path, what))
+    return validate_config(model, data, f"{what} ({path or defaults})")
+
+
 def deep_merge(base: dict, override: dict) -> dict:
     """``base`` with ``override`` laid over it, table by table (override wins)."""
     out = dict(base)

@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from celebi.config_io import ConfigModel, deep_merge, read_toml, validate_config
+from celebi.config_io import ConfigModel, load_config_over_defaults
 from celebi.errors import ConfigError
 from celebi.geometry import Pose
 from hw.config import Vec6
@@ -110,8 +110,4 @@ class SimConfig(ConfigModel):
 def load_sim_config(path: str | Path | None = None) -> SimConfig:
     """The simulated-hardware TOML: the packaged ``sim_mocks/defaults/sim.toml`` with the file at
     ``path`` laid over it, table by table (a file lists only what differs from the default)."""
-    what = "simulated hardware config"
-    data = read_toml(DEFAULT_SIM_CONFIG, what)
-    if path is not None:
-        data = deep_merge(data, read_toml(path, what))
-    return validate_config(SimConfig, data, f"{what} ({path or DEFAULT_SIM_CONFIG})")
+    return load_config_over_defaults(SimConfig, DEFAULT_SIM_CONFIG, path, "simulated hardware config")

@@ -165,3 +165,19 @@ def test_the_demo_runs_its_own_loop_or_a_loop_toml_as_it_is(tmp_path):
     assert given.cell == "lab.toml"
     assert given.model.scene_overrides == own.model.scene_overrides  # the file's model, the packaged one here
     assert demo_loop_config(method="cma-es", loop_config=file).method == "cma-es"
+
+
+def test_a_loop_toml_lists_only_what_differs_from_the_packaged_one(tmp_path):
+    """A ``[model]`` table of its own keeps the packaged model's sampling (2 per cell), not the scene's."""
+    from agents.loop import load_loop_config
+
+    file = tmp_path / "loop.toml"
+    file.write_text('method = "rmsprop-0.1"\n[model]\nsamplings = 2\n[identify]\nenabled = false\n')
+    packaged, given = load_loop_config(), load_loop_config(file)
+    assert (given.method, given.model.samplings, given.identify.enabled) == ("rmsprop-0.1", 2, False)
+    model_soil = {"soil": {"particles_per_cell": 2}}
+    assert given.model.scene_overrides == packaged.model.scene_overrides == model_soil
+    assert given.identify.parameters == packaged.identify.parameters and given.causal == packaged.causal
+    file.write_text("[model]\nsamplings = 0\n")
+    with pytest.raises(ConfigError, match=r"model\.samplings.*(>= 1|greater than or equal to 1)"):
+        load_loop_config(file)
