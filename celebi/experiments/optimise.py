@@ -46,6 +46,7 @@ from celebi.optim.methods import (
     make_optimiser,
 )
 from celebi.optim.methods import method as method_row
+from celebi.sim.batch import batch_size
 from celebi.tasks import Task, expected_rollout, rollout_many
 from celebi.tasks.environment import EnvironmentNoise, environment_draws
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
@@ -168,13 +169,13 @@ def run_epochs(task: Task, optimiser: Optimiser, sim, epochs: int, *, envs=(None
     t0, records, spent = (time.perf_counter(), time.process_time()), [], 0.0
     # a population method on a batch simulator, one draw per candidate: as many of the running
     # generation's candidates at a time as the batch holds (asked together, told one by one as before)
-    batched = (not optimiser.method.needs_gradient and getattr(sim, "n_envs", 1) > 1 and len(envs) == 1
+    batched = (not optimiser.method.needs_gradient and batch_size(sim) > 1 and len(envs) == 1
                and (starts is None or len(starts) == 1))
     ready: list = []  # (Θ, its result) asked and rolled out, not told yet
     for epoch in range(1, epochs + 1):
         if batched:
             if not ready:
-                thetas = optimiser.ask(min(sim.n_envs, epochs - epoch + 1))
+                thetas = optimiser.ask(min(batch_size(sim), epochs - epoch + 1))
                 per_theta = None if starts is None else list(starts) * len(thetas)
                 results = rollout_many(task, thetas, envs * len(thetas), sim=sim, starts=per_theta)
                 ready = list(zip(thetas, results, strict=True))
@@ -280,7 +281,7 @@ def run_methods(task: Task, method: str, seeds: Sequence[int], sim, settings: Ru
     seeds = [int(s) for s in seeds]
     settings = settings or RunSettings()
     m = method_row(method)
-    if getattr(sim, "n_envs", 1) == 1 or settings.samplings != 1 or m.smoothed or len(seeds) == 1:
+    if batch_size(sim) == 1 or settings.samplings != 1 or m.smoothed or len(seeds) == 1:
         return [run_method(task, method, seed, sim, settings, causal_map,
                            None if on_epoch is None else (lambda rec, i=i: on_epoch(i, rec)))
                 for i, seed in enumerate(seeds)]

@@ -25,6 +25,7 @@ from celebi.identify.parameters import gradient_of
 from celebi.perception.loss import l1_loss
 from celebi.perception.reconstruct import particles_from_height_map, reconstruct_fixed_count
 from celebi.perception.surface import SoilSurface
+from celebi.sim.batch import batch_size
 from celebi.sim.kinematics import controls_from_poses
 
 #: the seeds of an execution's K reconstructions are seed + SEED_STRIDE · k
@@ -76,21 +77,20 @@ class ExecutionModel:
         self.controls = controls_from_poses(execution.tool_poses)
 
     def _evaluate_batch(self, sim, with_grad: bool, names: tuple[str, ...], starts: list[np.ndarray]):
-        """`evaluate` on a batch simulator: the starts ``n_envs`` at a time (the spare environments
-        held), each batch forward with its tape when one batch holds them all (the mean map's dL/dh is
-        known before any reverse pass), else forward first and again with the tape."""
-        B = sim.n_envs
+        """`evaluate` on a batch simulator: the starts ``n_envs`` at a time (a last, partial batch
+        holds the spare environments), each batch forward with its tape when one batch holds them all
+        (the mean map's dL/dh is known before any reverse pass), else forward first and again with the
+        tape."""
+        B = batch_size(sim)
         one_pass = with_grad and len(starts) <= B
 
         def run(chunk, requires_grad):
-            pad = B - len(chunk)
-            sim.reset(particles=list(chunk) + [chunk[0]] * pad, tool_pose=self.pose0)
-            states = sim.run_batch([self.controls] * len(chunk) + [np.zeros((0, 6))] * pad,
-                                   requires_grad=requires_grad)
+            sim.reset(particles=list(chunk), tool_pose=self.pose0)
+            states = sim.run_batch([self.controls] * len(chunk), requires_grad=requires_grad)
             failed = [e for e in sim.env_errors[: len(chunk)] if e is not None]
             if failed:
                 raise SimulationError(f"execution {self.execution.name!r}: {failed[0]}")
-            return [np.asarray(st.x, dtype=np.float64) for st in states[: len(chunk)]]
+            return [np.asarray(st.x, dtype=np.float64) for st in states]
 
         xs = [x for i in range(0, len(starts), B) for x in run(starts[i : i + B], one_pass)]
         read = [self.surface.heights_and_vjp(x) if one_pass else (self.surface.heights(x), None) for x in xs]
@@ -103,8 +103,7 @@ class ExecutionModel:
             chunk = starts[i : i + B]
             vjps = ([v for _, v in read[i : i + B]] if one_pass
                     else [self.surface.heights_and_vjp(x)[1] for x in run(chunk, True)])
-            seeds = [vjp(dL_dh / len(starts)) for vjp in vjps] + [None] * (B - len(chunk))
-            for grads in sim.backward_batch(seeds)[: len(chunk)]:
+            for grads in sim.backward_batch([vjp(dL_dh / len(starts)) for vjp in vjps]):
                 for name in names:
                     gradient[name] += gradient_of(grads, name)
         return Evaluation(loss, maps, gradient)
@@ -119,7 +118,7 @@ class ExecutionModel:
         """The loss of the mean simulated map against the measured one (and dL/d``names``). A batch
         simulator that holds every start runs them together, with their tapes (`_evaluate_batch`)."""
         starts = self.starts if starts is None else starts
-        if getattr(sim, "n_envs", 1) > 1:
+        if batch_size(sim) > 1:
             return self._evaluate_batch(sim, with_grad, names, starts)
         single = with_grad and len(starts) == 1
         maps, vjps = [], []

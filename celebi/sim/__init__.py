@@ -6,6 +6,7 @@ use (PEP 562), so a process that only reads scenes — an agent, the CLI's help 
 
 from importlib import import_module
 
+from celebi.sim.batch import batch_size
 from celebi.sim.config import SceneConfig, load_scene, scene_from_dict, with_overrides
 
 _LAZY = {
@@ -16,7 +17,7 @@ _LAZY = {
     "Simulator": "celebi.sim.simulator",
 }
 
-__all__ = ["SceneConfig", "load_scene", "scene_from_dict", "with_overrides", *_LAZY]
+__all__ = ["SceneConfig", "batch_size", "load_scene", "scene_from_dict", "with_overrides", *_LAZY]
 
 
 def __getattr__(name: str):

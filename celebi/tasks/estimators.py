@@ -36,6 +36,7 @@ import numpy as np
 from pydantic import Field
 
 from celebi.config_io import ConfigModel
+from celebi.sim.batch import batch_size
 from celebi.tasks.environment import EnvironmentSample
 from celebi.tasks.rollout import RolloutResult, expected_rollout, rollout_many
 from celebi.tasks.task import Task
@@ -95,7 +96,7 @@ def estimate_gradient(
     s = estimator.sigma
     correction = np.zeros(n)
     directions = list(random_subspace(n, k, rng))
-    if getattr(sim, "n_envs", 1) > 1 and len(envs) == 1:  # the 2k probes in batches, one draw each
+    if batch_size(sim) > 1 and len(envs) == 1:  # the 2k probes in batches, one draw each
         probes = [np.clip(theta + sign * s * q, -1.0, 1.0) for q in directions for sign in (1.0, -1.0)]
         per = None if starts is None else list(starts) * len(probes)
         results = rollout_many(task, probes, list(envs) * len(probes), sim=sim, starts=per)

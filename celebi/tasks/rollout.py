@@ -31,6 +31,7 @@ from celebi.errors import ConfigError
 from celebi.features import ExcavationFeatures, LevellingFeatures
 from celebi.geometry import Pose
 from celebi.perception.floor import reading_floor
+from celebi.sim.batch import batch_size
 from celebi.sim.kinematics import controls_from_poses
 from celebi.skills import ControlSequence, WaypointPath
 from celebi.tasks.environment import EnvironmentSample
@@ -132,21 +133,17 @@ def reset_to(task: Task, sim, env: EnvironmentSample | None, tool_pose=None, sta
 
 def read_starts(task: Task, sim, envs: Sequence[EnvironmentSample | None]) -> np.ndarray:
     """The task's settled start soil from each draw, read with the task's surface (K, nx, ny)."""
-    maps, B = [], _batch(sim)
-    if B > 1:  # settled together, B at a time
+    maps, B = [], batch_size(sim)
+    if B > 1:  # settled together, B at a time (a last, partial batch holds the spare environments)
         for lo in range(0, len(envs), B):
             chunk = [_draw_start(task, sim, env, None, None)[0] for env in envs[lo : lo + B]]
-            sim.reset(particles=chunk + [chunk[0]] * (B - len(chunk)))
+            sim.reset(particles=chunk)
             maps += [task.height_map.heights(sim.particles(e)) for e in range(len(chunk))]
         return np.stack(maps)
     for env in envs:
         reset_to(task, sim, env)
         maps.append(task.height_map.heights(sim.particles()))
     return np.stack(maps)
-
-
-def _batch(sim) -> int:
-    return int(getattr(sim, "n_envs", 1))
 
 
 def _plan(task: Task, theta, tool_poses: np.ndarray | None):
@@ -169,24 +166,21 @@ def _run(task: Task, theta, sim, requires_grad: bool, env: EnvironmentSample | N
 
 def _run_batch(task: Task, items: list, sim, requires_grad: bool, tool_poses: np.ndarray | None = None):
     """[(plan, controls, particles)] of ``items`` — (Θ, environment draw, start soil or None), at most
-    the simulator's ``n_envs`` — run together; environments beyond them are held (no controls). A
+    the simulator's ``n_envs`` — run together; the simulator holds the environments beyond them. A
     failed rollout raises, naming its item."""
     from celebi.errors import SimulationError
 
-    B = _batch(sim)
     planned = [_plan(task, theta, tool_poses) for theta, _, _ in items]
     starts = [_draw_start(task, sim, env, p[2], start)
               for (_, env, start), p in zip(items, planned, strict=True)]
-    pad = B - len(items)
-    sim.reset(particles=[x for x, _ in starts] + [starts[0][0]] * pad,
-              tool_pose=[pose for _, pose in starts] + [starts[0][1]] * pad)
-    states = sim.run_batch([p[3] for p in planned] + [np.zeros((0, 6))] * pad, requires_grad=requires_grad)
+    sim.reset(particles=[x for x, _ in starts], tool_pose=[pose for _, pose in starts])
+    states = sim.run_batch([p[3] for p in planned], requires_grad=requires_grad)
     for i, error in enumerate(sim.env_errors[: len(items)]):
         if error is not None:
             theta = np.round(planned[i][0].theta, 4).tolist()
             raise SimulationError(f"{task.name}: the rollout of Θ = {theta} failed: {error}")
     return [(plan, controls, np.asarray(state.x, dtype=np.float64))
-            for (plan, controls, _, _), state in zip(planned, states, strict=False)]
+            for (plan, controls, _, _), state in zip(planned, states, strict=True)]
 
 
 def _draws(envs, starts) -> list[tuple[EnvironmentSample | None, np.ndarray | None]]:
@@ -212,8 +206,8 @@ def read_draws(task: Task, theta, sim, envs: Sequence[EnvironmentSample | None] 
     last batch — on the simulator). A batch simulator runs the draws ``n_envs`` at a time."""
     surface = task.height_map
     draws = _draws(envs, starts)
-    if _batch(sim) > 1:
-        B = _batch(sim)
+    B = batch_size(sim)
+    if B > 1:
         runs = []
         for lo in range(0, len(draws), B):
             items = [(theta, env, start) for env, start in draws[lo : lo + B]]
@@ -283,7 +277,7 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
     t0 = time.perf_counter()
     sim = sim if sim is not None else make_simulator(task)
     envs, starts = [d[0] for d in draws], None if starts is None else [d[1] for d in draws]
-    K, B = len(draws), _batch(sim)
+    K, B = len(draws), batch_size(sim)
     one_pass = K == 1 or (B > 1 and K <= B)  # every draw's tape alive when dL/dh̄ is known
     plan, controls, first, maps, vjps = read_draws(task, theta, sim, envs, with_vjp=with_grad and one_pass,
                                                    starts=starts, tool_poses=tool_poses)
@@ -292,8 +286,7 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
     if with_grad:
         grad_theta = np.zeros(task.skill.n_params)
         if one_pass and B > 1:
-            seeds = [vjp(dL_dh / K) for vjp in vjps] + [None] * (B - K)
-            for grads in sim.backward_batch(seeds)[:K]:
+            for grads in sim.backward_batch([vjp(dL_dh / K) for vjp in vjps]):
                 grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
         elif one_pass:
             grads = sim.backward(vjps[0](dL_dh))
@@ -305,9 +298,7 @@ def expected_rollout(task: Task, theta, envs: Sequence[EnvironmentSample | None]
                 _, _, _, _, chunk_vjps = read_draws(task, theta, sim, envs[lo : lo + step], with_vjp=True,
                                                     starts=chunk_starts)
                 seeds = [vjp(dL_dh / K) for vjp in chunk_vjps]
-                batch = sim.backward_batch(seeds + [None] * (B - len(seeds))) if B > 1 else [
-                    sim.backward(seeds[0])]
-                for grads in batch[: len(seeds)]:
+                for grads in sim.backward_batch(seeds) if B > 1 else [sim.backward(seeds[0])]:
                     grad_theta += controls.chain(np.asarray(grads.controls, dtype=np.float64))
     result = _result(task, plan, controls, first, maps, loss, grad_theta, t0, sim,
                      "ideal" if tool_poses is None else "planned")
@@ -331,7 +322,7 @@ def rollout_many(task: Task, thetas: Sequence, envs: Sequence[EnvironmentSample 
         raise ConfigError(f"rollout_many: {len(envs)} environment draws and {len(starts)} start soils for "
                           f"{len(thetas)} Θ: give one per Θ")
     sim = sim if sim is not None else make_simulator(task)
-    B, out = _batch(sim), []
+    B, out = batch_size(sim), []
     if B == 1:
         for i, (theta, env, start) in enumerate(zip(thetas, envs, starts, strict=True)):
             out.append(expected_rollout(task, theta, [env], sim=sim, with_grad=with_grad,
@@ -349,7 +340,7 @@ def rollout_many(task: Task, thetas: Sequence, envs: Sequence[EnvironmentSample 
         grads = [None] * len(runs)
         if with_grad:
             seeds = [vjp(dL_dh) for (_, vjp), (_, dL_dh) in zip(read, losses, strict=True)]
-            grads = sim.backward_batch(seeds + [None] * (B - len(seeds)))[: len(seeds)]
+            grads = sim.backward_batch(seeds)
         for j, ((plan, controls, x), (h, _), (loss, _), g) in enumerate(
             zip(runs, read, losses, grads, strict=True)
         ):

@@ -12,6 +12,7 @@ import pytest
 
 from celebi.errors import ConfigError
 from celebi.geometry import Pose
+from celebi.sim import batch_size
 from celebi.sim.sampling import sample_box
 
 from .conftest import make_sim
@@ -205,6 +206,11 @@ def test_a_short_list_holds_the_environments_beyond_it(batch, envs, together, mo
         batch.reset([envs[0]["particles"]] * 2, [envs[0]["pose"]])
     with pytest.raises(ConfigError, match=r"grad_x must be a sequence of 1 to 3 .*length 4"):
         batch.backward_batch([loss_seed(batch.n_particles)] * 4)
+
+
+def test_the_batch_size_is_one_helper_for_simulators_and_stand_ins(batch, alone):
+    """`batch_size`: a simulator's ``n_envs``; 1 for a stand-in without one (tests/tasks/stand_in.py)."""
+    assert (batch_size(batch), batch_size(alone), batch_size(object())) == (B, 1, 1)
 
 
 def test_the_gpus_atomic_scatter_gives_the_slabs_result(monkeypatch, envs, together):
