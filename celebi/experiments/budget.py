@@ -14,6 +14,11 @@ method's about four times as much, so at equal epochs CMA-ES got a quarter of th
 FRE: a plain gradient method exactly ``epochs`` epochs, CMA-ES as many forward rollouts as that
 buys (`cma_evaluations`). The causal map's rollouts are forward rollouts too (`map_cost`), reported
 in full and amortised over the tasks that share the map.
+
+An epoch is charged what it ran (`epoch_cost` with the rollout's own count of untaped forward
+passes): a gradient epoch of K > 1 draws runs them forward first, K FRE more, unless one batch of
+the simulator held the K draws with their tapes (`celebi.tasks.rollout.expected_rollout`). The
+budget is planned at the one-at-a-time cost, the same whatever the simulator's batch size.
 """
 
 from __future__ import annotations
@@ -34,18 +39,29 @@ def check_ratio(ratio: float) -> float:
     return ratio
 
 
-def epoch_cost(needs_gradient: bool, samplings: int, ratio: float, forward_rollouts: int = 0) -> float:
-    """FRE of one epoch: K forward rollouts, or K rollouts with the gradient (with K > 1 the mean
-    map's dL/dh is needed before any reverse pass, so the K draws run forward first: K more FRE),
-    plus ``forward_rollouts`` (the smoothed estimator's finite differences)."""
+def epoch_cost(needs_gradient: bool, samplings: int, ratio: float,
+               forward_rollouts: int | None = None) -> float:
+    """FRE of one epoch of K draws: K forward rollouts, or K rollouts with the gradient (taped and
+    reversed, ``ratio`` FRE each); plus ``forward_rollouts``, the other forward rollouts the epoch ran.
+
+    For a gradient epoch those are what the result reports: the untaped passes that learnt the mean
+    map's dL/dh before any reverse pass (`RolloutResult.untaped_forwards`: K when K > 1 draws ran
+    one at a time or in several batches, none when one batch held the K draws with their tapes) and
+    the smoothed estimator's probes (`GradientEstimate.forward_rollouts` counts both). None, not known
+    (the plan: `budget`), is a plain gradient epoch run one draw at a time: K untaped for K > 1, none
+    for K = 1. A forward epoch's None is none."""
     k = int(samplings)
     if not needs_gradient:
-        return float(k + forward_rollouts)
-    return k * check_ratio(ratio) + (k if k > 1 else 0) + forward_rollouts
+        return float(k + (forward_rollouts or 0))
+    if forward_rollouts is None:
+        forward_rollouts = k if k > 1 else 0
+    return k * check_ratio(ratio) + forward_rollouts
 
 
 def budget(epochs: int, samplings: int, ratio: float) -> float:
-    """The budget of every method: ``epochs`` epochs of a plain gradient method, in FRE."""
+    """The budget of every method: ``epochs`` epochs of a plain gradient method run one draw at a
+    time, in FRE (``epochs`` · (K · ratio + K) for K > 1: the same on every simulator; on a batch
+    that holds the K draws a gradient epoch costs K FRE less, so its ``epochs`` spend less)."""
     return epochs * epoch_cost(True, samplings, ratio)
 
 

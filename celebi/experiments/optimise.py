@@ -162,7 +162,9 @@ def run_epochs(task: Task, optimiser: Optimiser, sim, epochs: int, *, envs=(None
     the Θ it asks; CMA-ES's one forward expected rollout — on a batch simulator with one draw, the
     running generation's candidates are asked and rolled out a batch at a time (`rollout_many`)
     and told one per epoch, as they would be alone. Each record carries the cost so far in
-    forward-rollout equivalents, a gradient rollout at ``gradient_cost_ratio``."""
+    forward-rollout equivalents, a gradient rollout at ``gradient_cost_ratio``: what the epochs ran
+    (`epoch_cost` of the estimate's forward rollouts — K untaped passes where K > 1 draws did not fit
+    one batch with their tapes, none where they did)."""
     estimator = estimator or GradientEstimator()
     rng = rng if rng is not None else np.random.default_rng(0)
     envs = list(envs)
@@ -187,7 +189,7 @@ def run_epochs(task: Task, optimiser: Optimiser, sim, epochs: int, *, envs=(None
             if optimiser.method.needs_gradient:
                 estimate = estimate_gradient(task, theta, sim, estimator, rng, envs=envs, starts=starts)
                 result, grad = estimate.result, estimate.grad
-                cost = result.samplings + estimate.forward_rollouts
+                cost = result.samplings + estimate.forward_rollouts  # its untaped passes and probes
                 spent += epoch_cost(True, result.samplings, gradient_cost_ratio, estimate.forward_rollouts)
             else:
                 result = expected_rollout(task, theta, envs, sim=sim, starts=starts)
@@ -296,7 +298,7 @@ def run_methods(task: Task, method: str, seeds: Sequence[int], sim, settings: Ru
                                with_grad=m.needs_gradient)
         for i, (plan, theta, result) in enumerate(zip(plans, thetas, results, strict=True)):
             grad = None if result.grad_theta is None else np.asarray(result.grad_theta, dtype=float)
-            spent[i] += epoch_cost(m.needs_gradient, result.samplings, ratio)
+            spent[i] += epoch_cost(m.needs_gradient, result.samplings, ratio, result.untaped_forwards)
             report = None if on_epoch is None else (lambda rec, i=i: on_epoch(i, rec))
             records[i].append(_tell(plan.optimiser, epoch, theta, result, grad, result.samplings, t0,
                                     spent[i], report, share))

@@ -32,6 +32,10 @@ def test_cma_es_learns_from_every_rollout_of_its_budget_theta0_first():
 def test_the_budget_is_the_gradient_methods_cost_in_forward_rollouts():
     assert cma_evaluations(20, 1, 4.0) == 80            # 20 gradient epochs at 4 FRE each
     assert epoch_cost(True, 2, 4.0) == 2 * 4.0 + 2       # K > 1: the K draws run forward first
+    assert epoch_cost(True, 2, 4.0, 2) == 2 * 4.0 + 2    # ... as the rollout reports (untaped_forwards)
+    assert epoch_cost(True, 2, 4.0, 0) == 2 * 4.0        # one batch held them with their tapes
+    assert epoch_cost(True, 2, 4.0, 2 + 8) == 2 * 4.0 + 10  # and the smoothed estimator's 2·2·2 probes
+    assert epoch_cost(False, 2, 4.0) == epoch_cost(False, 2, 4.0, 0) == 2
     assert cma_evaluations(20, 2, 4.0) == 100
     with pytest.raises(ConfigError, match="gradient_cost_ratio must lie in"):
         epoch_cost(True, 1, 0.5)

@@ -122,6 +122,20 @@ def test_cma_es_asks_a_batch_of_its_generation_at_a_time_and_learns_the_same(tas
     assert got.optimiser.state() == want.optimiser.state()
 
 
+def test_a_gradient_epoch_whose_draws_fit_one_batch_is_charged_no_untaped_forwards(task, sims):
+    """One RMSprop epoch of three draws: one at a time it runs them forward, then on the tape (the
+    budget's unit, 3 · 4 + 3 FRE, spent exactly); on a batch of 4 in one taped pass, 3 FRE less."""
+    from celebi.experiments.budget import budget
+    from celebi.experiments.optimise import RunSettings, run_method
+
+    settings = RunSettings(epochs=1, samplings=3)
+    (got,) = run_method(task, "rmsprop-0.1", 0, sims[4], settings).records
+    (want,) = run_method(task, "rmsprop-0.1", 0, sims[1], settings).records
+    assert want.cost_fre == budget(1, 3, settings.gradient_cost_ratio) == 3 * 4.0 + 3
+    assert got.cost_fre == 3 * 4.0 and (want.rollouts, got.rollouts) == (6, 3)
+    assert got.loss_m == pytest.approx(want.loss_m, rel=1e-7, abs=1e-12)
+
+
 def test_the_smoothed_estimators_probes_in_batches_are_the_one_at_a_time(task, sims):
     from celebi.tasks.estimators import GradientEstimator, estimate_gradient
 
