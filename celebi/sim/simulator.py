@@ -750,6 +750,7 @@ class Simulator:
                 )
                 if B == 1:
                     raise SimulationError(failed[e])
+                self._quarantine(e)  # as a divergence caught by the probe: its rest state in its place
         self.env_errors = failed
         if all(f is not None for f in failed):
             raise SimulationError("every environment of the batch failed: " + "; ".join(failed))
