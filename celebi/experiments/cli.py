@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 from typing import Annotated
 
@@ -138,6 +139,9 @@ def experiment_report(
     fraction: Annotated[float, typer.Option(
         help="Convergence threshold as a fraction of the shared starting loss.")] = 0.7,
     no_docs: Annotated[bool, typer.Option(help="Write only the folder's summary and figures.")] = False,
+    blocks: Annotated[str, typer.Option(
+        help="The name of the folder's blocks in --docs (<!-- begin NAME-table --> …): a second experiment "
+             "reported in the same document names its own.")] = "comparison",
 ) -> None:
     """Rebuild the comparison's tables (summary.md/.json, the document's blocks) and figures from the
     folder's data alone."""
@@ -149,7 +153,9 @@ def experiment_report(
         raise ConfigError(f"FOLDER must be an experiment folder with experiment.json, got {folder}")
     config = validate_config(ConvergenceConfig, {"fraction": fraction}, "--fraction")
     docs = None if no_docs else docs
-    result = write_report(folder, docs, config)
+    if not re.fullmatch(r"[a-z][a-z0-9-]*", blocks):
+        raise ConfigError(f"--blocks must be lower-case letters, digits and '-', got {blocks!r}")
+    result = write_report(folder, docs, config, prefix=blocks)
     typer.echo((folder / "summary.md").read_text())
     typer.echo(f"{result['runs']} complete runs; figures in {folder / 'figures'}"
                + (f"; blocks of {docs} rewritten" if docs else ""))

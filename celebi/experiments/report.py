@@ -321,12 +321,17 @@ def cost_markdown(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def blocks(summary: dict, experiment: dict) -> dict[str, str]:
-    """The generated blocks of docs/optimisation.md, by name."""
-    return {"comparison-settings": settings_markdown(summary, experiment),
-            "comparison-table": table_markdown(summary),
-            "comparison-tests": significance_markdown(summary),
-            "comparison-cost": cost_markdown(summary)}
+#: the name of an experiment's blocks in docs/optimisation.md unless it is given another (a second
+#: experiment folder reported in the same document names its own: ``--blocks comparison-head``)
+DEFAULT_BLOCKS = "comparison"
+
+
+def blocks(summary: dict, experiment: dict, prefix: str = DEFAULT_BLOCKS) -> dict[str, str]:
+    """The generated blocks of docs/optimisation.md, by name (``prefix``-settings, -table, -tests, -cost)."""
+    return {f"{prefix}-settings": settings_markdown(summary, experiment),
+            f"{prefix}-table": table_markdown(summary),
+            f"{prefix}-tests": significance_markdown(summary),
+            f"{prefix}-cost": cost_markdown(summary)}
 
 
 def _panels(tasks: list[str]):
@@ -436,13 +441,14 @@ def folder_name(out: Path) -> str:
 
 
 def write_report(out: str | Path, doc: str | Path | None = None,
-                 config: ConvergenceConfig | None = None) -> dict:
-    """summary.json, summary.md and figures/ from the folder's data; with ``doc``, its generated blocks."""
+                 config: ConvergenceConfig | None = None, prefix: str = DEFAULT_BLOCKS) -> dict:
+    """summary.json, summary.md and figures/ from the folder's data; with ``doc``, its generated blocks
+    (named ``prefix``-…)."""
     out = Path(out)
     experiment = load_experiment(out)
     runs = paired_runs(load_runs(out))
     summary = analyse(runs, experiment, config) | {"folder": folder_name(out)}
-    named = blocks(summary, experiment)
+    named = blocks(summary, experiment, prefix)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (out / "summary.md").write_text("\n\n".join(named.values()) + "\n")
     if runs:
