@@ -34,7 +34,6 @@ from celebi.perception.floor import pairwise_distance
 from celebi.perception.grid import HeightMapGrid, default_grid
 
 DEPTH_M = 0.05
-CONTAINER_M = (0.24, 0.12, DEPTH_M)
 PIT_DEPTH_M = 0.02
 DENSITIES = (1, 2, 4, 8, 16)
 DATA_FILE = Path("docs/data/surface_definitions.json")
@@ -53,11 +52,19 @@ def spacing_m(ppc: int, dx_m: float = 0.01) -> float:
     return dx_m / ppc ** (1.0 / 3.0)
 
 
+def container_m() -> tuple[float, float, float]:
+    """The default cell's container footprint (x, y) and the soil's depth `DEPTH_M`."""
+    from celebi.cell import load_cell
+
+    x, y = load_cell().container.size[:2]
+    return float(x), float(y), DEPTH_M
+
+
 def flat_soil(ppc: int, seed: int, jitter: float = 0.5, top_m: float = DEPTH_M):
     """The simulator's own sampling of a flat soil box over the default container: (positions, volume)."""
     from celebi.sim.sampling import sample_box
 
-    return sample_box((0.0, 0.0, 0.0), (*CONTAINER_M[:2], top_m), spacing_m(ppc), jitter, seed)
+    return sample_box((0.0, 0.0, 0.0), (*container_m()[:2], top_m), spacing_m(ppc), jitter, seed)
 
 
 def pit_soil(ppc: int, seed: int, jitter: float = 0.5, grid: HeightMapGrid | None = None):
@@ -65,7 +72,7 @@ def pit_soil(ppc: int, seed: int, jitter: float = 0.5, grid: HeightMapGrid | Non
     the particles of the 2 × 2 lattice columns around the container's centre above that layer are
     taken out. Returns particles, volume, the pit's bottom and the cells of ``grid`` inside the pit."""
     grid = grid if grid is not None else default_grid()
-    s, size = spacing_m(ppc), np.array(CONTAINER_M)
+    s, size = spacing_m(ppc), np.array(container_m())
     x, volume = flat_soil(ppc, seed, jitter)
     sites, _ = flat_soil(ppc, seed, 0.0)                   # the same lattice, in the same order
     step = size / np.round(size / s)
