@@ -12,7 +12,8 @@ from celebi.experiments.report import analyse, blocks, folder_name, load_experim
 ROOT = Path(__file__).parents[2]
 DOC = ROOT / "docs" / "optimisation.md"
 #: the name of each folder's blocks in the document → the folder
-FOLDERS = {"comparison": ROOT / "docs" / "results" / "comparison-cpu-subset"}
+FOLDERS = {"comparison": ROOT / "docs" / "results" / "comparison-cpu-subset",
+           "comparison-head": ROOT / "docs" / "results" / "comparison-cpu-head"}
 
 
 def _committed_blocks(text: str) -> dict[str, str]:
