@@ -20,6 +20,9 @@ What is reported, and why (issue 30):
   map's in full and amortised, and the gradient-cost ratio the runs' own CPU times give.
 - **Seeds** are reported in two groups: those the rules were designed on and the held-out seeds
   experiment.json named before the runs.
+- **The levelling guidance's phases** (`phase_occupancy`): which phase each causal levelling run sat
+  in, epoch by epoch, whether a parameter ran into its bound, whether the run ended above its best —
+  what says why a rule helps or hurts.
 
 Curves: x is the cost in gradient-epoch equivalents (FRE / one gradient epoch's FRE) or in FRE;
 a gradient method's curve is the loss of its j-th Θ, CMA-ES's the best so far (its candidates are
@@ -198,7 +201,64 @@ def analyse(runs: list[dict], experiment: dict, config: ConvergenceConfig | None
                for k, v in ranking.items()}
     return {"rows": rows, "tests": tests, "ranking": ranking, "thresholds": thresholds,
             "convergence": config.model_dump(), "runs": len(runs), "measured_gradient_cost_ratio":
-            measured_ratio(rows), "alpha": ALPHA}
+            measured_ratio(rows), "alpha": ALPHA, "phases": phase_occupancy(runs, held_out)}
+
+
+#: a run "ends above its best" when its last epoch's loss exceeds its best epoch's by more than this
+ENDS_ABOVE_BEST_M = 0.3e-3
+
+
+def phase_occupancy(runs: list[dict], held_out: set[int]) -> list[dict]:
+    """Per levelling task and seed group, what the causal guidance's phases did (from each epoch's
+    record): epochs in each phase, the runs that spent most epochs in one phase, the runs with a
+    parameter at the end of its range, and the runs whose last epoch is above their best."""
+    out: dict[tuple[str, str], dict] = {}
+    for r in runs:
+        records = r["records"]
+        if r["method"].partition("+")[0] != "causal" or not any(x.get("phase") for x in records):
+            continue
+        row = out.setdefault((r["task"], seed_group(r["seed"], held_out)), {
+            "task": r["task"], "group": seed_group(r["seed"], held_out), "runs": 0, "epochs": {},
+            "mostly": {}, "at_bound": {}, "ends_above_best": 0})
+        row["runs"] += 1
+        phases = [x.get("phase") or "—" for x in records]
+        for phase in phases:
+            row["epochs"][phase] = row["epochs"].get(phase, 0) + 1
+        top = max(set(phases), key=phases.count)
+        row["mostly"][top] = row["mostly"].get(top, 0) + 1
+        for n, name in enumerate(_param_names(r)):
+            if any(abs(x["theta"][n]) >= 1.0 - 1e-9 for x in records):
+                row["at_bound"][name] = row["at_bound"].get(name, 0) + 1
+        losses = [x["loss_m"] for x in records]
+        row["ends_above_best"] += int(losses[-1] > min(losses) + ENDS_ABOVE_BEST_M)
+    return [out[k] for k in sorted(out, key=lambda k: (_task_order([k[0]]), k[0], k[1] != "design"))]
+
+
+def _param_names(run: dict) -> list[str]:
+    """The skill's parameter names as the guidance's reasons give them ("move: ..."), else θ0, θ1, …"""
+    n = len(run["records"][0]["theta"])
+    for x in run["records"]:
+        heads = [str(reason).split(":", 1)[0] for reason in x.get("reasons") or []]
+        if len(heads) >= n and all(h.isidentifier() for h in heads[:n]):
+            return heads[:n]
+    return [f"θ{i}" for i in range(n)]
+
+
+def phases_markdown(summary: dict) -> str:
+    """The levelling guidance's phases, run by run (`phase_occupancy`)."""
+    rows = summary.get("phases") or []
+    if not rows:
+        return "No levelling runs of causal guidance in this experiment."
+    lines = ["| task | seeds | runs | epochs in each phase | runs mostly in one phase | "
+             "runs with a parameter at its bound | runs whose last epoch is > 0.3 mm above their best |",
+             "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        def listing(d: dict) -> str:
+            return ", ".join(f"{k} {v}" for k, v in sorted(d.items(), key=lambda kv: -kv[1])) or "—"
+
+        lines.append(f"| {r['task']} | {r['group']} | {r['runs']} | {listing(r['epochs'])} | "
+                     f"{listing(r['mostly'])} | {listing(r['at_bound'])} | {r['ends_above_best']} |")
+    return "\n".join(lines)
 
 
 def cpu_per_epoch(run: dict) -> float | None:
@@ -327,11 +387,13 @@ DEFAULT_BLOCKS = "comparison"
 
 
 def blocks(summary: dict, experiment: dict, prefix: str = DEFAULT_BLOCKS) -> dict[str, str]:
-    """The generated blocks of docs/optimisation.md, by name (``prefix``-settings, -table, -tests, -cost)."""
+    """The generated blocks of docs/optimisation.md, by name (``prefix``-settings, -table, -tests, -cost,
+    -phases)."""
     return {f"{prefix}-settings": settings_markdown(summary, experiment),
             f"{prefix}-table": table_markdown(summary),
             f"{prefix}-tests": significance_markdown(summary),
-            f"{prefix}-cost": cost_markdown(summary)}
+            f"{prefix}-cost": cost_markdown(summary),
+            f"{prefix}-phases": phases_markdown(summary)}
 
 
 def _panels(tasks: list[str]):
