@@ -246,6 +246,8 @@ def plot(data: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from celebi.report import save_figure
+
     rows = [r for r in data["resolutions"] if r["profile"] is None]
     ppc = [r["particles_per_cell"] for r in rows]
     fig, ax = plt.subplots(figsize=(6.4, 3.8))
@@ -262,11 +264,7 @@ def plot(data: dict, path: Path) -> Path:
     ax.set_title("Height-map floors by resolution", fontsize=10)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def bench_heightmap(doc: Path, from_json: bool = False, samplings: int = 8, include_cpu_profile: bool = True,

@@ -14,6 +14,7 @@ import numpy as np  # noqa: E402
 
 from celebi.identify.execution import Execution  # noqa: E402
 from celebi.identify.result import IdentificationResult  # noqa: E402
+from celebi.report import save_figure  # noqa: E402
 
 MAX_ROWS = 4  # executions shown in the map figure
 
@@ -95,10 +96,4 @@ def save_history_png(path: str | Path, result: IdentificationResult) -> Path:
 
 
 def _save(fig, path, tight: bool = True) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    if tight:
-        fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110, tight=tight)

@@ -168,6 +168,8 @@ def plot(data: dict, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from celebi.report import save_figure
+
     fig, ax = plt.subplots(figsize=(6.8, 4.2))
     labels = list(data["resolutions"][0]["definitions"])
     for i, label in enumerate(labels):
@@ -185,11 +187,7 @@ def plot(data: dict, path: Path) -> Path:
     ax.set_title("Surface definitions: noise against dilation (labels: particles per cell)", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=6)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 @exit_codes()
