@@ -9,7 +9,7 @@ from typing import Annotated
 import numpy as np
 import typer
 
-from celebi.cli import DEFAULT_PROFILE
+from celebi.cli import DEFAULT_PROFILE, ArchOption, DeterministicOption, runtime_options
 from celebi.config_io import parse_floats, parse_list
 from celebi.errors import ConfigError, exit_codes
 from celebi.report import RUNS_DIR, new_run_folder
@@ -53,8 +53,8 @@ def rollout_command(
     theta: Annotated[str, typer.Option("--theta", help="Comma-separated Θ in [-1, 1]: --theta=0.1,-0.3,0")],
     out: Annotated[Path | None, typer.Option(
         "--out", help="Output folder (default: a new runs/rollout-<task>-<time>).")] = None,
-    arch: Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")] = "auto",
-    deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
+    arch: ArchOption = "auto",
+    deterministic: DeterministicOption = False,
     grad: Annotated[bool, typer.Option("--grad", help="Also back-propagate: print and save dL/dΘ.")] = False,
     samplings: Annotated[int, typer.Option(
         help="Read the mean height map of K environment draws (seed 0) instead of one rollout from "
@@ -109,7 +109,7 @@ def gradcheck_command(
     samples: Annotated[int, typer.Option(min=1, help="Average both sides over K environment samples.")]
     = 1,
     out: Annotated[Path | None, typer.Option("--out", help="Write the check as JSON to this file.")] = None,
-    arch: Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")] = "auto",
+    arch: ArchOption = "auto",
     precision: Annotated[str, typer.Option(help="f32 (what optimisers use) or f64.")] = "f32",
     estimator: EstimatorOption = "exact",
     sigma: SigmaOption = 0.05,
@@ -119,7 +119,7 @@ def gradcheck_command(
              "(default: runs/scan-<task>-<parameter>.json).")] = None,
     width: Annotated[float, typer.Option(help="Half-width of the scan in Θ.")] = 0.02,
     points: Annotated[int, typer.Option(min=3, help="Rollouts of the scan.")] = 41,
-    deterministic: Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")] = False,
+    deterministic: DeterministicOption = False,
 ) -> None:
     """Compare dL/dΘ from reverse mode with central differences of the same loss (like gradcheck);
     ``--scan PARAM`` plots the loss along one parameter with reverse-mode slopes instead."""
@@ -132,14 +132,13 @@ def gradcheck_command(
     t = Task.load(task) if packaged else _profile_task(profile, task)
     values, steps = check_inputs(t, parse_theta(theta), parse_theta(eps, "--eps"))
     t.skill.plan(values)
-    if precision not in ("f32", "f64"):
-        raise ConfigError(f"--precision must be f32 or f64, got {precision!r}")
+    runtime = runtime_options(arch, precision, deterministic)
     how = gradient_estimator(estimator, sigma, directions)
     if scan is not None:
         check_inputs(t, values, [width])
         if scan not in t.skill.param_names:
             raise ConfigError(f"--scan must be one of {', '.join(t.skill.param_names)}, got {scan!r}")
-    sim = make_simulator(t, arch=arch, precision=precision, deterministic=deterministic)
+    sim = make_simulator(t, **runtime)
     if scan is not None:
         result = scan_loss(t, values, scan, width, points, sim, progress=True)
         target = out if out is not None else RUNS_DIR / f"scan-{t.name}-{scan}.json"
@@ -201,7 +200,7 @@ def gradient_report_command(
     = Path("runs/gradient-quality"),
     doc: Annotated[Path | None, typer.Option(help="Also write the table into this markdown file's "
                                                    "'gradient-quality-<profile>-<estimator>' block.")] = None,
-    arch: Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or cuda.")] = "auto",
+    arch: ArchOption = "auto",
     estimator: EstimatorOption = "exact",
     sigma: SigmaOption = 0.05,
     directions: DirectionsOption = 2,
