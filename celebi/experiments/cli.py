@@ -97,6 +97,9 @@ def experiment_run(
         help="A gradient rollout's cost in forward rollouts (sets CMA-ES's budget).")] = 4.0,
     eval_draws: Annotated[int, typer.Option(
         help="Fresh environment draws each run's final and best Θ are read on.")] = 4,
+    ace_samples: Annotated[int, typer.Option(
+        help="Environment samples per intervention of the causal maps (more: a map estimated with less "
+             "noise, at that many times its cost).")] = 3,
     executor: Annotated[str, typer.Option(
         help="local (process pool), ray (a local Ray, or RAY_ADDRESS's) or ray:ADDRESS (e.g. ray:auto).")]
     = "local",
@@ -114,6 +117,7 @@ def experiment_run(
     summary (OUT/summary.md, .json) and the figures (OUT/figures)."""
     if ctx.invoked_subcommand is not None:
         return
+    from celebi.causal.ace import AceConfig
     from celebi.config_io import validate_config
     from celebi.experiments.evaluate import EvaluationConfig
     from celebi.experiments.report import write_report
@@ -121,7 +125,9 @@ def experiment_run(
 
     if not report_only:
         evaluation = validate_config(EvaluationConfig, {"draws": eval_draws}, "--eval-draws")
-        run_experiment(out, profile=profile, tasks=parse_list(tasks), seeds=_int_list(seeds, "--seeds"),
+        ace = validate_config(AceConfig, {"samples": ace_samples}, "--ace-samples")
+        run_experiment(out, profile=profile, ace=ace, tasks=parse_list(tasks),
+                       seeds=_int_list(seeds, "--seeds"),
                        methods=parse_list(methods), epochs=epochs, executor=executor, workers=workers,
                        samplings=samplings, gradient_cost_ratio=gradient_cost_ratio, evaluation=evaluation,
                        held_out=_int_list(held_out, "--held-out"), arch=arch, batch=batch)

@@ -38,10 +38,12 @@ from celebi.experiments.budget import DEFAULT_GRADIENT_COST_RATIO, check_ratio, 
 from celebi.optim.guidance import ExcavationGuidanceConfig, LevellingGuidanceConfig
 from celebi.optim.methods import (
     COMPARISON,
+    EXPERIMENT_METHODS,
     GRADIENT_METHODS,
     METHODS,
     CausalGuide,
     Evaluation,
+    Method,
     Optimiser,
     make_optimiser,
 )
@@ -52,8 +54,8 @@ from celebi.tasks.environment import EnvironmentNoise, environment_draws
 from celebi.tasks.estimators import GradientEstimator, estimate_gradient
 from celebi.tasks.rollout import read_starts
 
-__all__ = ["COMPARISON", "GRADIENT_METHODS", "METHODS", "EpochRecord", "MethodRun", "RunSettings",
-           "causal_guide", "initial_theta", "optimise", "run_epochs", "run_method"]
+__all__ = ["COMPARISON", "EXPERIMENT_METHODS", "GRADIENT_METHODS", "METHODS", "EpochRecord", "MethodRun",
+           "RunSettings", "causal_guide", "initial_theta", "optimise", "run_epochs", "run_method"]
 
 
 def initial_theta(n_params: int, seed: int) -> np.ndarray:
@@ -143,13 +145,14 @@ def _record(epoch, result, best, t0, rollouts, cost_fre, share: float = 1.0, **e
 
 
 def causal_guide(task: Task, causal_map, settings: RunSettings | None = None,
-                 initial_features=None) -> CausalGuide:
+                 initial_features=None, method: Method | None = None) -> CausalGuide:
     """The causal guidance of ``task``: its map and target features, the guidance configs of
-    ``settings`` (default: the defaults), and for levelling the features of the start state
-    (``initial_features``) the phases of Table I compare with."""
+    ``settings`` (default: the defaults) with an ablation ``method``'s changes laid over them, and for
+    levelling the features of the start state (``initial_features``) the phases of Table I compare with."""
     settings = settings or RunSettings()
+    levelling = settings.levelling if method is None else method.levelling_config(settings.levelling)
     return CausalGuide(task.kind, causal_map, task.target_features(), initial_features, settings.excavation,
-                       settings.levelling)
+                       levelling)
 
 
 def run_epochs(task: Task, optimiser: Optimiser, sim, epochs: int, *, envs=(None,), starts=None,
@@ -248,7 +251,7 @@ class _RunPlan:
 
 
 def _plan_run(task: Task, method: str, seed: int, sim, settings: RunSettings | None, causal_map) -> _RunPlan:
-    m = method_row(method)
+    m = method_row(method, EXPERIMENT_METHODS)
     settings = settings or RunSettings()
     if settings.epochs < 1:
         raise ConfigError(f"epochs must be >= 1, got {settings.epochs}")
@@ -260,12 +263,12 @@ def _plan_run(task: Task, method: str, seed: int, sim, settings: RunSettings | N
         initial = None
         if task.kind == "level":  # Table I compares with the settled start state
             initial = task.features(read_starts(task, sim, envs).mean(axis=0))
-        guide = causal_guide(task, causal_map, settings, initial)
+        guide = causal_guide(task, causal_map, settings, initial, m)
     epochs = settings.epochs
     if not m.needs_gradient:
         epochs = cma_evaluations(settings.epochs, settings.samplings, settings.gradient_cost_ratio)
     optimiser = make_optimiser(method, initial_theta(task.skill.n_params, seed), seed=seed, guide=guide,
-                               cma_sigma0=settings.cma_sigma0, evaluations=epochs)
+                               cma_sigma0=settings.cma_sigma0, evaluations=epochs, allowed=EXPERIMENT_METHODS)
     estimator = settings.estimator if m.smoothed else GradientEstimator()
     rng = np.random.default_rng([int(seed), 11])  # the smoothed estimator's directions
     return _RunPlan(optimiser, epochs, envs, estimator, rng, settings)
@@ -282,7 +285,7 @@ def run_methods(task: Task, method: str, seeds: Sequence[int], sim, settings: Ru
     seed's index. Each record's times are its share (1/R) of the lockstep's."""
     seeds = [int(s) for s in seeds]
     settings = settings or RunSettings()
-    m = method_row(method)
+    m = method_row(method, EXPERIMENT_METHODS)
     if batch_size(sim) == 1 or settings.samplings != 1 or m.smoothed or len(seeds) == 1:
         return [run_method(task, method, seed, sim, settings, causal_map,
                            None if on_epoch is None else (lambda rec, i=i: on_epoch(i, rec)))

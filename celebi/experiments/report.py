@@ -48,15 +48,21 @@ from celebi.experiments.convergence import (  # noqa: E402
     reached,
     shared_start,
 )
-from celebi.experiments.optimise import METHODS  # noqa: E402
+from celebi.experiments.optimise import EXPERIMENT_METHODS  # noqa: E402
 from celebi.experiments.stats import ALPHA, describe, paired_test  # noqa: E402
+from celebi.optim.methods import ABLATIONS  # noqa: E402
 
 COLORS = {"causal": "tab:red", "rmsprop-0.1": "tab:blue", "rmsprop-0.01": "tab:green", "cma-es": "tab:purple"}
 BASELINES = ("rmsprop-0.1", "rmsprop-0.01", "cma-es")
+#: the line of each causal-guidance ablation (`celebi.optim.methods.ABLATIONS`), in its colours
+ABLATION_COLORS = {"causal@gradient-direction": "tab:orange", "causal@alpha-phase-0.03": "tab:brown",
+                   "causal@no-hole-goal": "tab:olive", "causal@ace-samples-9": "tab:pink"}
 
 
 def style(method: str) -> dict:
-    """Line colour of the method's rule; smoothed-gradient variants dashed."""
+    """Line colour of the method's rule (an ablation its own); smoothed-gradient variants dashed."""
+    if method in ABLATION_COLORS:
+        return {"color": ABLATION_COLORS[method], "ls": "-."}
     base, _, variant = method.partition("+")
     return {"color": COLORS[base], "ls": "--" if variant else "-"}
 
@@ -129,7 +135,7 @@ def _evaluated(run: dict, which: str = "final") -> float:
 
 
 def _method_order(methods) -> list[str]:
-    order = {m: i for i, m in enumerate(METHODS)}
+    order = {m: i for i, m in enumerate(EXPERIMENT_METHODS)}
     return sorted(set(methods), key=lambda m: order.get(m, 99))
 
 
@@ -190,7 +196,7 @@ def analyse(runs: list[dict], experiment: dict, config: ConvergenceConfig | None
             })
         if "causal" in by_method:
             a = [_evaluated(r) for r in by_method["causal"]]
-            for base in BASELINES:
+            for base in (*BASELINES, *ABLATIONS):
                 if base in by_method:
                     b = [_evaluated(r) for r in by_method[base]]
                     tests.append({"task": task, "group": group, "against": base, **paired_test(a, b)})
@@ -212,13 +218,14 @@ def phase_occupancy(runs: list[dict], held_out: set[int]) -> list[dict]:
     """Per levelling task and seed group, what the causal guidance's phases did (from each epoch's
     record): epochs in each phase, the runs that spent most epochs in one phase, the runs with a
     parameter at the end of its range, and the runs whose last epoch is above their best."""
-    out: dict[tuple[str, str], dict] = {}
+    out: dict[tuple[str, str, str], dict] = {}
     for r in runs:
         records = r["records"]
-        if r["method"].partition("+")[0] != "causal" or not any(x.get("phase") for x in records):
+        if not r["method"].startswith("causal") or not any(x.get("phase") for x in records):
             continue
-        row = out.setdefault((r["task"], seed_group(r["seed"], held_out)), {
-            "task": r["task"], "group": seed_group(r["seed"], held_out), "runs": 0, "epochs": {},
+        group = seed_group(r["seed"], held_out)
+        row = out.setdefault((r["task"], group, r["method"]), {
+            "task": r["task"], "group": group, "method": r["method"], "runs": 0, "epochs": {},
             "mostly": {}, "at_bound": {}, "ends_above_best": 0})
         row["runs"] += 1
         phases = [x.get("phase") or "—" for x in records]
@@ -231,7 +238,9 @@ def phase_occupancy(runs: list[dict], held_out: set[int]) -> list[dict]:
                 row["at_bound"][name] = row["at_bound"].get(name, 0) + 1
         losses = [x["loss_m"] for x in records]
         row["ends_above_best"] += int(losses[-1] > min(losses) + ENDS_ABOVE_BEST_M)
-    return [out[k] for k in sorted(out, key=lambda k: (_task_order([k[0]]), k[0], k[1] != "design"))]
+    methods = _method_order(k[2] for k in out)
+    return [out[k] for k in sorted(out, key=lambda k: (k[0].startswith("level"), k[0], k[1] != "design",
+                                                       methods.index(k[2])))]
 
 
 def _param_names(run: dict) -> list[str]:
@@ -249,14 +258,15 @@ def phases_markdown(summary: dict) -> str:
     rows = summary.get("phases") or []
     if not rows:
         return "No levelling runs of causal guidance in this experiment."
-    lines = ["| task | seeds | runs | epochs in each phase | runs mostly in one phase | "
+    lines = ["| task | seeds | method | runs | epochs in each phase | runs mostly in one phase | "
              "runs with a parameter at its bound | runs whose last epoch is > 0.3 mm above their best |",
-             "|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         def listing(d: dict) -> str:
             return ", ".join(f"{k} {v}" for k, v in sorted(d.items(), key=lambda kv: -kv[1])) or "—"
 
-        lines.append(f"| {r['task']} | {r['group']} | {r['runs']} | {listing(r['epochs'])} | "
+        lines.append(f"| {r['task']} | {r['group']} | {r.get('method', 'causal')} | {r['runs']} | "
+                     f"{listing(r['epochs'])} | "
                      f"{listing(r['mostly'])} | {listing(r['at_bound'])} | {r['ends_above_best']} |")
     return "\n".join(lines)
 
@@ -349,8 +359,9 @@ def table_markdown(summary: dict) -> str:
 
 
 def significance_markdown(summary: dict) -> str:
-    """Causal guidance against each baseline, paired over the seeds, on the evaluated final loss."""
-    lines = ["| task | seeds | causal − baseline | pairs | median difference (mm) | p | verdict |",
+    """Causal guidance against each baseline (and each ablation of it), paired over the seeds, on the
+    evaluated final loss."""
+    lines = ["| task | seeds | causal − other method | pairs | median difference (mm) | p | verdict |",
              "|---|---|---|---|---|---|---|"]
     for t in summary["tests"]:
         if t["p"] is None:
@@ -412,7 +423,7 @@ def plot_loss_curves(runs: list[dict], path: Path, *, by: str = "epochs") -> Pat
     tasks = _task_order(r["task"] for r in runs)
     fig, axes = _panels(tasks)
     for ax, task in zip(axes.flat, tasks, strict=False):
-        for method in METHODS:
+        for method in EXPERIMENT_METHODS:
             rs = [r for r in runs if r["task"] == task and r["method"] == method]
             if not rs:
                 continue

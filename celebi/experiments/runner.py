@@ -40,7 +40,8 @@ from celebi.errors import ConfigError
 from celebi.experiments.budget import DEFAULT_GRADIENT_COST_RATIO, map_cost
 from celebi.experiments.evaluate import EvaluationConfig, evaluate_run
 from celebi.experiments.executors import make_executor
-from celebi.experiments.optimise import COMPARISON, METHODS, RunSettings, run_method
+from celebi.experiments.optimise import COMPARISON, EXPERIMENT_METHODS, RunSettings, run_method
+from celebi.optim.methods import method as method_row
 from celebi.tasks.profiles import Profile, load_profile
 from celebi.tasks.sources import CELEBI, update_with_files
 
@@ -195,7 +196,8 @@ def run_group(task_dir: str, specs: list[RunSpec], out: str, settings: dict,
     from celebi.sim import load_scene
     from celebi.tasks import default_batch_size
 
-    spec0, out_dir, ace_config = specs[0], Path(out), AceConfig(**settings["ace"])
+    spec0, out_dir = specs[0], Path(out)
+    ace_config = method_ace(spec0.method, settings)
     if any((s.task, s.method) != (spec0.task, spec0.method) for s in specs):
         raise ConfigError("run_group: every run of a group has the same task and method")
     task = _task(task_dir, spec0.task)
@@ -203,7 +205,7 @@ def run_group(task_dir: str, specs: list[RunSpec], out: str, settings: dict,
         len(specs), task.n_particles(load_scene(task.scene_path())), max_envs=len(specs) + 1)
     sim = simulator_for(task, arch, n_envs)
     cmap = None
-    if spec0.method.partition("+")[0] == "causal":
+    if method_row(spec0.method, EXPERIMENT_METHODS).needs_causal_map:
         cmap = causal_map(task, sim=sim, config=ace_config, progress=False)
     records: list[list[dict]] = [[] for _ in specs]
     t0 = time.perf_counter()
@@ -239,25 +241,38 @@ def run_group(task_dir: str, specs: list[RunSpec], out: str, settings: dict,
     return out_records
 
 
-def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, arch: str = "auto") -> dict:
-    """The causal maps of ``tasks`` (one process: tasks with the same start state share a map)."""
+def method_ace(method: str, settings: dict) -> AceConfig:
+    """How ``method``'s causal maps are estimated: the experiment's ACE settings, or the ablation's
+    number of samples (`celebi.optim.methods.ABLATIONS`)."""
+    samples = method_row(method, EXPERIMENT_METHODS).ace_samples
+    return AceConfig(**(settings["ace"] | ({"samples": samples} if samples else {})))
+
+
+def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, methods: Iterable[str] = ("causal",),
+             arch: str = "auto") -> dict:
+    """The causal maps of ``tasks`` that ``methods`` use (one process: tasks with the same start state
+    share a map), saved as OUT/causal/<task>.json, or <task>@ace-samples-N.json for an ablation's."""
     from celebi.causal.interventions import causal_map
     from celebi.causal.plots import save_heatmap_png, save_response_png
     from celebi.sim import load_scene
     from celebi.tasks import default_batch_size
 
+    default = AceConfig(**settings["ace"])
+    aces = {ace.samples: ace for ace in (method_ace(m, settings) for m in methods
+                                         if method_row(m, EXPERIMENT_METHODS).needs_causal_map)}
     keys = {}
     for name in tasks:
         task = _task(task_dir, name)
-        ace = AceConfig(**settings["ace"])
-        rollouts = task.skill.n_params * len(ace.betas) * ace.samples  # in batches (`rollout_many`)
-        batch = default_batch_size(rollouts, task.n_particles(load_scene(task.scene_path())))
-        cmap = causal_map(task, sim=simulator_for(task, arch, batch), config=ace, progress=False)
-        stem = Path(out) / "causal" / f"{name}"
-        cmap.save(f"{stem}.json")
-        save_heatmap_png(cmap, f"{stem}_map.png")
-        save_response_png(cmap, f"{stem}_response.png")
-        keys[name] = cmap.key
+        for ace in aces.values():
+            rollouts = task.skill.n_params * len(ace.betas) * ace.samples  # in batches (`rollout_many`)
+            batch = default_batch_size(rollouts, task.n_particles(load_scene(task.scene_path())))
+            cmap = causal_map(task, sim=simulator_for(task, arch, batch), config=ace, progress=False)
+            label = name if ace == default else f"{name}@ace-samples-{ace.samples}"
+            stem = Path(out) / "causal" / label
+            cmap.save(f"{stem}.json")
+            save_heatmap_png(cmap, f"{stem}_map.png")
+            save_response_png(cmap, f"{stem}_response.png")
+            keys[label] = cmap.key
     return keys
 
 
@@ -286,8 +301,8 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
         if t not in ALL_TASKS:
             raise ConfigError(f"unknown task {t!r}; known: {', '.join(ALL_TASKS)}")
     for m in methods:
-        if m not in METHODS:
-            raise ConfigError(f"unknown method {m!r}; known: {', '.join(METHODS)}")
+        if m not in EXPERIMENT_METHODS:
+            raise ConfigError(f"unknown method {m!r}; known: {', '.join(EXPERIMENT_METHODS)}")
     executor = make_executor(executor, workers, arch)     # a bad --executor or --arch fails before any work
     epochs = epochs or prof.epochs
     ace = ace or AceConfig()
@@ -301,8 +316,8 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     # seeds before methods: an interrupted experiment leaves whole seed-by-seed comparisons
     specs = [RunSpec(t, m, s) for t in tasks for s in seeds for m in methods]
     pending = [s for s in specs if not is_finished(s, out, settings)]
-    if any(m.partition("+")[0] == "causal" for m in methods) and pending:
-        for _ in executor.map(maps_job, [(task_dir, tasks, str(out), settings)]):
+    if any(method_row(m, EXPERIMENT_METHODS).needs_causal_map for m in methods) and pending:
+        for _ in executor.map(maps_job, [(task_dir, tasks, str(out), settings, methods)]):
             pass
     with tqdm(total=len(specs), initial=len(specs) - len(pending), desc="runs", unit="run",
               disable=not progress) as bar:

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
+from typing import Literal
 
 import numpy as np
 from pydantic import Field
@@ -60,6 +61,13 @@ class LevellingGuidanceConfig(ConfigModel):
         "No Holes: every parameter along the gradient. Not the paper's small 'fine-tune' step: at "
         "0.01 a run that fills the hole early stalls with the bumps left (docs/optimisation.md §7)"))
     travel_sign: int = Field(-1, description="+1 / −1: the levelling stroke travels along ±x")
+    direction: Literal["polarity", "gradient"] = Field("polarity", description=(
+        "which way a phase's parameters step: the ACE polarity that moves each feature the wanted way "
+        "(Table I's rule), or the loss gradient's (an ablation: the phase still picks who moves, and α)"))
+    pushed_back_goals: list[Literal["hole_area_m2", "peak_start_m"]] = Field(
+        default_factory=lambda: ["hole_area_m2", "peak_start_m"], min_length=1, description=(
+            "what Peak Pushed Back drives: fill the hole (area down) and carry the peak (start along the "
+            "travel); one of them alone is an ablation"))
 
 
 EXCAVATION_DEFAULTS = ExcavationGuidanceConfig()
@@ -164,17 +172,20 @@ def levelling_phase(current, initial, config: LevellingGuidanceConfig = LEVELLIN
     return Phase.HOLE_NOT_FILLED
 
 
-def phase_goals(phase: Phase, travel_sign: int) -> list[tuple[str, int]]:
+def phase_goals(phase: Phase, travel_sign: int,
+                pushed_back: tuple[str, ...] = ("hole_area_m2", "peak_start_m")) -> list[tuple[str, int]]:
     """The features a phase must move and the sign of the wanted change of each.
 
-    Peak Pushed Back: keep filling the hole (area ↓) and carrying the peak (start along t).
+    Peak Pushed Back: keep filling the hole (area ↓) and carrying the peak (start along t); with
+    ``pushed_back``, only the goals named there.
     No Change: reach the peak (its far edge, then its near edge, along t). Peak Partially Moved:
     carry the near edge too (start along t). Hole Not Filled: fill the hole (area ↓).
     """
     t = travel_sign
     return {
         Phase.NO_HOLES: [],
-        Phase.PEAK_PUSHED_BACK: [("hole_area_m2", -1), ("peak_start_m", t)],
+        Phase.PEAK_PUSHED_BACK: [g for g in (("hole_area_m2", -1), ("peak_start_m", t))
+                                 if g[0] in pushed_back],
         Phase.NO_CHANGE: [("peak_end_m", t), ("peak_start_m", t)],
         Phase.PEAK_PARTIALLY_MOVED: [("peak_start_m", t)],
         Phase.HOLE_NOT_FILLED: [("hole_area_m2", -1)],
@@ -184,10 +195,11 @@ def phase_goals(phase: Phase, travel_sign: int) -> list[tuple[str, int]]:
 def levelling_guidance(causal_map, current, initial,
                        config: LevellingGuidanceConfig = LEVELLING_DEFAULTS, theta=None) -> Guidance:
     """α and G for the next levelling step: the phase's causally relevant parameters move (with
-    ``theta``, in the direction of the map's local polarity at θn)."""
+    ``theta``, in the direction of the map's local polarity at θn; with ``config.direction`` "gradient",
+    along the gradient)."""
     phase = levelling_phase(current, initial, config)
     P = len(causal_map.params)
-    goals = phase_goals(phase, config.travel_sign)
+    goals = phase_goals(phase, config.travel_sign, tuple(config.pushed_back_goals))
     if not goals:
         return Guidance(lr=np.full(P, config.alpha_fine), signs=np.zeros(P, dtype=int), phase=phase.value,
                         reasons=["hole filled: every parameter fine-tunes along the gradient"])
@@ -200,8 +212,11 @@ def levelling_guidance(causal_map, current, initial,
             continue
         _, feat, want = max(relevant)
         lr[n] = config.alpha_phase
-        signs[n] = int(want * _polarity(causal_map, n, causal_map.feature_index(feat), theta))
         way = "up" if want > 0 else "down"
+        if config.direction == "gradient":
+            reasons.append(f"{name}: moves {feat} {way} → the gradient's direction")
+            continue
+        signs[n] = int(want * _polarity(causal_map, n, causal_map.feature_index(feat), theta))
         reasons.append(f"{name}: moves {feat} {way} → {'+' if signs[n] > 0 else '−'}")
     if not lr.any():  # no parameter is known to cause what the phase needs: let the gradient decide
         lr[:] = config.alpha_phase

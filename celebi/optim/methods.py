@@ -54,13 +54,24 @@ Rule = Literal["rmsprop", "causal", "cma-es"]
 
 @dataclass(frozen=True)
 class Method:
-    """One row of the method table: its name, its rule, RMSprop's α, and whether its gradient is the
-    smoothed one."""
+    """One row of the method table: its name, its rule, RMSprop's α, whether its gradient is the
+    smoothed one, and (an ablation of causal guidance) the levelling-guidance settings it changes."""
 
     name: str
     rule: Rule
     lr: float | None = None
     smoothed: bool = False
+    levelling: tuple[tuple[str, object], ...] = ()
+    ace_samples: int | None = None  # its causal maps estimated with this many samples per intervention
+
+    def levelling_config(self, base: LevellingGuidanceConfig) -> LevellingGuidanceConfig:
+        """``base`` with this method's changes laid over it (validated: an ablation is a valid rule)."""
+        if not self.levelling:
+            return base
+        from celebi.config_io import validate_config
+
+        return validate_config(LevellingGuidanceConfig, base.model_dump() | dict(self.levelling),
+                               f"the levelling guidance of {self.name}")
 
     @property
     def needs_gradient(self) -> bool:
@@ -87,12 +98,28 @@ COMPARISON = tuple(m.name for m in _COMPARED)
 GRADIENT_METHODS = tuple(m.name for m in _COMPARED if m.needs_gradient)
 METHODS = tuple(METHOD_TABLE)
 
+#: causal guidance with one levelling rule changed at a time: the ablation that asks which rule makes
+#: it lose on level-1 (docs/optimisation.md §7, "Ablation"). Each is the frozen rule but for the change
+#: its name says; none is a method of the comparison.
+ABLATIONS: dict[str, Method] = {m.name: m for m in (
+    # the phase still picks which parameters move and by α_phase; the loss gradient picks the way
+    Method("causal@gradient-direction", "causal", lr=0.1, levelling=(("direction", "gradient"),)),
+    # the invented fixed step of the phase rule, a third of it
+    Method("causal@alpha-phase-0.03", "causal", lr=0.1, levelling=(("alpha_phase", 0.03),)),
+    # Peak Pushed Back carries the peak only: no step is taken for the hole's area
+    Method("causal@no-hole-goal", "causal", lr=0.1, levelling=(("pushed_back_goals", ("peak_start_m",)),)),
+    # the map's estimate: three times the environment samples per intervention (and its cost)
+    Method("causal@ace-samples-9", "causal", lr=0.1, ace_samples=9),
+)}
+#: every method an experiment can run: the table's and the ablations
+EXPERIMENT_METHODS = METHODS + tuple(ABLATIONS)
+
 
 def method(name: str, allowed: Sequence[str] = METHODS) -> Method:
     """The method called ``name``; anything not in ``allowed`` is a `ConfigError` naming them."""
     if name not in allowed:
         raise ConfigError(f"method must be one of {', '.join(allowed)}, got {name!r}")
-    return METHOD_TABLE[name]
+    return METHOD_TABLE.get(name) or ABLATIONS[name]
 
 
 @dataclass
@@ -343,6 +370,7 @@ def _check_n(n: int) -> None:
         raise ConfigError(f"ask needs n >= 1, got {n}")
 
 
-__all__ = ["COMPARISON", "GRADIENT_METHODS", "METHODS", "METHOD_TABLE", "CausalGuide", "CMAESOptimiser",
+__all__ = ["ABLATIONS", "COMPARISON", "EXPERIMENT_METHODS", "GRADIENT_METHODS", "METHODS", "METHOD_TABLE",
+           "CausalGuide", "CMAESOptimiser",
            "Evaluation", "GradientOptimiser", "Method", "Optimiser", "Step", "generation_sizes",
            "make_optimiser", "method"]

@@ -153,3 +153,40 @@ def test_seeds_run_in_lockstep_as_one_job(tiny, tmp_path):
     specs = [RunSpec("excavate-1", m, s) for s in range(3) for m in ("causal", "cma-es")]
     assert [[(g.method, g.seed) for g in group] for group in lockstep_groups(specs, 2)] == [
         [("causal", 0), ("causal", 1)], [("causal", 2)], [("cma-es", 0), ("cma-es", 1)], [("cma-es", 2)]]
+
+
+@pytest.mark.slow
+def test_an_ablation_of_causal_guidance_changes_its_one_rule_and_nothing_else(tiny, maps_dir):
+    """``causal@gradient-direction`` (an ablation, not a method of the comparison) on a levelling task:
+    the same phase, the same parameters moving by the same α as the frozen rule from the same Θ0, but
+    every sign is the gradient's; an unknown variant is refused naming the ones there are."""
+    import dataclasses
+
+    from celebi.errors import ConfigError
+    from celebi.optim.methods import ABLATIONS
+
+    profile, _, sim = tiny
+    task = profile.task("level-1")
+    measured = causal_map(task, sim=sim, config=ACE, directory=maps_dir, progress=False)
+    # the tiny scene's map is too noisy to call any effect strong: every effect is made strong, with the
+    # sign measured (or +), so that the phase rule, not its fallback, steps
+    est = measured.estimate
+    cmap = dataclasses.replace(measured, estimate=dataclasses.replace(
+        est, strong=np.ones_like(est.strong), strength=np.ones_like(est.strength),
+        polarity=np.where(est.polarity == 0, 1, est.polarity)))
+    settings = RunSettings(epochs=2)
+    frozen = optimise(task, "causal", seed=0, sim=sim, settings=settings, causal_map=cmap)
+    ablated = optimise(task, "causal@gradient-direction", seed=0, sim=sim, settings=settings, causal_map=cmap)
+    assert ablated[0].loss_m == frozen[0].loss_m and ablated[0].phase == frozen[0].phase
+    assert ablated[0].lr == frozen[0].lr and any(frozen[0].signs)
+    assert all(not any(r.signs) for r in ablated)
+    assert ablated[1].theta != frozen[1].theta
+    from celebi.experiments.report import style
+    from celebi.experiments.runner import _settings_dict, method_ace
+
+    settings = _settings_dict(profile, 1, ACE, 1)
+    assert method_ace("causal@ace-samples-9", settings).samples == 9
+    assert method_ace("causal@no-hole-goal", settings) == method_ace("causal", settings) == ACE
+    assert len({style(m)["color"] for m in ("causal", *ABLATIONS)}) == 1 + len(ABLATIONS)
+    with pytest.raises(ConfigError, match="causal@no-hole-goal"):
+        run_experiment(Path("unused"), profile=str(TINY), tasks=["level-1"], methods=["causal@nothing"])

@@ -85,11 +85,13 @@ def test_methods_are_ranked_by_the_evaluated_loss_and_held_out_seeds_apart():
 
 def test_the_levelling_phases_are_counted_run_by_run():
     """Epochs per phase, the phase a run mostly sat in, a parameter at its bound, a run ending above its
-    best (by more than 0.3 mm): from the epochs' records, for causal levelling runs only."""
+    best (by more than 0.3 mm): from the epochs' records, for causal levelling runs only, each variant of
+    causal guidance (an ablation) on its own row."""
     from celebi.experiments.report import phase_occupancy, phases_markdown
 
-    def levelling(seed: int, phases: list[str], thetas: list[list[float]], losses: list[float]) -> dict:
-        run = _run("level-1", "causal", seed, losses)
+    def levelling(seed: int, phases: list[str], thetas: list[list[float]], losses: list[float],
+                  method: str = "causal") -> dict:
+        run = _run("level-1", method, seed, losses)
         for record, phase, theta in zip(run["records"], phases, thetas, strict=True):
             record.update(phase=phase, theta=theta,
                           reasons=["move: moves hole_area_m2 down → +", "descend: not causal → still"])
@@ -99,13 +101,18 @@ def test_the_levelling_phases_are_counted_run_by_run():
                       [[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]], [3e-3, 2e-3, 2.5e-3]),      # ends 0.5 mm above
             levelling(5, ["No Holes", "No Holes", "Peak Pushed Back"],
                       [[0.0, 0.0], [0.1, -0.2], [0.2, -0.3]], [3e-3, 2e-3, 2.1e-3]),    # 0.1 mm: not above
-            _run("level-1", "rmsprop-0.1", 0, [3e-3, 2e-3, 1e-3])]                       # no phases
-    (design, held_out) = phase_occupancy(runs, held_out={5})
-    assert design == {"task": "level-1", "group": "design", "runs": 1,
+            _run("level-1", "rmsprop-0.1", 0, [3e-3, 2e-3, 1e-3]),                       # no phases
+            levelling(0, ["Peak Pushed Back"] * 3, [[0.0, 0.0]] * 3, [3e-3, 2e-3, 1e-3],
+                      "causal@no-hole-goal")]
+    (design, ablated, held_out) = phase_occupancy(runs, held_out={5})
+    assert ablated == {"task": "level-1", "group": "design", "method": "causal@no-hole-goal", "runs": 1,
+                       "epochs": {"Peak Pushed Back": 3}, "mostly": {"Peak Pushed Back": 1}, "at_bound": {},
+                       "ends_above_best": 0}
+    assert design == {"task": "level-1", "group": "design", "method": "causal", "runs": 1,
                       "epochs": {"Hole Not Filled": 1, "Peak Pushed Back": 2},
                       "mostly": {"Peak Pushed Back": 1}, "at_bound": {"move": 1}, "ends_above_best": 1}
     assert held_out["group"] == "held-out" and held_out["mostly"] == {"No Holes": 1}
     assert held_out["at_bound"] == {} and held_out["ends_above_best"] == 0
-    assert "| level-1 | design | 1 | Peak Pushed Back 2, Hole Not Filled 1 |" in phases_markdown(
+    assert "| level-1 | design | causal | 1 | Peak Pushed Back 2, Hole Not Filled 1 |" in phases_markdown(
         {"phases": [design, held_out]})
     assert phases_markdown({"phases": []}).startswith("No levelling runs")

@@ -170,3 +170,24 @@ def test_direction_follows_the_local_slope_of_a_non_monotone_response():
     # a segment whose change is within the noise falls back to the global polarity
     cmap.estimate.std[2, :, 0] = 4e-3
     assert cmap.local_polarity(2, 0, 0.5) == -1
+
+
+def test_the_gradient_direction_ablation_keeps_who_moves_and_alpha_but_not_the_polarity_signs():
+    pushed = feats(surface(hole=(0.06, 0.09), peak=(0.09, 0.14)))
+    rule = levelling_guidance(LV_MAP, pushed, INITIAL)
+    ablated = levelling_guidance(LV_MAP, pushed, INITIAL, LevellingGuidanceConfig(direction="gradient"))
+    assert rule.phase == ablated.phase == Phase.PEAK_PUSHED_BACK.value
+    assert ablated.lr.tolist() == rule.lr.tolist() and rule.signs.any()
+    assert not ablated.signs.any() and "gradient's direction" in ablated.reasons[2]
+
+
+def test_peak_pushed_back_without_its_hole_goal_only_carries_the_peak():
+    pushed = feats(surface(hole=(0.06, 0.09), peak=(0.09, 0.14)))
+    both = levelling_guidance(LV_MAP, pushed, INITIAL)
+    # descend is the hole area's cause, level the peak start's: without the hole goal descend stays still
+    assert both.lr.tolist() == [0, 0, 0.1, 0.1]
+    carry_only = LevellingGuidanceConfig(pushed_back_goals=["peak_start_m"])
+    carry = levelling_guidance(LV_MAP, pushed, INITIAL, carry_only)
+    assert carry.lr.tolist() == [0, 0, 0, 0.1] and carry.signs[3] == both.signs[3] == -1
+    with pytest.raises(ValueError, match="pushed_back_goals"):
+        LevellingGuidanceConfig(pushed_back_goals=[])
