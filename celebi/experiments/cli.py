@@ -139,7 +139,11 @@ def experiment_run(
 @experiment_command.command("report")
 @exit_codes()
 def experiment_report(
-    folder: Annotated[Path, typer.Argument(help="An experiment folder (e.g. docs/results/comparison-cpu).")],
+    folder: Annotated[Path | None, typer.Argument(
+        help="An experiment folder (e.g. docs/results/comparison-cpu-head); or --all.")] = None,
+    all_folders: Annotated[bool, typer.Option(
+        "--all", help="Every committed folder (docs/results/reports.toml), each into its own blocks of "
+                      "its document: every table and figure of docs/optimisation.md's comparison.")] = False,
     docs: Annotated[Path | None, typer.Option(
         help="Rewrite this document's generated comparison blocks.")] = Path("docs/optimisation.md"),
     fraction: Annotated[float, typer.Option(
@@ -150,14 +154,22 @@ def experiment_report(
              "reported in the same document names its own.")] = "comparison",
 ) -> None:
     """Rebuild the comparison's tables (summary.md/.json, the document's blocks) and figures from the
-    folder's data alone."""
+    folder's data alone (with --all, from every committed folder's)."""
     from celebi.config_io import validate_config
     from celebi.experiments.convergence import ConvergenceConfig
-    from celebi.experiments.report import write_report
+    from celebi.experiments.report import REGISTRY, committed_reports, write_report
 
-    if not (folder / "experiment.json").is_file():
-        raise ConfigError(f"FOLDER must be an experiment folder with experiment.json, got {folder}")
     config = validate_config(ConvergenceConfig, {"fraction": fraction}, "--fraction")
+    if all_folders:
+        if folder is not None:
+            raise ConfigError("give FOLDER or --all, not both")
+        doc, folders = committed_reports(REGISTRY)
+        for name, path in folders.items():
+            result = write_report(path, None if no_docs else doc, config, prefix=name)
+            typer.echo(f"{path}: {result['runs']} complete runs → blocks {name}-…")
+        return
+    if folder is None or not (folder / "experiment.json").is_file():
+        raise ConfigError(f"FOLDER must be an experiment folder with experiment.json, or --all; got {folder}")
     docs = None if no_docs else docs
     if not re.fullmatch(r"[a-z][a-z0-9-]*", blocks):
         raise ConfigError(f"--blocks must be lower-case letters, digits and '-', got {blocks!r}")

@@ -513,6 +513,31 @@ def folder_name(out: Path) -> str:
         return Path(out).as_posix()
 
 
+#: the committed experiment folders: which folder's blocks are which in docs/optimisation.md
+REGISTRY = Path("docs") / "results" / "reports.toml"
+
+
+def committed_reports(registry: str | Path = REGISTRY) -> tuple[Path, dict[str, Path]]:
+    """The document and, by the name of its blocks, each committed experiment folder that ``registry``
+    lists (a TOML: ``document``, and a ``[blocks]`` table of name = folder; paths relative to the
+    repository, two folders above the registry)."""
+    from celebi.config_io import read_toml
+    from celebi.errors import ConfigError
+
+    registry = Path(registry)
+    data = read_toml(registry, "the committed reports")
+    root = registry.resolve().parents[2]
+    if not isinstance(data.get("document"), str) or not isinstance(data.get("blocks"), dict):
+        raise ConfigError(f"{registry}: needs document = \"…\" and a [blocks] table of name = folder")
+    folders = {}
+    for name, folder in data["blocks"].items():
+        path = root / str(folder)
+        if not (path / "experiment.json").is_file():
+            raise ConfigError(f"{registry}: blocks.{name} = {folder!r} is not an experiment folder")
+        folders[name] = path
+    return root / data["document"], folders
+
+
 def write_report(out: str | Path, doc: str | Path | None = None,
                  config: ConvergenceConfig | None = None, prefix: str = DEFAULT_BLOCKS) -> dict:
     """summary.json, summary.md and figures/ from the folder's data; with ``doc``, its generated blocks

@@ -7,13 +7,20 @@ from pathlib import Path
 
 import pytest
 
-from celebi.experiments.report import analyse, blocks, folder_name, load_experiment, load_runs, paired_runs
+from celebi.experiments.report import (
+    REGISTRY,
+    analyse,
+    blocks,
+    committed_reports,
+    folder_name,
+    load_experiment,
+    load_runs,
+    paired_runs,
+)
 
 ROOT = Path(__file__).parents[2]
-DOC = ROOT / "docs" / "optimisation.md"
-#: the name of each folder's blocks in the document → the folder
-FOLDERS = {"comparison": ROOT / "docs" / "results" / "comparison-cpu-subset",
-           "comparison-head": ROOT / "docs" / "results" / "comparison-cpu-head"}
+#: the document, and the name of each committed folder's blocks in it → the folder
+DOC, FOLDERS = committed_reports(ROOT / REGISTRY)
 
 
 def _committed_blocks(text: str) -> dict[str, str]:
@@ -33,8 +40,14 @@ def test_the_documents_tables_are_what_the_committed_data_makes(prefix):
     assert set(made) <= set(committed)
     for name, markdown in made.items():
         assert committed[name] == markdown.strip(), (
-            f"{name}: run `celebi experiment report {results} --blocks {prefix}`")
+            f"{name}: run `celebi experiment report --all`")
     assert (results / "summary.md").read_text() == "\n\n".join(made.values()) + "\n"
+
+
+def test_every_committed_folder_is_in_the_registry():
+    """A results folder the registry does not list would be data no command reports."""
+    folders = {p.parent for p in (ROOT / "docs" / "results").glob("*/experiment.json")}
+    assert folders == set(FOLDERS.values()) and DOC == ROOT / "docs" / "optimisation.md"
 
 
 def test_a_second_experiment_names_its_own_blocks_in_the_same_document(tmp_path):
@@ -59,3 +72,20 @@ def test_a_second_experiment_names_its_own_blocks_in_the_same_document(tmp_path)
     bad = CliRunner().invoke(app, ["experiment", "report", str(results), "--docs", str(doc),
                                    "--blocks", "A b"])
     assert bad.exit_code == 2 and "--blocks must be lower-case" in bad.output
+
+
+def test_the_registry_names_a_bad_entry_and_report_wants_a_folder_or_all(tmp_path):
+    from typer.testing import CliRunner
+
+    from celebi.cli import app
+    from celebi.errors import ConfigError
+
+    registry = tmp_path / "docs" / "results" / "reports.toml"
+    registry.parent.mkdir(parents=True)
+    registry.write_text('document = "docs/optimisation.md"\n[blocks]\ncomparison = "docs/results/gone"\n')
+    with pytest.raises(ConfigError, match="blocks.comparison = 'docs/results/gone' is not an experiment"):
+        committed_reports(registry)
+    both = CliRunner().invoke(app, ["experiment", "report", str(FOLDERS["comparison"]), "--all"])
+    assert both.exit_code == 2 and "FOLDER or --all, not both" in both.output
+    neither = CliRunner().invoke(app, ["experiment", "report"])
+    assert neither.exit_code == 2 and "or --all" in neither.output
