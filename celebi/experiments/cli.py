@@ -107,6 +107,11 @@ def experiment_run(
     workers: Annotated[int, typer.Option(help="Local pool size.")] = 1,
     batch: Annotated[int, typer.Option(
         help="Seeds of a task and method run in lockstep on one batch simulator (1: one run per job).")] = 1,
+    deterministic: Annotated[bool, typer.Option(
+        "--deterministic/--threaded",
+        help="Each run on one CPU thread, bit-reproducible at its commit (with --workers as many as the "
+             "cores this costs no throughput); --threaded: Taichi's thread pool per run, results agree only "
+             "to rounding, which the optimisers amplify (docs/optimisation.md §7).")] = True,
     report_only: Annotated[bool, typer.Option(help="Only rewrite summary and figures.")] = False,
     samplings: Annotated[int | None, typer.Option(
         help="Environment draws per epoch (default: the profile's).")] = None,
@@ -130,7 +135,8 @@ def experiment_run(
                        seeds=_int_list(seeds, "--seeds"),
                        methods=parse_list(methods), epochs=epochs, executor=executor, workers=workers,
                        samplings=samplings, gradient_cost_ratio=gradient_cost_ratio, evaluation=evaluation,
-                       held_out=_int_list(held_out, "--held-out"), arch=arch, batch=batch)
+                       held_out=_int_list(held_out, "--held-out"), arch=arch, batch=batch,
+                       deterministic=deterministic)
     result = write_report(out, docs)
     typer.echo((out / "summary.md").read_text())
     typer.echo(f"{result['runs']} complete runs; figures in {out / 'figures'}")

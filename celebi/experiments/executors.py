@@ -102,7 +102,7 @@ class RayExecutor:
     """Ray at ``address`` (None: the Ray this process already joined, else ``RAY_ADDRESS`` or a new
     local one; ``auto``: the cluster this machine belongs to). Connects on the first `map`."""
 
-    def __init__(self, address: str | None, arch: str = "auto"):
+    def __init__(self, address: str | None, arch: str = "auto", deterministic: bool = False):
         try:
             import ray  # noqa: F401
         except ImportError as e:
@@ -111,6 +111,7 @@ class RayExecutor:
 
         self.address = address
         self.requested = check_arch(arch, "--arch")
+        self.deterministic = deterministic  # a run on one CPU thread reserves one CPU
         self.resources: TaskResources | None = None
 
     def start(self) -> TaskResources:
@@ -125,7 +126,7 @@ class RayExecutor:
             node_cpus = [n["Resources"].get("CPU", 0.0) for n in ray.nodes() if n.get("Alive")]
             gpus = ray.cluster_resources().get("GPU", 0.0)
             self.resources = task_resources(self.requested, cluster_gpus=gpus, node_cpus=node_cpus,
-                                            threads=cpu_threads())
+                                            threads=cpu_threads(self.deterministic))
             logger.info("Ray runs reserve %s", self.resources)
         return self.resources
 
@@ -145,11 +146,13 @@ class RayExecutor:
             yield ray.get(done[0])
 
 
-def make_executor(kind: str, workers: int = 1, arch: str = "auto") -> LocalExecutor | RayExecutor:
-    """``local`` (a pool of ``workers``), ``ray`` or ``ray:ADDRESS``; a bad name, a missing Ray or
-    an unavailable ``arch`` fail here, before any work."""
+def make_executor(kind: str, workers: int = 1, arch: str = "auto",
+                  deterministic: bool = False) -> LocalExecutor | RayExecutor:
+    """``local`` (a pool of ``workers``), ``ray`` or ``ray:ADDRESS`` (a run reserves one CPU when
+    ``deterministic``, else its thread pool's); a bad name, a missing Ray or an unavailable ``arch``
+    fail here, before any work."""
     if kind == "local":
         return LocalExecutor(workers, arch)
     if kind == "ray" or kind.startswith("ray:"):
-        return RayExecutor(kind.partition(":")[2] or None, arch)
+        return RayExecutor(kind.partition(":")[2] or None, arch, deterministic)
     raise ConfigError(f"--executor must be {EXECUTORS_HELP}, got {kind!r}")

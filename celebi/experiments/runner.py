@@ -76,14 +76,17 @@ def method_fingerprint() -> str:
 
 def _settings_dict(profile: Profile, epochs: int, ace: AceConfig, samplings: int,
                    gradient_cost_ratio: float = DEFAULT_GRADIENT_COST_RATIO,
-                   evaluation: EvaluationConfig | None = None) -> dict:
+                   evaluation: EvaluationConfig | None = None, deterministic: bool = True) -> dict:
     """What a finished run must have been run with to be kept: the profile's physics and tasks, the
-    optimiser and guidance code and their configs, the budget's cost ratio and the evaluation (a
-    changed rule reruns, never reuses, a run)."""
+    optimiser and guidance code and their configs, the budget's cost ratio, the evaluation (a
+    changed rule reruns, never reuses, a run) and whether it ran on one CPU thread (``deterministic``:
+    then the run is bit-reproducible at its commit; on a thread pool it agrees only to rounding, which
+    an optimiser amplifies)."""
     run = RunSettings(epochs=epochs, samplings=samplings, gradient_cost_ratio=gradient_cost_ratio)
     return {"profile": profile.name, "fingerprint": profile.fingerprint(), "epochs": epochs,
             "ace": ace.model_dump(), "methods_fingerprint": method_fingerprint(), "run": run.to_dict(),
-            "evaluation": (evaluation or EvaluationConfig()).model_dump()}
+            "evaluation": (evaluation or EvaluationConfig()).model_dump(),
+            "deterministic": bool(deterministic)}
 
 
 def git_state() -> dict:
@@ -116,9 +119,9 @@ def is_finished(spec: RunSpec, out: Path, settings: dict) -> bool:
     return bool(data.get("complete")) and data.get("settings") == settings
 
 
-def simulator_for(task, arch: str = "auto", n_envs: int = 1):
-    """One simulator per worker process, scene, ``arch`` and batch size ``n_envs`` (each new scene
-    compiles its kernels).
+def simulator_for(task, arch: str = "auto", n_envs: int = 1, deterministic: bool = False):
+    """One simulator per worker process, scene, ``arch``, batch size ``n_envs`` and ``deterministic``
+    (one CPU thread; each new scene compiles its kernels).
 
     Shared by every task of the scene with the same particle count; valid only for rollouts that
     pass their start particles explicitly, as every rollout with an environment sample does. A
@@ -130,13 +133,14 @@ def simulator_for(task, arch: str = "auto", n_envs: int = 1):
 
     scene = load_scene(task.scene_path())
     arch = resolve_arch(arch, arch != "cpu" and cuda_available())  # "auto" and what it stands for: one
-    key = (scene.model_dump_json(), task.spec.particle_volume_m3, arch, n_envs)
+    key = (scene.model_dump_json(), task.spec.particle_volume_m3, arch, n_envs, bool(deterministic))
     sim = _SIMULATORS.get(key)
     n = None if task.initial_particles is None else len(task.initial_particles)
     live = current_runtime()
     stale = sim is not None and (live is None or live.generation != sim.runtime.generation)
     if sim is None or stale or (n is not None and n != sim.n_particles):
-        sim = _SIMULATORS[key] = make_simulator(task, arch=arch, scene=scene, n_envs=n_envs)
+        sim = _SIMULATORS[key] = make_simulator(task, arch=arch, scene=scene, n_envs=n_envs,
+                                                deterministic=deterministic)
     return sim
 
 
@@ -203,7 +207,7 @@ def run_group(task_dir: str, specs: list[RunSpec], out: str, settings: dict,
     task = _task(task_dir, spec0.task)
     n_envs = 1 if len(specs) == 1 else default_batch_size(
         len(specs), task.n_particles(load_scene(task.scene_path())), max_envs=len(specs) + 1)
-    sim = simulator_for(task, arch, n_envs)
+    sim = simulator_for(task, arch, n_envs, bool(settings.get("deterministic", False)))
     cmap = None
     if method_row(spec0.method, EXPERIMENT_METHODS).needs_causal_map:
         cmap = causal_map(task, sim=sim, config=ace_config, progress=False)
@@ -266,7 +270,8 @@ def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, methods:
         for ace in aces.values():
             rollouts = task.skill.n_params * len(ace.betas) * ace.samples  # in batches (`rollout_many`)
             batch = default_batch_size(rollouts, task.n_particles(load_scene(task.scene_path())))
-            cmap = causal_map(task, sim=simulator_for(task, arch, batch), config=ace, progress=False)
+            sim = simulator_for(task, arch, batch, bool(settings.get("deterministic", False)))
+            cmap = causal_map(task, sim=sim, config=ace, progress=False)
             label = name if ace == default else f"{name}@ace-samples-{ace.samples}"
             stem = Path(out) / "causal" / label
             cmap.save(f"{stem}.json")
@@ -283,7 +288,7 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
                    gradient_cost_ratio: float = DEFAULT_GRADIENT_COST_RATIO,
                    evaluation: EvaluationConfig | None = None,
                    held_out: Iterable[int] = HELD_OUT_SEEDS, arch: str = "auto",
-                   batch: int = 1) -> list[RunSpec]:
+                   batch: int = 1, deterministic: bool = True) -> list[RunSpec]:
     """Run every (task, method, seed) not finished yet; returns the specs that were run now.
 
     ``samplings`` (default: the profile's): the environment draws each epoch's expected rollout
@@ -292,7 +297,8 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     seeds the report keeps apart from the others (recorded in experiment.json before any run).
     ``arch``: auto (CUDA where the pool's machine or the Ray cluster has a GPU), cpu or cuda.
     ``batch``: up to this many seeds of a task and method run in lockstep in one job, on one batch
-    simulator (`run_group`; 1: every run its own job, seeds before methods)."""
+    simulator (`run_group`; 1: every run its own job, seeds before methods). ``deterministic``: each run
+    on one CPU thread, bit-reproducible (with as many workers as cores it costs no throughput)."""
     if isinstance(batch, bool) or not isinstance(batch, int) or batch < 1:
         raise ConfigError(f"--batch must be an integer >= 1 (seeds run in lockstep), got {batch!r}")
     prof = load_profile(profile)
@@ -303,13 +309,15 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     for m in methods:
         if m not in EXPERIMENT_METHODS:
             raise ConfigError(f"unknown method {m!r}; known: {', '.join(EXPERIMENT_METHODS)}")
-    executor = make_executor(executor, workers, arch)     # a bad --executor or --arch fails before any work
+    # a bad --executor or --arch fails before any work
+    executor = make_executor(executor, workers, arch, deterministic)
     epochs = epochs or prof.epochs
     ace = ace or AceConfig()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     task_dir = str(prof.ensure_tasks())
-    settings = _settings_dict(prof, epochs, ace, samplings or prof.samplings, gradient_cost_ratio, evaluation)
+    settings = _settings_dict(prof, epochs, ace, samplings or prof.samplings, gradient_cost_ratio, evaluation,
+                              deterministic)
     (out / "experiment.json").write_text(json.dumps(
         {"task_dir": task_dir, "tasks": tasks, "seeds": seeds, "methods": methods,
          "held_out_seeds": sorted(int(s) for s in held_out), "git": git_state(), **settings}, indent=1))

@@ -96,7 +96,9 @@ def test_a_resumed_experiment_does_not_recompute_finished_runs(tiny, tmp_path):
 
 def test_an_experiment_reruns_its_runs_when_the_optimiser_code_changes(tiny, tmp_path, monkeypatch):
     """A finished run is kept only for the same optimiser and guidance code: an edited rule must
-    not be reported with the old rule's results."""
+    not be reported with the old rule's results. Made again, the run is the same to the last bit: by
+    default each run is on one CPU thread (on a thread pool a rerun drifts by rounding, which an
+    optimiser amplifies: docs/optimisation.md §7)."""
     from celebi.experiments import runner
 
     assert {"guidance.py", "rmsprop.py", "optimise.py", "estimators.py"} <= {
@@ -106,8 +108,14 @@ def test_an_experiment_reruns_its_runs_when_the_optimiser_code_changes(tiny, tmp
               progress=False)
     assert len(run_experiment(out, **kw)) == 1
     assert run_experiment(out, **kw) == []
+    first = json.loads(RunSpec("excavate-1", "cma-es", 0).json_path(out).read_text())
     monkeypatch.setattr(runner, "method_fingerprint", lambda: "edited-rule")
     assert run_experiment(out, **kw) == [RunSpec("excavate-1", "cma-es", 0)]
+    again = json.loads(RunSpec("excavate-1", "cma-es", 0).json_path(out).read_text())
+    assert first["settings"]["deterministic"] and first["runtime"]["cpu_threads"] == 1
+    for key in ("loss_m", "theta", "features"):
+        assert [r[key] for r in first["records"]] == [r[key] for r in again["records"]], key
+    assert first["evaluation"]["final"] == again["evaluation"]["final"]
 
 
 def test_a_run_is_made_with_the_settings_its_experiment_recorded(tiny, tmp_path, monkeypatch):
