@@ -173,8 +173,9 @@ def test_an_ablation_of_causal_guidance_changes_its_one_rule_and_nothing_else(ti
     from celebi.errors import ConfigError
     from celebi.optim.methods import ABLATIONS
 
-    profile, _, sim = tiny
+    profile = tiny[0]
     task = profile.task("level-1")
+    sim = simulator_for(task)  # the module's simulator, or a new one if a test re-initialised Taichi since
     measured = causal_map(task, sim=sim, config=ACE, directory=maps_dir, progress=False)
     # the tiny scene's map is too noisy to call any effect strong: every effect is made strong, with the
     # sign measured (or +), so that the phase rule, not its fallback, steps
