@@ -163,16 +163,26 @@ def experiment_report(
     folder's data alone (with --all, from every committed folder's)."""
     from celebi.config_io import validate_config
     from celebi.experiments.convergence import ConvergenceConfig
-    from celebi.experiments.report import REGISTRY, committed_reports, write_report
+    from celebi.experiments.report import (
+        OVERVIEW_BLOCK,
+        REGISTRY,
+        committed_reports,
+        overview_markdown,
+        update_doc,
+        write_report,
+    )
 
     config = validate_config(ConvergenceConfig, {"fraction": fraction}, "--fraction")
     if all_folders:
         if folder is not None:
             raise ConfigError("give FOLDER or --all, not both")
         doc, folders = committed_reports(REGISTRY)
+        summaries = []
         for name, path in folders.items():
-            result = write_report(path, None if no_docs else doc, config, prefix=name)
-            typer.echo(f"{path}: {result['runs']} complete runs → blocks {name}-…")
+            summaries.append(write_report(path, None if no_docs else doc, config, prefix=name))
+            typer.echo(f"{path}: {summaries[-1]['runs']} complete runs → blocks {name}-…")
+        if not no_docs:
+            update_doc(doc, {OVERVIEW_BLOCK: overview_markdown(summaries)})
         return
     if folder is None or not (folder / "experiment.json").is_file():
         raise ConfigError(f"FOLDER must be an experiment folder with experiment.json, or --all; got {folder}")

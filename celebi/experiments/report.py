@@ -513,6 +513,52 @@ def folder_name(out: Path) -> str:
         return Path(out).as_posix()
 
 
+#: the block of docs/optimisation.md that `overview_markdown` writes (`celebi experiment report --all`)
+OVERVIEW_BLOCK = "comparison-overview"
+
+
+def overview_markdown(summaries: list[dict]) -> str:
+    """One row per task over every folder that compares the four methods: each method's evaluated
+    final loss on the held-out seeds, the lowest bold, and causal guidance against each baseline
+    (the paired test of that folder), then how often it won and lost."""
+    compared = ("causal", *BASELINES)
+    lines = ["| task | data | " + " | ".join(compared) + " | causal against each baseline (held out) |",
+             "|---|---|" + "---|" * len(compared) + "---|"]
+    wins = losses = tasks = 0
+    rows = []
+    for summary in summaries:
+        for task in _task_order({r["task"] for r in summary["rows"]}):
+            got = {r["method"]: r for r in summary["rows"] if r["task"] == task and r["group"] == "held-out"}
+            if not all(m in got for m in compared):
+                continue
+            rows.append((task, summary, got))
+    for task, summary, got in sorted(rows, key=lambda x: (not x[0].startswith("excavate"), x[0])):
+        means = {m: got[m]["evaluated_final_m"]["mean"] for m in compared}
+        low = min(means, key=means.get)
+        cells = [f"**{_mm(means[m])}**" if m == low else _mm(means[m]) for m in compared]
+        verdicts = []
+        tests = {t["against"]: t for t in summary["tests"] if t["task"] == task and t["group"] == "held-out"}
+        better = worse = 0
+        for base in BASELINES:
+            t = tests.get(base)
+            if t is None or t["p"] is None:
+                verdicts.append(f"{base}: no test")
+                continue
+            word = "n.s."
+            if t["significant"]:
+                word = "lower" if t["median_diff"] < 0 else "higher"
+                better, worse = better + (word == "lower"), worse + (word == "higher")
+            verdicts.append(f"{base}: {word} (p {t['p']:.3f})")
+        tasks, wins, losses = tasks + 1, wins + (better == len(BASELINES)), losses + (worse > 0)
+        folder = Path(summary["folder"]).name
+        lines.append(f"| {task} | {folder} | " + " | ".join(cells) + " | " + "; ".join(verdicts) + " |")
+    lines.append("")
+    lines.append(f"Held-out seeds, evaluated final loss (mm), mean over the seeds. Of {tasks} tasks, causal "
+                 f"guidance is significantly lower than every baseline on {wins} and significantly higher "
+                 f"than at least one on {losses} (Wilcoxon signed-rank, two-sided, p < {ALPHA:g}).")
+    return "\n".join(lines)
+
+
 #: the committed experiment folders: which folder's blocks are which in docs/optimisation.md
 REGISTRY = Path("docs") / "results" / "reports.toml"
 

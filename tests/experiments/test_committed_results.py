@@ -44,6 +44,16 @@ def test_the_documents_tables_are_what_the_committed_data_makes(prefix):
     assert (results / "summary.md").read_text() == "\n\n".join(made.values()) + "\n"
 
 
+def test_the_overview_is_what_every_committed_folder_makes():
+    from celebi.experiments.report import OVERVIEW_BLOCK, overview_markdown
+
+    summaries = [analyse(paired_runs(load_runs(f)), load_experiment(f)) | {"folder": folder_name(f)}
+                 for f in FOLDERS.values()]
+    committed = _committed_blocks(DOC.read_text())
+    assert committed[OVERVIEW_BLOCK] == overview_markdown(summaries).strip(), (
+        "run `celebi experiment report --all`")
+
+
 def test_every_committed_folder_is_in_the_registry():
     """A results folder the registry does not list would be data no command reports."""
     folders = {p.parent for p in (ROOT / "docs" / "results").glob("*/experiment.json")}

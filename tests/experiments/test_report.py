@@ -116,3 +116,27 @@ def test_the_levelling_phases_are_counted_run_by_run():
     assert "| level-1 | design | causal | 1 | Peak Pushed Back 2, Hole Not Filled 1 |" in phases_markdown(
         {"phases": [design, held_out]})
     assert phases_markdown({"phases": []}).startswith("No levelling runs")
+
+
+def test_the_overview_counts_a_task_won_only_when_causal_beats_every_baseline():
+    from celebi.experiments.report import overview_markdown
+
+    def summary(task: str, causal_offset: float, folder: str) -> dict:
+        """Causal guidance ``causal_offset`` (m) from rmsprop-0.1 on every seed; the other baselines above."""
+        runs = []
+        for s in range(8):  # seeds 2-7 held out: six pairs can reach p < 0.05
+            value = [2.0e-3 + 1e-5 * (s + j) + 3e-6 * s * s for j in range(3)]
+            runs.append(_run(task, "causal", s, [4e-3, 2e-3], evaluated=value[0] + causal_offset))
+            for j, base in enumerate(("rmsprop-0.1", "rmsprop-0.01", "cma-es")):
+                runs.append(_run(task, base, s, [4e-3, 2e-3], evaluated=value[j]))
+        return analyse(runs, {"held_out_seeds": list(range(2, 8))}) | {"folder": f"docs/results/{folder}"}
+
+    text = overview_markdown([summary("level-1", +1e-3, "b"), summary("excavate-1", -1e-3, "a"),
+                              summary("excavate-2", 0.0, "a")])
+    rows = [line for line in text.splitlines() if line.startswith("| excavate") or line.startswith("| level")]
+    assert [r.split(" | ")[0] for r in rows] == ["| excavate-1", "| excavate-2", "| level-1"]
+    assert rows[0].count("lower (p") == 3 and rows[0].split(" | ")[2].startswith("**")
+    assert "rmsprop-0.1: no test" in rows[1] and "higher" not in rows[1]
+    assert rows[2].count("higher (p") == 3 and " | b | " in rows[2]
+    assert "Of 3 tasks, causal guidance is significantly lower than every baseline on 1 and significantly " \
+           "higher than at least one on 1" in text
