@@ -4,7 +4,8 @@ Layout of an experiment folder::
 
     OUT/experiment.json                     what was asked (profile, tasks, seeds, methods, epochs),
                                             the held-out seeds, the git commit and the physics
-                                            fingerprint the runs were made at
+                                            fingerprint the runs were made at, and each finished
+                                            invocation's wall time ("sessions": what it cost)
     OUT/causal/<task>.json (+ _map.png, _response.png)  the causal maps used, computed once before
                                             the runs (and cached in $CELEBI_CACHE/causal)
     OUT/runs/<task>/<method>/seed-<S>.json  one run: settings, one record per epoch, "complete", the
@@ -318,9 +319,11 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     task_dir = str(prof.ensure_tasks())
     settings = _settings_dict(prof, epochs, ace, samplings or prof.samplings, gradient_cost_ratio, evaluation,
                               deterministic)
-    (out / "experiment.json").write_text(json.dumps(
-        {"task_dir": task_dir, "tasks": tasks, "seeds": seeds, "methods": methods,
-         "held_out_seeds": sorted(int(s) for s in held_out), "git": git_state(), **settings}, indent=1))
+    record = {"task_dir": task_dir, "tasks": tasks, "seeds": seeds, "methods": methods,
+              "held_out_seeds": sorted(int(s) for s in held_out), "git": git_state(), **settings,
+              "sessions": _sessions(out)}
+    (out / "experiment.json").write_text(json.dumps(record, indent=1))
+    t0 = time.perf_counter()
     # seeds before methods: an interrupted experiment leaves whole seed-by-seed comparisons
     specs = [RunSpec(t, m, s) for t in tasks for s in seeds for m in methods]
     pending = [s for s in specs if not is_finished(s, out, settings)]
@@ -338,7 +341,19 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
         for result in results:
             bar.set_postfix_str(f"{'/'.join(map(str, result['spec']))}: {result['best_loss_m'] * 1e3:.2f} mm")
             bar.update()
+    # what this invocation cost in wall time, maps included (the comparison's cost, measured: §9)
+    record["sessions"].append({"commit": record["git"]["commit"], "runs": len(pending),
+                               "workers": workers, "wall_time_s": round(time.perf_counter() - t0, 1)})
+    (out / "experiment.json").write_text(json.dumps(record, indent=1))
     return pending
+
+
+def _sessions(out: Path) -> list[dict]:
+    """The finished invocations an experiment folder has recorded so far (none for a new one)."""
+    try:
+        return list(json.loads((out / "experiment.json").read_text()).get("sessions", []))
+    except (OSError, json.JSONDecodeError):
+        return []
 
 
 def lockstep_groups(specs: list[RunSpec], batch: int) -> list[list[RunSpec]]:

@@ -90,6 +90,9 @@ def test_a_resumed_experiment_does_not_recompute_finished_runs(tiny, tmp_path):
     assert run["evaluation"]["draws"] == 4 and run["evaluation"]["seed"] == 20_000
     experiment = json.loads((out / "experiment.json").read_text())
     assert experiment["held_out_seeds"] == list(range(5, 15)) and experiment["git"]["commit"]
+    # each invocation's cost in wall time, kept across resumes: two runs, then one, then none
+    assert [s["runs"] for s in experiment["sessions"]] == [2, 1, 0]
+    assert all(s["wall_time_s"] >= 0 and s["workers"] == 1 for s in experiment["sessions"])
     summary = write_report(out)
     assert summary["runs"] == 2 and (out / "figures" / "loss_cost.png").is_file()
 
