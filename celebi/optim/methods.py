@@ -70,7 +70,8 @@ class Method:
             return base
         from celebi.config_io import validate_config
 
-        return validate_config(LevellingGuidanceConfig, base.model_dump() | dict(self.levelling),
+        changes = {k: list(v) if isinstance(v, tuple) else v for k, v in self.levelling}  # (hashable here)
+        return validate_config(LevellingGuidanceConfig, base.model_dump() | changes,
                                f"the levelling guidance of {self.name}")
 
     @property

@@ -181,6 +181,17 @@ def test_the_gradient_direction_ablation_keeps_who_moves_and_alpha_but_not_the_p
     assert not ablated.signs.any() and "gradient's direction" in ablated.reasons[2]
 
 
+def test_every_ablation_is_a_valid_rule_that_changes_what_its_name_says():
+    from celebi.optim.methods import ABLATIONS
+
+    base = LevellingGuidanceConfig()
+    made = {name: m.levelling_config(base) for name, m in ABLATIONS.items()}
+    assert made["causal@gradient-direction"] == base.model_copy(update={"direction": "gradient"})
+    assert made["causal@alpha-phase-0.03"] == base.model_copy(update={"alpha_phase": 0.03})
+    assert made["causal@no-hole-goal"] == base.model_copy(update={"pushed_back_goals": ["peak_start_m"]})
+    assert made["causal@ace-samples-9"] == base and ABLATIONS["causal@ace-samples-9"].ace_samples == 9
+
+
 def test_peak_pushed_back_without_its_hole_goal_only_carries_the_peak():
     pushed = feats(surface(hole=(0.06, 0.09), peak=(0.09, 0.14)))
     both = levelling_guidance(LV_MAP, pushed, INITIAL)
