@@ -231,7 +231,7 @@ def phase_occupancy(runs: list[dict], held_out: set[int]) -> list[dict]:
         phases = [x.get("phase") or "—" for x in records]
         for phase in phases:
             row["epochs"][phase] = row["epochs"].get(phase, 0) + 1
-        top = max(set(phases), key=phases.count)
+        top = max(sorted(set(phases)), key=phases.count)  # a tie: the first by name, in every process
         row["mostly"][top] = row["mostly"].get(top, 0) + 1
         for n, name in enumerate(_param_names(r)):
             if any(abs(x["theta"][n]) >= 1.0 - 1e-9 for x in records):
