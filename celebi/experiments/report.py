@@ -51,12 +51,13 @@ from celebi.experiments.convergence import (  # noqa: E402
 from celebi.experiments.optimise import EXPERIMENT_METHODS  # noqa: E402
 from celebi.experiments.stats import ALPHA, describe, paired_test  # noqa: E402
 from celebi.optim.methods import ABLATIONS  # noqa: E402
+from celebi.report import save_figure  # noqa: E402
 
 COLORS = {"causal": "tab:red", "rmsprop-0.1": "tab:blue", "rmsprop-0.01": "tab:green", "cma-es": "tab:purple"}
 BASELINES = ("rmsprop-0.1", "rmsprop-0.01", "cma-es")
-#: the line of each causal-guidance ablation (`celebi.optim.methods.ABLATIONS`), in its colours
-ABLATION_COLORS = {"causal@gradient-direction": "tab:orange", "causal@alpha-phase-0.03": "tab:brown",
-                   "causal@no-hole-goal": "tab:olive", "causal@ace-samples-9": "tab:pink"}
+#: the line of each causal-guidance ablation (`celebi.optim.methods.ABLATIONS`), in its table's order
+ABLATION_COLORS = dict(zip(ABLATIONS, ("tab:orange", "tab:brown", "tab:olive", "tab:pink", "tab:cyan",
+                                       "tab:gray"), strict=False))
 
 
 def style(method: str) -> dict:
@@ -215,7 +216,7 @@ ENDS_ABOVE_BEST_M = 0.3e-3
 
 
 def phase_occupancy(runs: list[dict], held_out: set[int]) -> list[dict]:
-    """Per levelling task and seed group, what the causal guidance's phases did (from each epoch's
+    """Per levelling task, seed group and variant of causal guidance, what its phases did (from each epoch's
     record): epochs in each phase, the runs that spent most epochs in one phase, the runs with a
     parameter at the end of its range, and the runs whose last epoch is above their best."""
     out: dict[tuple[str, str, str], dict] = {}
@@ -450,10 +451,7 @@ def plot_loss_curves(runs: list[dict], path: Path, *, by: str = "epochs") -> Pat
     axes.flat[0].legend(fontsize=7)
     what = "loss per gradient epoch of cost" if by == "epochs" else "best loss against simulator cost"
     fig.suptitle(f"Training loss (one draw), {what},\nmean ± std over all seeds", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def plot_evaluated(summary: dict, path: Path) -> Path:
@@ -481,10 +479,7 @@ def plot_evaluated(summary: dict, path: Path) -> Path:
     ax.set_ylabel("evaluated loss (mm)")
     ax.legend(fontsize=7)
     ax.set_title("Final Θ on fresh draws:\nmean and 95 % interval over seeds", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=100)
 
 
 def update_doc(doc: str | Path, named: dict[str, str]) -> Path:
