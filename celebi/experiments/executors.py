@@ -91,11 +91,17 @@ class LocalExecutor:
                                            "--arch")
 
     def map(self, fn: Callable, jobs: list[tuple]) -> Iterator:
-        """``fn(*job, arch=...)`` for every job, yielded as they finish."""
+        """``fn(*job, arch=...)`` for every job, yielded as they finish. A job that raises ends the map at
+        once: the jobs not started are cancelled (only those already running finish), so the error
+        surfaces now and not after every other job has run; an experiment resumes where it stopped."""
         with ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn")) as pool:
             futures = [pool.submit(fn, *args, arch=self.arch) for args in jobs]
-            for f in as_completed(futures):
-                yield f.result()
+            try:
+                for f in as_completed(futures):
+                    yield f.result()
+            except BaseException:  # a failed job, Ctrl-C, or a caller that stopped reading
+                pool.shutdown(wait=False, cancel_futures=True)
+                raise
 
 
 class RayExecutor:
@@ -141,9 +147,14 @@ class RayExecutor:
         resources = self.start()
         remote = ray.remote(**resources.ray_options())(fn)
         pending = [remote.remote(*args, arch=resources.arch) for args in jobs]
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
+        try:
+            while pending:
+                done, pending = ray.wait(pending, num_returns=1)
+                yield ray.get(done[0])
+        except BaseException:  # as the local pool: the error now, the tasks not finished cancelled
+            for ref in pending:
+                ray.cancel(ref)
+            raise
 
 
 def make_executor(kind: str, workers: int = 1, arch: str = "auto",

@@ -5,8 +5,11 @@ without Ray; tests/experiments/test_experiment_ray.py runs it on a real one."""
 
 from __future__ import annotations
 
+import functools
 import sys
+import time
 import types
+from pathlib import Path
 
 import pytest
 
@@ -67,7 +70,7 @@ class FakeRay(types.ModuleType):
 
     def __init__(self, nodes: list[dict], gpus: float):
         super().__init__("ray")
-        self._nodes, self._gpus, self.options, self.inits = nodes, gpus, [], []
+        self._nodes, self._gpus, self.options, self.inits, self.cancelled = nodes, gpus, [], [], []
 
     def is_initialized(self):
         return bool(self.inits)
@@ -83,13 +86,17 @@ class FakeRay(types.ModuleType):
 
     def remote(self, **options):
         self.options.append(options)
-        return lambda fn: types.SimpleNamespace(remote=lambda *a, **kw: fn(*a, **kw))
+        # a task's reference runs it when it is got, as a task finishes only when it is waited for
+        return lambda fn: types.SimpleNamespace(remote=lambda *a, **kw: functools.partial(fn, *a, **kw))
 
     def wait(self, pending, num_returns):
         return pending[:num_returns], pending[num_returns:]
 
     def get(self, ref):
-        return ref
+        return ref()
+
+    def cancel(self, ref):
+        self.cancelled.append(ref)
 
 
 def job(n: int, arch: str = "auto") -> tuple[int, str]:
@@ -115,6 +122,34 @@ def test_ray_tasks_reserve_what_their_simulator_uses(monkeypatch, arch, gpus, ex
     assert sorted(executor.map(job, [(1,), (2,)])) == [(1, expected), (2, expected)]
     assert fake.options == [reserved]
     assert fake.inits == [{"address": "10.0.0.1:6379", "log_to_driver": False, "include_dashboard": False}]
+
+
+def fail_first(n: int, folder: str, arch: str = "auto") -> int:
+    """Job 0 fails at once; every other job takes a while and leaves a file."""
+    if n == 0:
+        raise ValueError("run 0 failed")
+    time.sleep(0.2)
+    (Path(folder) / f"job-{n}").touch()
+    return n
+
+
+def test_a_failed_job_stops_the_local_pool_at_once_and_cancels_the_jobs_not_started(tmp_path):
+    """The error reaches the caller when that job fails, not after the other 19 have run (an
+    experiment's progress bar froze until then)."""
+    jobs = [(n, str(tmp_path)) for n in range(20)]
+    with pytest.raises(ValueError, match="run 0 failed"):
+        list(LocalExecutor(1, "cpu").map(fail_first, jobs))
+    ran = len(list(tmp_path.glob("job-*")))
+    assert ran <= 3, f"{ran} jobs ran after the failure"   # at most those already handed to the worker
+
+
+def test_a_failed_ray_task_cancels_the_tasks_not_finished(monkeypatch, tmp_path):
+    fake = FakeRay([{"Alive": True, "Resources": {"CPU": 2.0}}], 0)
+    monkeypatch.setitem(sys.modules, "ray", fake)
+    jobs = [(n, str(tmp_path)) for n in range(5)]
+    with pytest.raises(ValueError, match="run 0 failed"):
+        list(make_executor("ray", arch="cpu").map(fail_first, jobs))
+    assert len(fake.cancelled) == 4 and not list(tmp_path.glob("job-*"))
 
 
 def test_ray_missing_is_a_clear_error(monkeypatch):
