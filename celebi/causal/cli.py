@@ -28,7 +28,7 @@ def causal_command(
     write the map as JSON, a heat map and the β response curves. A cached map is shown at once."""
     from celebi.causal.ace import AceConfig
     from celebi.causal.interventions import causal_map
-    from celebi.causal.plots import save_heatmap_png, save_response_png
+    from celebi.causal.plots import save_map_files
     from celebi.tasks.profiles import load_profile
 
     try:
@@ -39,9 +39,7 @@ def causal_command(
     t = load_profile(profile).task(task)
     # cached under $CELEBI_CACHE/causal; a simulator is built only when the map is not there
     cmap = causal_map(t, config=config, recompute=recompute)
-    json_path = cmap.save(out / f"{t.name}_causal_map.json")
-    save_heatmap_png(cmap, out / f"{t.name}_causal_map.png")
-    save_response_png(cmap, out / f"{t.name}_response.png")
+    paths = save_map_files(cmap, out / t.name)
     typer.echo(f"{t.name} ({cmap.rollouts} rollouts, {cmap.wall_time_s:.0f} s; * = strong):")
     typer.echo(cmap.describe())
-    typer.echo(f"wrote {json_path}, {t.name}_causal_map.png, {t.name}_response.png")
+    typer.echo("wrote " + ", ".join(str(p) for p in paths.values()))

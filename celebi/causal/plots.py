@@ -12,6 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from celebi.causal.maps import CausalMap  # noqa: E402
+from celebi.report import save_figure  # noqa: E402
 
 
 def _unit(feature: str) -> tuple[float, str]:
@@ -42,12 +43,7 @@ def save_heatmap_png(cmap: CausalMap, path: str | Path) -> Path:
     ax.set_title(f"{cmap.task}: causal map (framed = strong, ≥ {cmap.config.strong_threshold:g} and "
                  f"p < {cmap.config.noise_p:g}; K = {cmap.config.samples})", fontsize=9)
     fig.colorbar(im, ax=ax, label="polarity × mean |ACE|")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def save_response_png(cmap: CausalMap, path: str | Path) -> Path:
@@ -67,8 +63,31 @@ def save_response_png(cmap: CausalMap, path: str | Path) -> Path:
     axes[0, 0].legend(fontsize=7)
     fig.suptitle(f"{cmap.task}: response to do-interventions (solid = strong), mean ± std over "
                  f"K = {cmap.config.samples}", fontsize=9)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
+
+
+def map_paths(stem: str | Path) -> dict[str, Path]:
+    """Where a map saved under ``stem`` lies: STEM.json, STEM_map.png (heat map), STEM_response.png — the
+    one naming of `celebi causal --out` and an experiment's OUT/causal."""
+    stem = Path(stem)
+    return {"json": stem.with_name(stem.name + ".json"), "map": stem.with_name(stem.name + "_map.png"),
+            "response": stem.with_name(stem.name + "_response.png")}
+
+
+def save_map_files(cmap: CausalMap, stem: str | Path) -> dict[str, Path]:
+    """The map as JSON and its two figures (`map_paths`)."""
+    paths = map_paths(stem)
+    cmap.save(paths["json"])
+    save_heatmap_png(cmap, paths["map"])
+    save_response_png(cmap, paths["response"])
+    return paths
+
+
+def render_map_figures(json_path: str | Path) -> dict[str, Path]:
+    """Redraw a saved map's two figures from its JSON alone (`celebi experiment report --all`)."""
+    json_path = Path(json_path)
+    cmap = CausalMap.load(json_path)
+    paths = map_paths(json_path.with_suffix(""))
+    save_heatmap_png(cmap, paths["map"])
+    save_response_png(cmap, paths["response"])
+    return paths

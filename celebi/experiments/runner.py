@@ -191,11 +191,27 @@ def run_one(task_dir: str, spec: RunSpec, out: str, settings: dict, arch: str = 
     return run_group(task_dir, [spec], out, settings, arch)[0]
 
 
+class RunFailed(RuntimeError):
+    """A run of an experiment raised: which run, and why. The runs finished before it are kept, so the
+    same command resumes the experiment."""
+
+
 def run_group(task_dir: str, specs: list[RunSpec], out: str, settings: dict,
               arch: str = "auto") -> list[dict]:
     """Runs of one task and method, several seeds, in this process: one at a time for one spec
     (`run_one`), else in lockstep on a batch simulator of their number (`run_methods`: the same
-    records as one at a time, to rounding; ``--batch``). Returns each run's last record."""
+    records as one at a time, to rounding; ``--batch``). Returns each run's last record; a run that
+    raises is a `RunFailed` naming it."""
+    try:
+        return _run_group(task_dir, specs, out, settings, arch)
+    except ConfigError:
+        raise
+    except Exception as e:
+        names = ", ".join(f"{s.task}/{s.method}/seed-{s.seed}" for s in specs)
+        raise RunFailed(f"run {names} failed: {type(e).__name__}: {e}") from e
+
+
+def _run_group(task_dir: str, specs: list[RunSpec], out: str, settings: dict, arch: str) -> list[dict]:
     from celebi.causal.interventions import causal_map
     from celebi.experiments.optimise import run_methods
     from celebi.sim import load_scene
@@ -258,7 +274,7 @@ def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, methods:
     """The causal maps of ``tasks`` that ``methods`` use (one process: tasks with the same start state
     share a map), saved as OUT/causal/<task>.json, or <task>@ace-samples-N.json for an ablation's."""
     from celebi.causal.interventions import causal_map
-    from celebi.causal.plots import save_heatmap_png, save_response_png
+    from celebi.causal.plots import save_map_files
     from celebi.sim import load_scene
     from celebi.tasks import default_batch_size
 
@@ -274,10 +290,7 @@ def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, methods:
             sim = simulator_for(task, arch, batch, bool(settings.get("deterministic", False)))
             cmap = causal_map(task, sim=sim, config=ace, progress=False)
             label = name if ace == default else f"{name}@ace-samples-{ace.samples}"
-            stem = Path(out) / "causal" / label
-            cmap.save(f"{stem}.json")
-            save_heatmap_png(cmap, f"{stem}_map.png")
-            save_response_png(cmap, f"{stem}_response.png")
+            save_map_files(cmap, Path(out) / "causal" / label)
             keys[label] = cmap.key
     return keys
 

@@ -202,3 +202,20 @@ def test_an_ablation_of_causal_guidance_changes_its_one_rule_and_nothing_else(ti
     assert len({style(m)["color"] for m in ("causal", *ABLATIONS)}) == 1 + len(ABLATIONS)
     with pytest.raises(ConfigError, match="causal@no-hole-goal"):
         run_experiment(Path("unused"), profile=str(TINY), tasks=["level-1"], methods=["causal@nothing"])
+
+
+def test_a_run_that_raises_names_itself_and_a_config_error_stays_one(tmp_path, monkeypatch):
+    """A failure deep in a run reaches the experiment's caller naming the run (task/method/seed);
+    bad input keeps its own clear error."""
+    from celebi.errors import ConfigError
+    from celebi.experiments import runner
+
+    def broken(task_dir, name):
+        raise ZeroDivisionError("the scene diverged")
+
+    monkeypatch.setattr(runner, "_task", broken)
+    with pytest.raises(runner.RunFailed, match="run excavate-1/cma-es/seed-3 failed: ZeroDivisionError: the"):
+        runner.run_one("tasks", RunSpec("excavate-1", "cma-es", 3), str(tmp_path), {"ace": {}})
+    with pytest.raises(ConfigError, match="same task and method"):
+        runner.run_group("tasks", [RunSpec("excavate-1", "cma-es", 3), RunSpec("level-1", "cma-es", 3)],
+                         str(tmp_path), {"ace": {}})
