@@ -15,15 +15,21 @@ from celebi.errors import ConfigError, exit_codes
 from celebi.report import RUNS_DIR
 
 
-def _int_list(text: str, what: str) -> list[int]:
-    """'0-4' or '0,2,3' → ints."""
-    try:
-        if "-" in text.strip("-") and "," not in text:
-            lo, hi = (int(v) for v in text.split("-"))
-            return list(range(lo, hi + 1))
-        return [int(v) for v in parse_list(text)]
-    except ValueError as e:
-        raise ConfigError(f"{what} must be like '0-4' or '0,2,3', got {text!r}") from e
+def _int_list(text: str, what: str, allow_empty: bool = False) -> list[int]:
+    """'0-4', '0,2,3' or both ('0-4,15-24') → the ints, in order, each once ('' → none, where allowed)."""
+    values: list[int] = []
+    for part in parse_list(text):
+        bounds = re.fullmatch(r"(\d+)-(\d+)", part)
+        if bounds and int(bounds[1]) <= int(bounds[2]):
+            values += range(int(bounds[1]), int(bounds[2]) + 1)
+        elif re.fullmatch(r"\d+", part):
+            values.append(int(part))
+        else:
+            raise ConfigError(f"{what} must be like '0-4', '0,2,3' or '0-4,15-24' (non-negative, ranges "
+                              f"ascending), got {text!r}")
+    if not values and not allow_empty:
+        raise ConfigError(f"{what} must name at least one seed, got {text!r}")
+    return list(dict.fromkeys(values))
 
 
 ProfileOption = Annotated[str, typer.Option(
@@ -135,7 +141,7 @@ def experiment_run(
                        seeds=_int_list(seeds, "--seeds"),
                        methods=parse_list(methods), epochs=epochs, executor=executor, workers=workers,
                        samplings=samplings, gradient_cost_ratio=gradient_cost_ratio, evaluation=evaluation,
-                       held_out=_int_list(held_out, "--held-out"), arch=arch, batch=batch,
+                       held_out=_int_list(held_out, "--held-out", allow_empty=True), arch=arch, batch=batch,
                        deterministic=deterministic)
     result = write_report(out, docs)
     typer.echo((out / "summary.md").read_text())
@@ -149,7 +155,8 @@ def experiment_report(
         help="An experiment folder (e.g. docs/results/comparison-cpu-head); or --all.")] = None,
     all_folders: Annotated[bool, typer.Option(
         "--all", help="Every committed folder (docs/results/reports.toml), each into its own blocks of "
-                      "its document: every table and figure of docs/optimisation.md's comparison.")] = False,
+                      "its document, and the causal maps' faithfulness blocks: every table and figure of "
+                      "docs/optimisation.md made from data.")] = False,
     docs: Annotated[Path | None, typer.Option(
         help="Rewrite this document's generated comparison blocks.")] = Path("docs/optimisation.md"),
     fraction: Annotated[float, typer.Option(
@@ -163,6 +170,7 @@ def experiment_report(
     folder's data alone (with --all, from every committed folder's)."""
     from celebi.config_io import validate_config
     from celebi.experiments.convergence import ConvergenceConfig
+    from celebi.experiments.maps_report import faithfulness_markdown, redraw_figures
     from celebi.experiments.report import (
         OVERVIEW_BLOCK,
         REGISTRY,
@@ -176,13 +184,19 @@ def experiment_report(
     if all_folders:
         if folder is not None:
             raise ConfigError("give FOLDER or --all, not both")
-        doc, folders = committed_reports(REGISTRY)
+        registry = committed_reports(REGISTRY)
         summaries = []
-        for name, path in folders.items():
-            summaries.append(write_report(path, None if no_docs else doc, config, prefix=name))
+        for name, path in registry.folders.items():
+            summaries.append(write_report(path, None if no_docs else registry.document, config, prefix=name))
             typer.echo(f"{path}: {summaries[-1]['runs']} complete runs → blocks {name}-…")
+        named = {OVERVIEW_BLOCK: overview_markdown(summaries)}
+        for name, (reference, profile) in registry.faithfulness.items():
+            for maps in (reference, profile):
+                redraw_figures(maps)
+            named[name] = faithfulness_markdown(reference, profile)
+            typer.echo(f"{reference} against {profile}: the maps' signs → block {name}")
         if not no_docs:
-            update_doc(doc, {OVERVIEW_BLOCK: overview_markdown(summaries)})
+            update_doc(registry.document, named)
         return
     if folder is None or not (folder / "experiment.json").is_file():
         raise ConfigError(f"FOLDER must be an experiment folder with experiment.json, or --all; got {folder}")

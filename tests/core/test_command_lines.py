@@ -266,3 +266,14 @@ def test_an_agents_cell_flag_is_read_before_anything_starts(tmp_path, nothing_st
     assert bad.exit_code == 2 and bad.stderr.startswith("error: ") and "shovel.blade_width" in bad.stderr
     unknown = run(agent_app, "robot", "--sim", "--cell", "moon-base", "--print-config")
     assert unknown.exit_code == 2 and "unknown cell 'moon-base'" in unknown.stderr
+
+
+def test_a_seed_list_takes_ranges_and_numbers_together_and_names_a_bad_one():
+    from celebi.errors import ConfigError
+    from celebi.experiments.cli import _int_list
+
+    assert _int_list("0-4,15-17", "--seeds") == [0, 1, 2, 3, 4, 15, 16, 17]
+    assert _int_list("3, 1,3", "--seeds") == [3, 1] and _int_list("", "--held-out", allow_empty=True) == []
+    for bad in ("4-0", "-1", "a", "1-2-3", ""):
+        with pytest.raises(ConfigError, match="--seeds must"):
+            _int_list(bad, "--seeds")
