@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import matplotlib
@@ -41,6 +42,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from celebi.causal.plots import map_paths  # noqa: E402
 from celebi.experiments.budget import DEFAULT_GRADIENT_COST_RATIO, epoch_cost  # noqa: E402
 from celebi.experiments.convergence import (  # noqa: E402
     ConvergenceConfig,
@@ -48,6 +50,7 @@ from celebi.experiments.convergence import (  # noqa: E402
     reached,
     shared_start,
 )
+from celebi.experiments.maps_report import map_files, maps_markdown, redraw_figures  # noqa: E402
 from celebi.experiments.optimise import EXPERIMENT_METHODS  # noqa: E402
 from celebi.experiments.stats import ALPHA, describe, paired_test  # noqa: E402
 from celebi.optim.methods import ABLATIONS  # noqa: E402
@@ -558,10 +561,20 @@ def overview_markdown(summaries: list[dict]) -> str:
 REGISTRY = Path("docs") / "results" / "reports.toml"
 
 
-def committed_reports(registry: str | Path = REGISTRY) -> tuple[Path, dict[str, Path]]:
-    """The document and, by the name of its blocks, each committed experiment folder that ``registry``
-    lists (a TOML: ``document``, and a ``[blocks]`` table of name = folder; paths relative to the
-    repository, two folders above the registry)."""
+@dataclass(frozen=True)
+class CommittedReports:
+    """What `celebi experiment report --all` rebuilds: the ``document``, each experiment folder by the
+    name of its blocks, and each faithfulness block by its (reference, profile) folders of maps."""
+
+    document: Path
+    folders: dict[str, Path]
+    faithfulness: dict[str, tuple[Path, Path]]
+
+
+def committed_reports(registry: str | Path = REGISTRY) -> CommittedReports:
+    """The registry ``registry`` (a TOML: ``document``; a ``[blocks]`` table of name = experiment folder;
+    a ``[faithfulness]`` table of name = [reference maps folder, profile maps folder]), paths made
+    absolute (they are relative to the repository, two folders above the registry)."""
     from celebi.config_io import read_toml
     from celebi.errors import ConfigError
 
@@ -576,26 +589,53 @@ def committed_reports(registry: str | Path = REGISTRY) -> tuple[Path, dict[str, 
         if not (path / "experiment.json").is_file():
             raise ConfigError(f"{registry}: blocks.{name} = {folder!r} is not an experiment folder")
         folders[name] = path
-    return root / data["document"], folders
+    pairs = {}
+    for name, pair in data.get("faithfulness", {}).items():
+        if not (isinstance(pair, list) and len(pair) == 2 and all(map_files(root / str(f)) for f in pair)):
+            raise ConfigError(f"{registry}: faithfulness.{name} must be [reference folder, profile folder], "
+                              f"two folders of saved causal maps; got {pair!r}")
+        pairs[name] = (root / str(pair[0]), root / str(pair[1]))
+    return CommittedReports(root / data["document"], folders, pairs)
 
 
-def write_report(out: str | Path, doc: str | Path | None = None,
-                 config: ConvergenceConfig | None = None, prefix: str = DEFAULT_BLOCKS) -> dict:
-    """summary.json, summary.md and figures/ from the folder's data; with ``doc``, its generated blocks
-    (named ``prefix``-…)."""
+def folder_blocks(out: str | Path, config: ConvergenceConfig | None = None,
+                  prefix: str = DEFAULT_BLOCKS) -> tuple[list[dict], dict, dict[str, str]]:
+    """An experiment folder's runs, summary and generated blocks (``prefix``-…; -maps when it holds the
+    causal maps its guided runs used): what `write_report` writes and the committed-results test
+    checks."""
     out = Path(out)
     experiment = load_experiment(out)
     runs = paired_runs(load_runs(out))
     summary = analyse(runs, experiment, config) | {"folder": folder_name(out)}
     named = blocks(summary, experiment, prefix)
+    maps = maps_markdown(out / "causal")
+    if maps:
+        named[f"{prefix}-maps"] = maps
+    return runs, summary, named
+
+
+def figure_paths(out: str | Path) -> list[Path]:
+    """The figures `write_report` draws for an experiment folder (the maps' beside their JSON)."""
+    out = Path(out)
+    maps = [p for m in map_files(out / "causal") for p in map_paths(m.with_suffix("")).values()
+            if p.suffix == ".png"]
+    return [out / "figures" / f for f in ("loss_epochs.png", "loss_cost.png", "evaluated.png")] + maps
+
+
+def write_report(out: str | Path, doc: str | Path | None = None,
+                 config: ConvergenceConfig | None = None, prefix: str = DEFAULT_BLOCKS) -> dict:
+    """summary.json, summary.md and figures/ from the folder's data (the causal maps' figures redrawn
+    from their JSON); with ``doc``, its generated blocks (named ``prefix``-…)."""
+    out = Path(out)
+    runs, summary, named = folder_blocks(out, config, prefix)
     (out / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")
     (out / "summary.md").write_text("\n\n".join(named.values()) + "\n")
     if runs:
-        figures = out / "figures"
-        figures.mkdir(parents=True, exist_ok=True)
-        plot_loss_curves(runs, figures / "loss_epochs.png", by="epochs")
-        plot_loss_curves(runs, figures / "loss_cost.png", by="cost")
-        plot_evaluated(summary, figures / "evaluated.png")
+        loss_epochs, loss_cost, evaluated = figure_paths(out)[:3]
+        plot_loss_curves(runs, loss_epochs, by="epochs")
+        plot_loss_curves(runs, loss_cost, by="cost")
+        plot_evaluated(summary, evaluated)
+    redraw_figures(out / "causal")
     if doc is not None:
         update_doc(doc, named)
     return summary

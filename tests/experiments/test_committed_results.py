@@ -1,6 +1,7 @@
-"""The comparison in docs/optimisation.md is what the committed data makes: every generated block
-equals what `celebi experiment report` renders from docs/results (no simulation: the data alone),
-for each committed experiment folder and the name of its blocks."""
+"""docs/optimisation.md is what the committed data makes: every generated block equals what `celebi
+experiment report --all` renders from docs/results and docs/data (no simulation: the data alone) — each
+committed experiment folder's comparison and causal maps, the overview, the maps' faithfulness — and
+every figure the document shows is one that command draws."""
 
 import re
 from pathlib import Path
@@ -9,35 +10,29 @@ import pytest
 
 from celebi.experiments.report import (
     REGISTRY,
-    analyse,
-    blocks,
     committed_reports,
-    folder_name,
-    load_experiment,
-    load_runs,
-    paired_runs,
+    figure_paths,
+    folder_blocks,
 )
 
 ROOT = Path(__file__).parents[2]
-#: the document, and the name of each committed folder's blocks in it → the folder
-DOC, FOLDERS = committed_reports(ROOT / REGISTRY)
+#: the document, each committed folder by the name of its blocks, the faithfulness blocks
+REPORTS = committed_reports(ROOT / REGISTRY)
+DOC, FOLDERS = REPORTS.document, REPORTS.folders
 
 
 def _committed_blocks(text: str) -> dict[str, str]:
     return {m.group(1): m.group(2).strip() for m in
-            re.finditer(r"<!-- begin (comparison-[\w-]+) -->\n(.*?)<!-- end \1 -->", text, re.S)}
+            re.finditer(r"<!-- begin ([a-z][\w-]+) -->\n(.*?)<!-- end \1 -->", text, re.S)}
 
 
 @pytest.mark.parametrize("prefix", sorted(FOLDERS))
 def test_the_documents_tables_are_what_the_committed_data_makes(prefix):
     results = FOLDERS[prefix]
-    experiment = load_experiment(results)
-    runs = paired_runs(load_runs(results))
-    assert experiment and runs, "no committed results"
-    summary = analyse(runs, experiment) | {"folder": folder_name(results)}
-    made = blocks(summary, experiment, prefix)
+    runs, summary, made = folder_blocks(results, prefix=prefix)
+    assert runs, "no committed results"
     committed = _committed_blocks(DOC.read_text())
-    assert set(made) <= set(committed)
+    assert set(made) <= set(committed), f"blocks missing in the document: {set(made) - set(committed)}"
     for name, markdown in made.items():
         assert committed[name] == markdown.strip(), (
             f"{name}: run `celebi experiment report --all`")
@@ -47,11 +42,36 @@ def test_the_documents_tables_are_what_the_committed_data_makes(prefix):
 def test_the_overview_is_what_every_committed_folder_makes():
     from celebi.experiments.report import OVERVIEW_BLOCK, overview_markdown
 
-    summaries = [analyse(paired_runs(load_runs(f)), load_experiment(f)) | {"folder": folder_name(f)}
-                 for f in FOLDERS.values()]
+    summaries = [folder_blocks(f)[1] for f in FOLDERS.values()]
     committed = _committed_blocks(DOC.read_text())
     assert committed[OVERVIEW_BLOCK] == overview_markdown(summaries).strip(), (
         "run `celebi experiment report --all`")
+
+
+def test_the_faithfulness_of_the_maps_is_what_their_committed_json_makes():
+    from celebi.experiments.maps_report import faithfulness_markdown
+
+    committed = _committed_blocks(DOC.read_text())
+    assert REPORTS.faithfulness, "no faithfulness block registered"
+    for name, (reference, profile) in REPORTS.faithfulness.items():
+        made = faithfulness_markdown(reference, profile)
+        assert "entries strong in either map have the same sign" in made
+        assert committed[name] == made, f"{name}: run `celebi experiment report --all`"
+
+
+def test_every_figure_of_the_document_is_drawn_by_the_report_from_committed_data():
+    """An image in docs/optimisation.md that `report --all` does not draw would be a figure no reader
+    can rebuild."""
+    from celebi.causal.plots import map_paths
+    from celebi.experiments.maps_report import map_files
+
+    drawn = {p.resolve() for f in FOLDERS.values() for p in figure_paths(f)}
+    drawn |= {p.resolve() for pair in REPORTS.faithfulness.values() for folder in pair
+              for m in map_files(folder) for p in map_paths(m.with_suffix("")).values() if p.suffix == ".png"}
+    shown = {(DOC.parent / m).resolve() for m in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", DOC.read_text())}
+    assert shown, "the document shows no figure"
+    assert shown <= drawn, f"figures no command draws: {sorted(str(p) for p in shown - drawn)}"
+    assert all(p.is_file() for p in shown)
 
 
 def test_every_committed_folder_is_in_the_registry():
@@ -94,6 +114,10 @@ def test_the_registry_names_a_bad_entry_and_report_wants_a_folder_or_all(tmp_pat
     registry.parent.mkdir(parents=True)
     registry.write_text('document = "docs/optimisation.md"\n[blocks]\ncomparison = "docs/results/gone"\n')
     with pytest.raises(ConfigError, match="blocks.comparison = 'docs/results/gone' is not an experiment"):
+        committed_reports(registry)
+    registry.write_text('document = "docs/optimisation.md"\n[blocks]\n[faithfulness]\n'
+                        'causal-faithfulness = ["docs/data/causal/default"]\n')
+    with pytest.raises(ConfigError, match="faithfulness.causal-faithfulness must be .reference folder"):
         committed_reports(registry)
     both = CliRunner().invoke(app, ["experiment", "report", str(FOLDERS["comparison"]), "--all"])
     assert both.exit_code == 2 and "FOLDER or --all, not both" in both.output
