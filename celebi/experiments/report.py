@@ -198,12 +198,14 @@ def analyse(runs: list[dict], experiment: dict, config: ConvergenceConfig | None
                                              for r in mr]),
                 "cpu_time_s_per_epoch": _mean([cpu_per_epoch(r) for r in mr]),
             })
-        if "causal" in by_method:
-            a = [_evaluated(r) for r in by_method["causal"]]
-            for base in (*BASELINES, *ABLATIONS):
-                if base in by_method:
-                    b = [_evaluated(r) for r in by_method[base]]
-                    tests.append({"task": task, "group": group, "against": base, **paired_test(a, b)})
+        # causal guidance against each baseline and each of its variants; each variant against each baseline
+        pairs = [("causal", other) for other in (*BASELINES, *ABLATIONS)]
+        pairs += [(variant, base) for variant in ABLATIONS for base in BASELINES]
+        for method, other in pairs:
+            if method in by_method and other in by_method:
+                a, b = ([_evaluated(r) for r in by_method[m]] for m in (method, other))
+                tests.append({"task": task, "group": group, "method": method, "against": other,
+                              **paired_test(a, b)})
     ranking = {}
     for r in rows:
         ranking.setdefault(f"{r['task']}/{r['group']}", []).append(r)
@@ -363,21 +365,22 @@ def table_markdown(summary: dict) -> str:
 
 
 def significance_markdown(summary: dict) -> str:
-    """Causal guidance against each baseline (and each ablation of it), paired over the seeds, on the
-    evaluated final loss."""
-    lines = ["| task | seeds | causal − other method | pairs | median difference (mm) | p | verdict |",
+    """Causal guidance against each baseline and each variant of it, and each variant against each
+    baseline, paired over the seeds, on the evaluated final loss."""
+    lines = ["| task | seeds | difference | pairs | median difference (mm) | p | verdict |",
              "|---|---|---|---|---|---|---|"]
     for t in summary["tests"]:
+        method = t.get("method", "causal")
         if t["p"] is None:
             verdict = "no test (no difference)"
         elif not t["reachable"]:
             verdict = f"not significant (n = {t['n']} cannot reach p < {summary['alpha']:g})"
         elif t["significant"]:
-            verdict = f"significant: causal {'lower' if t['median_diff'] < 0 else 'higher'}"
+            verdict = f"significant: {method} {'lower' if t['median_diff'] < 0 else 'higher'}"
         else:
             verdict = "not significant"
         p = "—" if t["p"] is None else f"{t['p']:.3f}"
-        lines.append(f"| {t['task']} | {t['group']} | causal − {t['against']} | {t['n']} | "
+        lines.append(f"| {t['task']} | {t['group']} | {method} − {t['against']} | {t['n']} | "
                      f"{_mm(t['median_diff'])} | {p} | {verdict} |")
     return "\n".join(lines)
 
@@ -535,7 +538,8 @@ def overview_markdown(summaries: list[dict]) -> str:
         low = min(means, key=means.get)
         cells = [f"**{_mm(means[m])}**" if m == low else _mm(means[m]) for m in compared]
         verdicts = []
-        tests = {t["against"]: t for t in summary["tests"] if t["task"] == task and t["group"] == "held-out"}
+        tests = {t["against"]: t for t in summary["tests"] if t["task"] == task and t["group"] == "held-out"
+                 and t.get("method", "causal") == "causal"}
         better = worse = 0
         for base in BASELINES:
             t = tests.get(base)

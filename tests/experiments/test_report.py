@@ -83,6 +83,31 @@ def test_methods_are_ranked_by_the_evaluated_loss_and_held_out_seeds_apart():
     assert "cannot reach p < 0.05" in significance_markdown(summary)          # three pairs: never significant
 
 
+def test_a_variant_of_causal_guidance_is_tested_against_each_baseline_and_the_overview_ignores_it():
+    """A revised rule is judged against the baselines, not only against the frozen rule it changes."""
+    from celebi.experiments.report import overview_markdown
+
+    runs = []
+    for s in range(10):
+        runs.append(_run("level-1", "causal", s, [4e-3, 3e-3], evaluated=3.0e-3 + 1e-5 * s))
+        runs.append(_run("level-1", "causal@gradient-direction", s, [4e-3, 2e-3],
+                         evaluated=1.8e-3 + 1e-5 * s))
+        for base, value in (("rmsprop-0.1", 2.0e-3), ("rmsprop-0.01", 2.2e-3), ("cma-es", 2.1e-3)):
+            runs.append(_run("level-1", base, s, [4e-3, 2e-3], evaluated=value + 2e-5 * s))
+    summary = analyse(runs, {"held_out_seeds": list(range(10))})
+    pairs = {(t["method"], t["against"]): t for t in summary["tests"]}
+    assert set(pairs) == {("causal", b) for b in ("rmsprop-0.1", "rmsprop-0.01", "cma-es",
+                                                   "causal@gradient-direction")} | {
+        ("causal@gradient-direction", b) for b in ("rmsprop-0.1", "rmsprop-0.01", "cma-es")}
+    variant = pairs[("causal@gradient-direction", "cma-es")]
+    assert variant["significant"] and variant["median_diff"] < 0
+    table = significance_markdown(summary)
+    assert "| causal@gradient-direction − cma-es | 10 |" in table
+    assert "significant: causal@gradient-direction lower" in table and "significant: causal higher" in table
+    overview = overview_markdown([summary | {"folder": "f"}])
+    assert "rmsprop-0.1: higher (p 0.002)" in overview and ": lower (" not in overview
+
+
 def test_the_levelling_phases_are_counted_run_by_run():
     """Epochs per phase, the phase a run mostly sat in, a parameter at its bound, a run ending above its
     best (by more than 0.3 mm): from the epochs' records, for causal levelling runs only, each variant of
