@@ -152,7 +152,7 @@ def experiment_run(
 @exit_codes()
 def experiment_report(
     folder: Annotated[Path | None, typer.Argument(
-        help="An experiment folder (e.g. docs/results/comparison-cpu-head); or --all.")] = None,
+        help="An experiment folder (e.g. docs/results/comparison-cpu-rest); or --all.")] = None,
     all_folders: Annotated[bool, typer.Option(
         "--all", help="Every committed folder (docs/results/reports.toml), each into its own blocks of "
                       "its document, and the causal maps' faithfulness blocks: every table and figure of "
