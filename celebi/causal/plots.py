@@ -90,4 +90,4 @@ def render_map_figures(json_path: str | Path) -> dict[str, Path]:
     paths = map_paths(json_path.with_suffix(""))
     save_heatmap_png(cmap, paths["map"])
     save_response_png(cmap, paths["response"])
-    return paths
+    return {"map": paths["map"], "response": paths["response"]}

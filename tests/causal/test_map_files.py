@@ -1,0 +1,35 @@
+"""A causal map's files (`celebi.causal.plots`): one naming for `celebi causal --out` and an
+experiment's causal/, and figures that the map's JSON alone redraws byte for byte — what lets
+`celebi experiment report --all` rebuild the documents' maps from committed data."""
+
+from pathlib import Path
+
+from celebi.causal.maps import CausalMap
+from celebi.causal.plots import map_paths, render_map_figures, save_map_files
+from celebi.experiments.maps_report import maps_markdown
+
+COMMITTED = Path(__file__).parents[2] / "docs" / "data" / "causal" / "cpu" / "level-1.json"
+
+
+def test_a_saved_map_is_its_json_and_two_figures_and_the_json_redraws_them_exactly(tmp_path):
+    cmap = CausalMap.load(COMMITTED)
+    paths = save_map_files(cmap, tmp_path / "maps" / "level-1")
+    assert paths == map_paths(tmp_path / "maps" / "level-1")
+    assert [p.name for p in paths.values()] == ["level-1.json", "level-1_map.png", "level-1_response.png"]
+    first = {k: p.read_bytes() for k, p in paths.items()}
+    assert CausalMap.load(paths["json"]).to_dict() == cmap.to_dict()
+    for p in (paths["map"], paths["response"]):
+        p.unlink()
+    assert render_map_figures(paths["json"]) == {"map": paths["map"], "response": paths["response"]}
+    assert paths["map"].read_bytes() == first["map"] and paths["response"].read_bytes() == first["response"]
+
+
+def test_maps_that_share_a_start_state_are_one_table(tmp_path):
+    """excavate-1…4 start from one state: their maps have one key and are shown once, named together."""
+    cmap = CausalMap.load(COMMITTED)
+    for name in ("level-1", "level-2"):
+        cmap.save(tmp_path / f"{name}.json")
+    text = maps_markdown(tmp_path)
+    heading = f"**level-1, level-2** (60 rollouts, K = 3, {cmap.wall_time_s:.0f} s; key `{cmap.key}`)"
+    assert text.startswith(heading)
+    assert text.count("| θ |") == 1 and cmap.markdown() in text
