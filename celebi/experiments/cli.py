@@ -185,11 +185,11 @@ def experiment_report(
         if folder is not None:
             raise ConfigError("give FOLDER or --all, not both")
         registry = committed_reports(REGISTRY)
-        summaries = []
+        summaries = {}
         for name, path in registry.folders.items():
-            summaries.append(write_report(path, None if no_docs else registry.document, config, prefix=name))
-            typer.echo(f"{path}: {summaries[-1]['runs']} complete runs → blocks {name}-…")
-        named = {OVERVIEW_BLOCK: overview_markdown(summaries)}
+            summaries[name] = write_report(path, None if no_docs else registry.document, config, prefix=name)
+            typer.echo(f"{path}: {summaries[name]['runs']} complete runs → blocks {name}-…")
+        named = {OVERVIEW_BLOCK: overview_markdown([summaries[name] for name in registry.overview])}
         for name, (reference, profile) in registry.faithfulness.items():
             for maps in (reference, profile):
                 redraw_figures(maps)

@@ -573,11 +573,13 @@ class CommittedReports:
     document: Path
     folders: dict[str, Path]
     faithfulness: dict[str, tuple[Path, Path]]
+    overview: tuple[str, ...]  # the folders (by block name) the overview table reads
 
 
 def committed_reports(registry: str | Path = REGISTRY) -> CommittedReports:
     """The registry ``registry`` (a TOML: ``document``; a ``[blocks]`` table of name = experiment folder;
-    a ``[faithfulness]`` table of name = [reference maps folder, profile maps folder]), paths made
+    ``overview``, the names of the folders the overview reads (default: every one); a
+    ``[faithfulness]`` table of name = [reference maps folder, profile maps folder]), paths made
     absolute (they are relative to the repository, two folders above the registry)."""
     from celebi.config_io import read_toml
     from celebi.errors import ConfigError
@@ -599,7 +601,11 @@ def committed_reports(registry: str | Path = REGISTRY) -> CommittedReports:
             raise ConfigError(f"{registry}: faithfulness.{name} must be [reference folder, profile folder], "
                               f"two folders of saved causal maps; got {pair!r}")
         pairs[name] = (root / str(pair[0]), root / str(pair[1]))
-    return CommittedReports(root / data["document"], folders, pairs)
+    overview = data.get("overview", list(folders))
+    if not isinstance(overview, list) or not set(overview) <= set(folders):
+        raise ConfigError(f"{registry}: overview must be a list of names from [blocks] "
+                          f"({', '.join(folders)}); got {overview!r}")
+    return CommittedReports(root / data["document"], folders, pairs, tuple(overview))
 
 
 def folder_blocks(out: str | Path, config: ConvergenceConfig | None = None,

@@ -42,7 +42,7 @@ def test_the_documents_tables_are_what_the_committed_data_makes(prefix):
 def test_the_overview_is_what_every_committed_folder_makes():
     from celebi.experiments.report import OVERVIEW_BLOCK, overview_markdown
 
-    summaries = [folder_blocks(f)[1] for f in FOLDERS.values()]
+    summaries = [folder_blocks(FOLDERS[name])[1] for name in REPORTS.overview]
     committed = _committed_blocks(DOC.read_text())
     assert committed[OVERVIEW_BLOCK] == overview_markdown(summaries).strip(), (
         "run `celebi experiment report --all`")
@@ -118,6 +118,9 @@ def test_the_registry_names_a_bad_entry_and_report_wants_a_folder_or_all(tmp_pat
     registry.write_text('document = "docs/optimisation.md"\n[blocks]\n[faithfulness]\n'
                         'causal-faithfulness = ["docs/data/causal/default"]\n')
     with pytest.raises(ConfigError, match="faithfulness.causal-faithfulness must be .reference folder"):
+        committed_reports(registry)
+    registry.write_text('document = "docs/optimisation.md"\noverview = ["comparison"]\n[blocks]\n')
+    with pytest.raises(ConfigError, match="overview must be a list of names from .blocks."):
         committed_reports(registry)
     both = CliRunner().invoke(app, ["experiment", "report", str(FOLDERS["comparison"]), "--all"])
     assert both.exit_code == 2 and "FOLDER or --all, not both" in both.output
