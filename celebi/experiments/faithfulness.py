@@ -15,27 +15,36 @@ import argparse
 import json
 from pathlib import Path
 
+import numpy as np
 from scipy import stats
 
 from celebi.causal.maps import CausalMap
 
 
 def compare_maps(a: CausalMap, b: CausalMap) -> dict:
-    rows, agree, total = [], 0, 0
+    """Every entry strong in either map: whether both give it the same polarity. An entry whose feature
+    is undefined in one map (in most of its rollouts: n/a) has no sign there and is not compared."""
+    rows, agree, total, undefined = [], 0, 0, 0
     for i, p in enumerate(a.params):
         for j, f in enumerate(a.features):
             sa, sb = bool(a.strong[i, j]), bool(b.strong[i, j])
             if not (sa or sb):
                 continue
-            same = int(a.polarity[i, j]) == int(b.polarity[i, j]) and a.polarity[i, j] != 0
-            total += 1
-            agree += same
+            strength = [float(m.estimate.strength[i, j]) if np.isfinite(m.estimate.strength[i, j]) else None
+                        for m in (a, b)]
+            same = None
+            if None in strength:
+                undefined += 1
+            else:
+                same = int(a.polarity[i, j]) == int(b.polarity[i, j]) and a.polarity[i, j] != 0
+                total += 1
+                agree += same
             rows.append({"param": p, "feature": f, "strong": [sa, sb],
                          "polarity": [int(a.polarity[i, j]), int(b.polarity[i, j])],
-                         "strength": [float(a.strength[i, j]), float(b.strength[i, j])], "same_sign": same})
+                         "strength": strength, "same_sign": same})
     both = [r for r in rows if all(r["strong"])]
-    return {"entries": rows, "same_sign": agree, "compared": total,
-            "strong_in_both": len(both), "same_sign_strong_in_both": sum(r["same_sign"] for r in both)}
+    return {"entries": rows, "same_sign": agree, "compared": total, "undefined_in_one": undefined,
+            "strong_in_both": len(both), "same_sign_strong_in_both": sum(bool(r["same_sign"]) for r in both)}
 
 
 def compare_rankings(out_a: Path, out_b: Path) -> dict:
@@ -53,15 +62,18 @@ def compare_rankings(out_a: Path, out_b: Path) -> dict:
 def markdown(maps: list[tuple[str, dict]], rankings: dict | None, labels=("default", "profile")) -> str:
     lines = []
     for name, c in maps:
+        undefined = c.get("undefined_in_one", 0)
         lines += [f"**{name}**: {c['same_sign']} of {c['compared']} entries strong in either map have "
                   f"the same sign ({c['same_sign_strong_in_both']} of {c['strong_in_both']} strong in "
-                  "both).", "",
+                  "both)" + (f"; {undefined} more strong in one map are undefined in the other (n/a)"
+                             if undefined else "") + ".", "",
                   f"| θ | feature | strong ({labels[0]} / {labels[1]}) | signed strength ({labels[0]} / "
                   f"{labels[1]}) | same sign |", "|---|---|---|---|---|"]
         for r in c["entries"]:
             s = " / ".join("yes" if x else "no" for x in r["strong"])
-            v = " / ".join(f"{p * x:+.2f}" for p, x in zip(r["polarity"], r["strength"], strict=True))
-            same = "yes" if r["same_sign"] else "**no**"
+            v = " / ".join("n/a" if x is None else f"{p * x:+.2f}"
+                           for p, x in zip(r["polarity"], r["strength"], strict=True))
+            same = "n/a" if r["same_sign"] is None else "yes" if r["same_sign"] else "**no**"
             lines.append(f"| {r['param']} | {r['feature']} | {s} | {v} | {same} |")
         lines.append("")
     if rankings:

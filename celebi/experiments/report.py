@@ -406,12 +406,14 @@ DEFAULT_BLOCKS = "comparison"
 
 def blocks(summary: dict, experiment: dict, prefix: str = DEFAULT_BLOCKS) -> dict[str, str]:
     """The generated blocks of docs/optimisation.md, by name (``prefix``-settings, -table, -tests, -cost,
-    -phases)."""
-    return {f"{prefix}-settings": settings_markdown(summary, experiment),
-            f"{prefix}-table": table_markdown(summary),
-            f"{prefix}-tests": significance_markdown(summary),
-            f"{prefix}-cost": cost_markdown(summary),
-            f"{prefix}-phases": phases_markdown(summary)}
+    and -phases where the folder has levelling runs of causal guidance)."""
+    named = {f"{prefix}-settings": settings_markdown(summary, experiment),
+             f"{prefix}-table": table_markdown(summary),
+             f"{prefix}-tests": significance_markdown(summary),
+             f"{prefix}-cost": cost_markdown(summary)}
+    if summary.get("phases"):
+        named[f"{prefix}-phases"] = phases_markdown(summary)
+    return named
 
 
 def _panels(tasks: list[str]):

@@ -33,3 +33,19 @@ def test_maps_that_share_a_start_state_are_one_table(tmp_path):
     heading = f"**level-1, level-2** (60 rollouts, K = 3, {cmap.wall_time_s:.0f} s; key `{cmap.key}`)"
     assert text.startswith(heading)
     assert text.count("| θ |") == 1 and cmap.markdown() in text
+
+
+def test_faithfulness_compares_signs_and_does_not_count_an_entry_undefined_in_one_map():
+    """The profile's level-1 map has no peak (n/a); the default scene's calls the descent → peak entries
+    strong: they are listed as n/a, not as agreeing."""
+    from celebi.experiments.faithfulness import compare_maps, markdown
+
+    folder = COMMITTED.parents[1]
+    c = compare_maps(CausalMap.load(folder / "default" / "level-1.json"), CausalMap.load(COMMITTED))
+    undefined = [r for r in c["entries"] if r["same_sign"] is None]
+    assert {r["feature"] for r in undefined} == {"peak_start_m", "peak_end_m"}
+    assert all(r["strength"][1] is None for r in undefined)
+    assert c["compared"] == c["same_sign"] == 3 and c["undefined_in_one"] == 2
+    text = markdown([("level-1", c)], None)
+    assert "2 more strong in one map are undefined in the other (n/a)" in text
+    assert "| descend | peak_start_m | yes / no | -0.23 / n/a | n/a |" in text
