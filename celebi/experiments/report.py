@@ -204,6 +204,8 @@ def analyse(runs: list[dict], experiment: dict, config: ConvergenceConfig | None
         for method, other in pairs:
             if method in by_method and other in by_method:
                 a, b = ([_evaluated(r) for r in by_method[m]] for m in (method, other))
+                if not np.isfinite(a + b).all():  # runs made before the evaluation: nothing to test
+                    continue
                 tests.append({"task": task, "group": group, "method": method, "against": other,
                               **paired_test(a, b)})
     ranking = {}
@@ -323,22 +325,28 @@ def settings_markdown(summary: dict, experiment: dict) -> str:
     budget = None if epochs is None else epochs * epoch_cost(True, k, ratio)
     modified = git.get("modified_files") or []
     measured = summary.get("measured_gradient_cost_ratio")
+    commit = (f"commit `{git['commit'][:10]}`" + (f" with {len(modified)} tracked files modified "
+                                                  f"({', '.join(modified)})" if modified else " (clean tree)")
+              if git.get("commit") else "commit not recorded")
+    # runs made before the comparison's rules (issue 30) recorded no budget in FRE and no evaluation
+    budgeted = any(math.isfinite(r["cost_fre_per_run"]) for r in summary["rows"])
+    evaluation = experiment.get("evaluation")
     lines = [
         f"- data: `{summary.get('folder', '')}` — {summary['runs']} complete runs; profile "
         f"`{experiment.get('profile')}`, physics fingerprint `{experiment.get('fingerprint')}`, method "
-        f"fingerprint `{experiment.get('methods_fingerprint')}`, commit `{(git.get('commit') or '?')[:10]}`"
-        + (f" with {len(modified)} tracked files modified ({', '.join(modified)})" if modified else
-           " (clean tree)") + ".",
+        f"fingerprint `{experiment.get('methods_fingerprint')}`, {commit}.",
         f"- tasks {', '.join(experiment.get('tasks', []))}; seeds {_seed_text(experiment.get('seeds', []))} "
-        f"(held out, decided before they ran: {_seed_text(experiment.get('held_out_seeds', []))}); "
+        f"(held out, decided before they ran: {_seed_text(experiment.get('held_out_seeds', [])) or 'none'}); "
         f"{epochs} gradient epochs of K = {k} draw(s).",
-        f"- budget per method and run: {budget:g} forward-rollout equivalents (FRE) — a gradient rollout "
-        f"counted as {ratio:g} FRE" + (f" (the runs' own CPU times give {measured:.2f})" if measured else "")
-        + f"; CMA-ES gets {int(budget // k) if budget else '?'} forward rollouts.",
-        f"- evaluated on {experiment.get('evaluation', {}).get('draws', '?')} fresh environment draws per "
-        f"Θ (seeds 20,000 + seed); convergence threshold: {summary['convergence']['fraction']:g} × the "
-        f"shared starting loss, at least its floor; significance: Wilcoxon signed-rank, two-sided, "
-        f"p < {summary['alpha']:g}.",
+        (f"- budget per method and run: {budget:g} forward-rollout equivalents (FRE) — a gradient rollout "
+         f"counted as {ratio:g} FRE" + (f" (the runs' own CPU times give {measured:.2f})" if measured else "")
+         + f"; CMA-ES gets {int(budget // k) if budget else '?'} forward rollouts." if budgeted else
+         "- budget: none in FRE recorded — these runs predate equal budgets (each method's rollouts per run "
+         "are in the cost table)."),
+        (f"- evaluated on {evaluation.get('draws')} fresh environment draws per Θ (seeds 20,000 + seed)"
+         if evaluation else "- not evaluated on fresh draws (these runs predate the evaluation)")
+        + f"; convergence threshold: {summary['convergence']['fraction']:g} × the shared starting loss, at "
+        f"least its floor; significance: Wilcoxon signed-rank, two-sided, p < {summary['alpha']:g}.",
     ]
     return "\n".join(lines)
 
@@ -385,6 +393,10 @@ def significance_markdown(summary: dict) -> str:
     return "\n".join(lines)
 
 
+def _number(value: float | None) -> str:
+    return "—" if value is None or not math.isfinite(value) else f"{value:.0f}"
+
+
 def cost_markdown(summary: dict) -> str:
     """What each run spent: FRE, rollouts, epochs, the causal map's FRE, CPU time."""
     lines = ["| task | seeds | method | epochs | rollouts | FRE spent | + causal map FRE, amortised / full | "
@@ -394,7 +406,7 @@ def cost_markdown(summary: dict) -> str:
         cpu = r["cpu_time_s_per_run"]
         per = r["cpu_time_s_per_epoch"]
         lines.append(f"| {r['task']} | {r['group']} | {r['method']} | {r['epochs_per_run']:.0f} | "
-                     f"{r['rollouts_per_run']:.0f} | {r['cost_fre_per_run']:.0f} | {cmap} | "
+                     f"{r['rollouts_per_run']:.0f} | {_number(r['cost_fre_per_run'])} | {cmap} | "
                      f"{'—' if cpu is None else f'{cpu:.0f}'} | {'—' if per is None else f'{per:.2f}'} |")
     return "\n".join(lines)
 
@@ -405,12 +417,13 @@ DEFAULT_BLOCKS = "comparison"
 
 
 def blocks(summary: dict, experiment: dict, prefix: str = DEFAULT_BLOCKS) -> dict[str, str]:
-    """The generated blocks of docs/optimisation.md, by name (``prefix``-settings, -table, -tests, -cost,
-    and -phases where the folder has levelling runs of causal guidance)."""
+    """The generated blocks of docs/optimisation.md, by name (``prefix``-settings, -table, -tests where
+    there is a pair to test, -cost, and -phases where the folder has levelling runs of causal guidance)."""
     named = {f"{prefix}-settings": settings_markdown(summary, experiment),
-             f"{prefix}-table": table_markdown(summary),
-             f"{prefix}-tests": significance_markdown(summary),
-             f"{prefix}-cost": cost_markdown(summary)}
+             f"{prefix}-table": table_markdown(summary)}
+    if summary["tests"]:
+        named[f"{prefix}-tests"] = significance_markdown(summary)
+    named[f"{prefix}-cost"] = cost_markdown(summary)
     if summary.get("phases"):
         named[f"{prefix}-phases"] = phases_markdown(summary)
     return named

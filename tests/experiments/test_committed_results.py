@@ -76,7 +76,8 @@ def test_every_figure_of_the_document_is_drawn_by_the_report_from_committed_data
 
 def test_every_committed_folder_is_in_the_registry():
     """A results folder the registry does not list would be data no command reports."""
-    folders = {p.parent for p in (ROOT / "docs" / "results").glob("*/experiment.json")}
+    folders = {p.parent for d in ("results", "data") for p in (ROOT / "docs" / d).glob("*/experiment.json")}
+    folders -= {ROOT / "docs" / "data" / "threaded-rerun-excavate-1"}  # §4: scripts/compare_runs.py
     assert folders == set(FOLDERS.values()) and DOC == ROOT / "docs" / "optimisation.md"
 
 
