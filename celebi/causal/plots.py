@@ -74,20 +74,21 @@ def map_paths(stem: str | Path) -> dict[str, Path]:
             "response": stem.with_name(stem.name + "_response.png")}
 
 
+def _draw_figures(cmap: CausalMap, paths: dict[str, Path]) -> dict[str, Path]:
+    """The heat map and the response figure at their `map_paths`."""
+    return {"map": save_heatmap_png(cmap, paths["map"]),
+            "response": save_response_png(cmap, paths["response"])}
+
+
 def save_map_files(cmap: CausalMap, stem: str | Path) -> dict[str, Path]:
     """The map as JSON and its two figures (`map_paths`)."""
     paths = map_paths(stem)
     cmap.save(paths["json"])
-    save_heatmap_png(cmap, paths["map"])
-    save_response_png(cmap, paths["response"])
+    _draw_figures(cmap, paths)
     return paths
 
 
 def render_map_figures(json_path: str | Path) -> dict[str, Path]:
     """Redraw a saved map's two figures from its JSON alone (`celebi experiment report --all`)."""
     json_path = Path(json_path)
-    cmap = CausalMap.load(json_path)
-    paths = map_paths(json_path.with_suffix(""))
-    save_heatmap_png(cmap, paths["map"])
-    save_response_png(cmap, paths["response"])
-    return {"map": paths["map"], "response": paths["response"]}
+    return _draw_figures(CausalMap.load(json_path), map_paths(json_path.with_suffix("")))

@@ -43,6 +43,14 @@ def maps_markdown(folder: str | Path) -> str:
     return "\n\n".join(parts)
 
 
+def map_figure_paths(folder: str | Path) -> list[Path]:
+    """Where `redraw_figures` draws each map's two figures of ``folder``."""
+    from celebi.causal.plots import map_paths
+
+    return [p for path in map_files(folder) for name, p in map_paths(path.with_suffix("")).items()
+            if name != "json"]
+
+
 def redraw_figures(folder: str | Path) -> list[Path]:
     """Every map's heat map and response figure of ``folder``, redrawn from its JSON."""
     from celebi.causal.plots import render_map_figures

@@ -42,7 +42,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from celebi.causal.plots import map_paths  # noqa: E402
 from celebi.experiments.budget import DEFAULT_GRADIENT_COST_RATIO, epoch_cost  # noqa: E402
 from celebi.experiments.convergence import (  # noqa: E402
     ConvergenceConfig,
@@ -50,7 +49,12 @@ from celebi.experiments.convergence import (  # noqa: E402
     reached,
     shared_start,
 )
-from celebi.experiments.maps_report import map_files, maps_markdown, redraw_figures  # noqa: E402
+from celebi.experiments.maps_report import (  # noqa: E402
+    map_figure_paths,
+    map_files,
+    maps_markdown,
+    redraw_figures,
+)
 from celebi.experiments.optimise import EXPERIMENT_METHODS  # noqa: E402
 from celebi.experiments.stats import ALPHA, describe, paired_test  # noqa: E402
 from celebi.optim.methods import ABLATIONS  # noqa: E402
@@ -642,9 +646,8 @@ def folder_blocks(out: str | Path, config: ConvergenceConfig | None = None,
 def figure_paths(out: str | Path) -> list[Path]:
     """The figures `write_report` draws for an experiment folder (the maps' beside their JSON)."""
     out = Path(out)
-    maps = [p for m in map_files(out / "causal") for p in map_paths(m.with_suffix("")).values()
-            if p.suffix == ".png"]
-    return [out / "figures" / f for f in ("loss_epochs.png", "loss_cost.png", "evaluated.png")] + maps
+    figures = [out / "figures" / f for f in ("loss_epochs.png", "loss_cost.png", "evaluated.png")]
+    return figures + map_figure_paths(out / "causal")
 
 
 def write_report(out: str | Path, doc: str | Path | None = None,

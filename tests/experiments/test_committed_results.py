@@ -62,12 +62,11 @@ def test_the_faithfulness_of_the_maps_is_what_their_committed_json_makes():
 def test_every_figure_of_the_document_is_drawn_by_the_report_from_committed_data():
     """An image in docs/optimisation.md that `report --all` does not draw would be a figure no reader
     can rebuild."""
-    from celebi.causal.plots import map_paths
-    from celebi.experiments.maps_report import map_files
+    from celebi.experiments.maps_report import map_figure_paths
 
     drawn = {p.resolve() for f in FOLDERS.values() for p in figure_paths(f)}
     drawn |= {p.resolve() for pair in REPORTS.faithfulness.values() for folder in pair
-              for m in map_files(folder) for p in map_paths(m.with_suffix("")).values() if p.suffix == ".png"}
+              for p in map_figure_paths(folder)}
     shown = {(DOC.parent / m).resolve() for m in re.findall(r"!\[[^\]]*\]\(([^)]+)\)", DOC.read_text())}
     assert shown, "the document shows no figure"
     assert shown <= drawn, f"figures no command draws: {sorted(str(p) for p in shown - drawn)}"
