@@ -6,6 +6,11 @@ made on Taichi's thread pool agrees only to rounding, which an optimiser amplifi
 
     .venv/bin/python scripts/compare_runs.py                  # the threaded rerun that §4 quotes
     .venv/bin/python scripts/compare_runs.py RUNS_A RUNS_B    # any two experiment folders' runs/
+    .venv/bin/python scripts/compare_runs.py --prefix LONG SHORT   # a longer budget's first epochs
+
+With ``--prefix`` the runs of one folder may have more epochs than the other's (the same runs at a larger
+budget, e.g. docs/results/comparison-cpu-20-epochs against the 10-epoch comparison): the epochs both
+have are compared, and the evaluated final losses, of different Θ, are not.
 
 The default pair: the excavate-1 runs of docs/data/threaded-rerun-excavate-1 (made again on the thread
 pool at f39aaa0, physics 4efde44a50dc, the generated tasks byte for byte the same) against the same runs
@@ -37,17 +42,37 @@ def pairs(a: Path, b: Path) -> dict[tuple[str, str], list[tuple[dict, dict]]]:
     return found
 
 
-def table(a: Path, b: Path) -> str:
-    lines = ["| task | method | runs | largest \\|Δ\\| of the evaluated final loss (mm) | "
+def shared_records(x: dict, y: dict, prefix: bool) -> tuple[list[dict], list[dict]]:
+    """The epochs of two runs to compare: all of them (the same number, else an error naming the run), or
+    with ``prefix`` the ones both have."""
+    p, q = x["records"], y["records"]
+    if len(p) != len(q) and not prefix:
+        run = f"{x['task']}/{x['method']}/seed-{x['seed']}"
+        raise SystemExit(f"{run}: {len(p)} epochs against {len(q)}; --prefix compares the first ones")
+    n = min(len(p), len(q))
+    return p[:n], q[:n]
+
+
+def largest(values) -> float:
+    return max(values) * 1e3
+
+
+def table(a: Path, b: Path, prefix: bool = False) -> str:
+    lines = ["| task | method | runs | epochs compared | largest \\|Δ\\| of the evaluated final loss (mm) | "
              "largest \\|Δ\\| of a training epoch's loss (mm) | Θ identical in every epoch |",
-             "|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|"]
     for (task, method), runs in pairs(a, b).items():
-        final = [abs(x["evaluation"]["final"]["loss_m"] - y["evaluation"]["final"]["loss_m"])
-                 for x, y in runs]
-        epoch = [max(abs(p["loss_m"] - q["loss_m"]) for p, q in zip(x["records"], y["records"], strict=True))
-                 for x, y in runs]
-        same = all([p["theta"] for p in x["records"]] == [q["theta"] for q in y["records"]] for x, y in runs)
-        lines.append(f"| {task} | {method} | {len(runs)} | {max(final) * 1e3:.3f} | {max(epoch) * 1e3:.3f} | "
+        shared = [shared_records(x, y, prefix) for x, y in runs]
+        lengths = sorted({len(ps) for ps, _ in shared})
+        whole = all(len(x["records"]) == len(y["records"]) for x, y in runs)
+        finals = (abs(x["evaluation"]["final"]["loss_m"] - y["evaluation"]["final"]["loss_m"])
+                  for x, y in runs)
+        final = f"{largest(finals):.3f}" if whole else "— (other Θ)"
+        epoch = largest(abs(p["loss_m"] - q["loss_m"])
+                        for ps, qs in shared for p, q in zip(ps, qs, strict=True))
+        same = all([p["theta"] for p in ps] == [q["theta"] for q in qs] for ps, qs in shared)
+        counts = str(lengths[0]) if len(lengths) == 1 else f"{lengths[0]}–{lengths[-1]}"
+        lines.append(f"| {task} | {method} | {len(runs)} | {counts} | {final} | {epoch:.3f} | "
                      f"{'yes' if same else 'no'} |")
     return "\n".join(lines)
 
@@ -55,11 +80,13 @@ def table(a: Path, b: Path) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="*", type=Path, help="two runs/ folders (default: the threaded rerun)")
+    parser.add_argument("--prefix", action="store_true",
+                        help="compare the epochs both runs have (runs of different budgets)")
     args = parser.parse_args()
     if len(args.runs) not in (0, 2):
         parser.error("give two runs/ folders, or none")
     a, b = args.runs or (RERUN, REFERENCE)
-    print(table(a, b))
+    print(table(a, b, args.prefix))
 
 
 if __name__ == "__main__":

@@ -271,8 +271,9 @@ def method_ace(method: str, settings: dict) -> AceConfig:
 
 def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, methods: Iterable[str] = ("causal",),
              arch: str = "auto") -> dict:
-    """The causal maps of ``tasks`` that ``methods`` use (one process: tasks with the same start state
-    share a map), saved as OUT/causal/<task>.json, or <task>@ace-samples-N.json for an ablation's."""
+    """The causal maps of ``tasks`` that ``methods`` use (tasks with the same start state share a map:
+    `map_groups` gives each job one such group), saved as OUT/causal/<task>.json, or
+    <task>@ace-samples-N.json for an ablation's."""
     from celebi.causal.interventions import causal_map
     from celebi.causal.plots import save_map_files
     from celebi.sim import load_scene
@@ -293,6 +294,25 @@ def maps_job(task_dir: str, tasks: list[str], out: str, settings: dict, methods:
             save_map_files(cmap, Path(out) / "causal" / label)
             keys[label] = cmap.key
     return keys
+
+
+def map_groups(task_dir: str, tasks: Iterable[str], ace: AceConfig) -> list[list[str]]:
+    """``tasks`` grouped by the causal map they share (the same cache key: start state, skill, scene
+    and settings; excavate-1…4 share one, each levelling task has its own), so that each map is
+    estimated once, by one job, and different maps by different workers at the same time."""
+    import numpy as np
+
+    from celebi.causal.interventions import cache_key
+    from celebi.sim import load_scene
+    from celebi.tasks.environment import EnvironmentNoise
+
+    groups: dict[str, list[str]] = {}
+    for name in tasks:
+        task = _task(task_dir, name)
+        reference = np.zeros(task.skill.n_params)
+        key = cache_key(task, load_scene(task.scene_path()), ace, EnvironmentNoise(), reference)
+        groups.setdefault(key, []).append(name)
+    return list(groups.values())
 
 
 def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str] = ALL_TASKS,
@@ -341,7 +361,9 @@ def run_experiment(out: str | Path, *, profile: str = "cpu", tasks: Iterable[str
     specs = [RunSpec(t, m, s) for t in tasks for s in seeds for m in methods]
     pending = [s for s in specs if not is_finished(s, out, settings)]
     if any(method_row(m, EXPERIMENT_METHODS).needs_causal_map for m in methods) and pending:
-        for _ in executor.map(maps_job, [(task_dir, tasks, str(out), settings, methods)]):
+        # one job per distinct map, on as many workers as there are (the runs wait for all of them)
+        for _ in executor.map(maps_job, [(task_dir, group, str(out), settings, methods)
+                                         for group in map_groups(task_dir, tasks, ace)]):
             pass
     with tqdm(total=len(specs), initial=len(specs) - len(pending), desc="runs", unit="run",
               disable=not progress) as bar:

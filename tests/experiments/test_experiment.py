@@ -11,7 +11,7 @@ from celebi.causal.ace import AceConfig
 from celebi.causal.interventions import causal_map
 from celebi.experiments.optimise import METHODS, RunSettings, initial_theta, optimise
 from celebi.experiments.report import write_report
-from celebi.experiments.runner import RunSpec, run_experiment, simulator_for
+from celebi.experiments.runner import ALL_TASKS, RunSpec, map_groups, run_experiment, simulator_for
 from celebi.tasks.profiles import load_profile
 
 TINY = Path(__file__).parent / "tiny" / "tiny.toml"
@@ -38,6 +38,15 @@ def test_profile_tasks_are_generated_outside_the_package(tiny):
     assert "tiny-" in str(profile.task_dir()) and task.root == profile.task_dir()
     assert task.target_features().found
     assert sim.n_particles < 600
+
+
+def test_each_distinct_causal_map_is_one_job_of_its_own(tiny):
+    """The maps are estimated before the runs, one job per distinct map so that the workers share
+    them: the four excavation tasks start from one state (one map), each levelling task from its own."""
+    profile, *_ = tiny
+    folder = str(profile.ensure_tasks())
+    assert map_groups(folder, ALL_TASKS, ACE) == [list(ALL_TASKS[:4])] + [[t] for t in ALL_TASKS[4:]]
+    assert map_groups(folder, ["level-2", "excavate-3"], ACE) == [["level-2"], ["excavate-3"]]
 
 
 @pytest.mark.slow
