@@ -126,3 +126,33 @@ def test_the_registry_names_a_bad_entry_and_report_wants_a_folder_or_all(tmp_pat
     assert both.exit_code == 2 and "FOLDER or --all, not both" in both.output
     neither = CliRunner().invoke(app, ["experiment", "report"])
     assert neither.exit_code == 2 and "or --all" in neither.output
+
+
+def test_the_20_epoch_runs_begin_with_the_10_epoch_comparisons_runs_bit_for_bit():
+    """docs/results/comparison-cpu-20-epochs (seeds 5–9) was made at the comparison's physics and
+    optimiser code, at twice its budget: each run's first 10 epochs (CMA-ES: 40 evaluations) are the
+    committed comparison's run, loss and Θ to the last bit — the longer budget only adds epochs."""
+    import json
+
+    long = FOLDERS["comparison-20-epochs"] / "runs"
+    short = [FOLDERS[name] / "runs" for name in REPORTS.overview]
+    compared = 0
+    for path in sorted(long.glob("*/*/seed-*.json")):
+        [other] = [s / path.relative_to(long) for s in short if (s / path.relative_to(long)).is_file()]
+        a, b = json.loads(path.read_text()), json.loads(other.read_text())
+        n = len(b["records"])
+        assert len(a["records"]) == 2 * n and a["physics_fingerprint"] == b["physics_fingerprint"]
+        for key in ("loss_m", "theta"):
+            assert [r[key] for r in a["records"][:n]] == [r[key] for r in b["records"]], (path, key)
+        compared += 1
+    assert compared == 8 * 5 * 4
+
+
+def test_what_the_second_ten_epochs_buy_is_what_the_script_makes_from_the_committed_runs():
+    import subprocess
+    import sys
+
+    made = subprocess.run([sys.executable, str(ROOT / "scripts" / "budget_gain.py")], capture_output=True,
+                          text=True, check=True).stdout
+    assert _committed_blocks(DOC.read_text())["budget-gain"] == made.strip(), (
+        "run `python scripts/budget_gain.py` and paste its table into §7's budget-gain block")
