@@ -273,7 +273,7 @@ def demo(
     rounds: Annotated[int, typer.Option("--rounds", min=1)] = 1,
     method: Annotated[
         str | None, typer.Option("--method", help="The loop's optimiser (causal estimates causal maps first; "
-                                                  "default: rmsprop-0.1, or --loop-config's).")
+                                                  "default: causal, or --loop-config's).")
     ] = None,
     calibrate: Annotated[bool, typer.Option(
         "--calibrate/--no-calibrate", help="Calibrate the simulated cell (hand-eye, container) before the "

@@ -25,8 +25,10 @@ from celebi.errors import ConfigError
 PREFIX = "celebi/demo"
 
 
-DEMO_METHOD = "rmsprop-0.1"  # the causal maps of the loop's model cost 54 rollouts (excavation's 30: 5.5 min
-                             # at 2 particles per cell on 2 loaded cores; cached after the first)
+# causal guidance, as the packaged loop: the excavation map on the loop's model (30 rollouts) is cached
+# after the first demo, the levelling map (24, from the measured result) is made each time — both on the
+# model's batch simulator (389 s for a demo with it cached: docs/benchmarks.md, "The demo")
+DEMO_METHOD = "causal"
 
 
 DEMO_HAND_EYE_VIEWS = 8  # the end-to-end calibration test's: within 2 mm / 0.5° of the truth
@@ -38,7 +40,7 @@ DEMO_CAMERA = ("[camera]\nwidth_px = 960\nheight_px = 540\nfx_px = 690.0\nfy_px 
 
 def demo_loop_config(method: str | None = None, cell: str | None = None,
                      loop_config: Path | None = None) -> LoopConfig:
-    """The demo's loop: the packaged loop TOML with ``method`` (default rmsprop-0.1), 2 rollouts per
+    """The demo's loop: the packaged loop TOML with ``method`` (default causal), 2 rollouts per
     excavation round and one levelling round of 1 — or the loop TOML ``loop_config`` (laid over the
     packaged one, as `celebi-agent loop --config` reads it; its own method unless ``method`` is given) —
     on ``cell``."""

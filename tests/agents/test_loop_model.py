@@ -67,3 +67,48 @@ def test_the_models_predictions_over_its_samplings_run_in_one_batch_on_the_fitte
         if model._batch is not None:
             model._batch.close()
         model.sim.close()
+
+
+def test_the_loops_causal_guide_comes_from_a_map_of_its_own_model_cached_across_loops(tmp_path, monkeypatch):
+    """With ``method = "causal"`` (the packaged loop's and the demo's), a phase begins with a causal
+    map estimated on the loop's model — its scene and resolution, in batches on the model's batch
+    simulator — and the excavation's map is cached, so the next loop (the next demo) loads it instead of
+    estimating it again; a levelling phase's guide compares with the features of its measured start."""
+    from agents.loop import LoopConfig, ModelConfig, level_task_from
+    from agents.loop_model import LoopModel
+    from celebi.causal.ace import AceConfig
+    from celebi.causal.maps import CausalMap
+
+    monkeypatch.setenv("CELEBI_CACHE", str(tmp_path / "cache"))
+    spec = Task.load("excavate-1")
+    scene = with_overrides(load_scene(spec.scene_path()), **read_toml(TINY, "profile")["scene_overrides"])
+    config = LoopConfig(method="causal", causal=AceConfig(betas=[-1.0, 0.0, 1.0], samples=2),
+                        model=ModelConfig(arch="cpu", precision="f64", deterministic=True, samplings=3))
+    loop_model = LoopModel(config, scene, load_hardware_config())
+    try:
+        task = spec.read_on(scene)
+        measured = task.height_map.heights(loop_model.model.sim.particles())
+        loop_model.restart_from(measured, task.grid, seed=0)
+        loop_model.begin_phase(spec, measured)
+        [path] = (tmp_path / "cache" / "causal").glob("*.json")
+        cmap = CausalMap.load(path)
+        assert cmap.rollouts == 5 * 3 * 2 and loop_model.guide.causal_map.key == cmap.key
+        # the push distance lengthens the hole, on the model as in the simulator's own map
+        assert cmap.polarity[cmap.params.index("push_dist"), cmap.feature_index("length_m")] == 1
+        stamp = path.stat().st_mtime_ns
+        loop_model.begin_phase(spec, measured)   # the next loop's excavation phase: loaded, not estimated
+        assert path.stat().st_mtime_ns == stamp and loop_model.guide.causal_map.key == cmap.key
+
+        theta, losses, _ = loop_model.optimise(np.zeros(5), 2, seed=1, desc="causal")
+        assert len(losses) == 2 and np.abs(theta).max() > 0  # guided steps moved Θ
+
+        dug = task.height_map.heights(loop_model.model.sim.particles())
+        start = loop_model.restart_from(dug, task.grid, seed=1)
+        level = level_task_from(dug, start, spec, tmp_path / "level-task")
+        loop_model.begin_phase(level, dug)
+        assert loop_model.guide.initial_features is not None
+        assert len(list((tmp_path / "cache" / "causal").glob("*.json"))) == 2   # its own map
+    finally:
+        if loop_model.model._batch is not None:
+            loop_model.model._batch.close()
+        loop_model.model.sim.close()
