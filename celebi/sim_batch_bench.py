@@ -24,7 +24,7 @@ from rich.console import Console
 from celebi.report import update_benchmarks_doc
 from celebi.sim_bench import _in_child
 
-SIZES = (1, 2, 4, 8)
+SIZES = (1, 2, 4, 8, 16)  # every layout `celebi.tasks.rollout.default_batch_size` may choose (BATCH_SIZES)
 DATA = Path("docs/data/batch_benchmark.json")
 # the tape budget per environment where the scene's own (1 GB) would hold every size of one process
 # beyond the machine's memory: the default scene's dig keeps 8 of its 40 steps whole

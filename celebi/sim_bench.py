@@ -542,7 +542,7 @@ def bench_sim_command(
     batch: Annotated[
         bool, typer.Option(help="Only the batch benchmark (environments per simulator; its own block).")
     ] = False,
-    sizes: Annotated[str, typer.Option(help="Batch sizes of --batch, comma-separated.")] = "1,2,4,8",
+    sizes: Annotated[str, typer.Option(help="Batch sizes of --batch, comma-separated.")] = "1,2,4,8,16",
     scenes: Annotated[
         str, typer.Option(help="Scenes of --batch: default, or profile names.")
     ] = "cpu,default",

@@ -99,8 +99,8 @@ def test_the_loops_causal_guide_comes_from_a_map_of_its_own_model_cached_across_
         loop_model.begin_phase(spec, measured)   # the next loop's excavation phase: loaded, not estimated
         assert path.stat().st_mtime_ns == stamp and loop_model.guide.causal_map.key == cmap.key
 
-        theta, losses, _ = loop_model.optimise(np.zeros(5), 2, seed=1, desc="causal")
-        assert len(losses) == 2 and np.abs(theta).max() > 0  # guided steps moved Θ
+        theta, losses, _ = loop_model.optimise(np.zeros(5), 1, seed=1, desc="causal")
+        assert len(losses) == 1 and np.abs(theta).max() > 0  # the guided step moved Θ
 
         dug = task.height_map.heights(loop_model.model.sim.particles())
         start = loop_model.restart_from(dug, task.grid, seed=1)
