@@ -9,9 +9,10 @@ docs/optimisation.md §7 ("At the profile's 20 epochs") is this script's output.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from statistics import mean
+
+from compare_runs import pairs  # scripts/ is the path's first entry when this runs as a script
 
 ROOT = Path(__file__).parents[1]
 LONG = ROOT / "docs" / "results" / "comparison-cpu-20-epochs" / "runs"
@@ -20,17 +21,16 @@ SHORT = [ROOT / "docs" / "results" / name / "runs"
 METHODS = ("causal", "rmsprop-0.1", "rmsprop-0.01", "cma-es")
 
 
-Pairs = dict[tuple[str, str], list[tuple[dict, dict]]]
+Runs = dict[tuple[str, str], list[tuple[dict, dict]]]
 
 
-def paired_runs(long: Path = LONG, short: list[Path] = SHORT) -> Pairs:
-    """(10-epoch run, 20-epoch run) of every run of ``long`` by task and method."""
-    found: Pairs = {}
-    for path in sorted(long.glob("*/*/seed-*.json")):
-        rel = path.relative_to(long)
-        [other] = [s / rel for s in short if (s / rel).is_file()]
-        found.setdefault((rel.parts[0], rel.parts[1]), []).append(
-            (json.loads(other.read_text()), json.loads(path.read_text())))
+def paired_runs(long: Path = LONG, short: list[Path] = SHORT) -> Runs:
+    """(10-epoch run, 20-epoch run) of every finished run of ``long`` by task and method (matched as
+    `compare_runs.pairs` matches the runs of two folders)."""
+    found: Runs = {}
+    for folder in short:
+        for key, runs in pairs(long, folder).items():
+            found.setdefault(key, []).extend((ten, twenty) for twenty, ten in runs)
     return found
 
 
