@@ -23,8 +23,9 @@ from rich.console import Console
 
 from celebi.report import update_benchmarks_doc
 from celebi.sim_bench import _in_child
+from celebi.tasks.rollout import BATCH_SIZES
 
-SIZES = (1, 2, 4, 8, 16)  # every layout `celebi.tasks.rollout.default_batch_size` may choose (BATCH_SIZES)
+SIZES = BATCH_SIZES  # every layout `celebi.tasks.rollout.default_batch_size` may choose
 DATA = Path("docs/data/batch_benchmark.json")
 # the tape budget per environment where the scene's own (1 GB) would hold every size of one process
 # beyond the machine's memory: the default scene's dig keeps 8 of its 40 steps whole

@@ -542,7 +542,9 @@ def bench_sim_command(
     batch: Annotated[
         bool, typer.Option(help="Only the batch benchmark (environments per simulator; its own block).")
     ] = False,
-    sizes: Annotated[str, typer.Option(help="Batch sizes of --batch, comma-separated.")] = "1,2,4,8,16",
+    sizes: Annotated[str | None, typer.Option(
+        help="Batch sizes of --batch, comma-separated (default: every layout the rollouts may choose, "
+             "celebi.tasks.rollout.BATCH_SIZES).")] = None,
     scenes: Annotated[
         str, typer.Option(help="Scenes of --batch: default, or profile names.")
     ] = "cpu,default",
@@ -552,11 +554,10 @@ def bench_sim_command(
 
     Printed, and written into the "sim" (or "batch") section of --doc."""
     if batch:
-        from celebi.sim_batch_bench import run_batch_benchmark
+        from celebi.sim_batch_bench import SIZES, run_batch_benchmark
 
-        run_batch_benchmark(
-            tuple(s.strip() for s in scenes.split(",")), parse_sizes(sizes), arch=arch, doc=doc
-        )
+        run_batch_benchmark(tuple(s.strip() for s in scenes.split(",")),
+                            SIZES if sizes is None else parse_sizes(sizes), arch=arch, doc=doc)
         return
     run_benchmarks(arch=arch, doc=doc, paper_scale=paper_scale)
 
