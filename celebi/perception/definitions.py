@@ -12,10 +12,12 @@ not in physics), at 1, 2, 4, 8 and 16 particles per 10 mm cell:
   mean of eight samplings: how far the shallowest cell inside the pit reads above its bottom
   (the depth the definition fills in; the tests' limit is 1 mm).
 
-The candidates are `SoilSurface` (the level set of the volume fraction) at kernel widths of 1, 1.25
-and 1.5 spacings and at levels ½ and 0.3, and the particle-tops estimator it replaced (the highest
-centre in an 8 mm footprint plus half a spacing). The data go to ``docs/data/surface_definitions.json``,
-a table into docs/benchmarks.md and a figure into docs/figures; ``--from-json`` re-renders both.
+The candidates are `SoilSurface` — the level set of the volume fraction, bare at kernel widths of 1,
+1.25 and 1.5 spacings and at levels ½ and 0.3, and with its heights filtered by the edge-preserving
+smoothing (`celebi.perception.smoothing`) over 5 and 8 mm at a relief of 1 mm and over 8 mm at
+1.5 and 2 mm — and the particle-tops estimator it replaced (the highest centre in an 8 mm footprint
+plus half a spacing). The data go to ``docs/data/surface_definitions.json``, a table into
+docs/benchmarks.md and a figure into docs/figures; ``--from-json`` re-renders both.
 """
 
 from __future__ import annotations
@@ -37,13 +39,18 @@ DEPTH_M = 0.05
 PIT_DEPTH_M = 0.02
 DENSITIES = (1, 2, 4, 8, 16)
 DATA_FILE = Path("docs/data/surface_definitions.json")
-#: label → (kind, kernel width in spacings, level); kind "surface" is `SoilSurface`, "tops" the old one
-DEFINITIONS: dict[str, tuple[str, float, float]] = {
-    "surface (h 1, level ½): the yardstick": ("surface", 1.0, 0.5),
-    "surface (h 1, level 0.3)": ("surface", 1.0, 0.3),
-    "surface (h 1.25, level ½)": ("surface", 1.25, 0.5),
-    "surface (h 1.5, level ½)": ("surface", 1.5, 0.5),
-    "particle tops (8 mm footprint)": ("tops", 0.0, 0.0),
+YARDSTICK = "surface, smoothed (8 mm, relief 1 mm): the yardstick"
+#: label → (kind, SoilSurface's settings); kind "surface" is `SoilSurface`, "tops" the old estimator
+DEFINITIONS: dict[str, tuple[str, dict]] = {
+    YARDSTICK: ("surface", {}),
+    "surface, smoothed (8 mm, relief 1.5 mm)": ("surface", {"relief_m": 0.0015}),
+    "surface, smoothed (8 mm, relief 2 mm)": ("surface", {"relief_m": 0.002}),
+    "surface, smoothed (5 mm, relief 1 mm)": ("surface", {"smoothing_m": 0.005}),
+    "level set (h 1, level ½), not smoothed": ("surface", {"smoothing_m": 0.0}),
+    "level set (h 1, level 0.3)": ("surface", {"smoothing_m": 0.0, "level": 0.3}),
+    "level set (h 1.25, level ½)": ("surface", {"smoothing_m": 0.0, "kernel_spacings": 1.25}),
+    "level set (h 1.5, level ½)": ("surface", {"smoothing_m": 0.0, "kernel_spacings": 1.5}),
+    "particle tops (8 mm footprint)": ("tops", {}),
 }
 
 
@@ -92,11 +99,11 @@ def reader(label: str, ppc: int, volume: float, grid: HeightMapGrid):
     from celebi.perception.particle_tops import ParticleTopsHeightMap
     from celebi.perception.surface import SoilSurface
 
-    kind, width, level = DEFINITIONS[label]
+    kind, settings = DEFINITIONS[label]
     s = spacing_m(ppc)
     if kind == "tops":
         return ParticleTopsHeightMap(grid, footprint_m=0.008, tau_m=0.001, surface_offset_m=s / 2)
-    return SoilSurface(grid, s, kernel_spacings=width, particle_volume_m3=volume, level=level)
+    return SoilSurface(grid, s, particle_volume_m3=volume, **settings)
 
 
 def pit_grid(ppc: int) -> HeightMapGrid:

@@ -18,8 +18,14 @@ mirror image (ghost particles), so cells by a wall read like cells in the middle
 Heights are the exact roots of φ = ½ along each cell's vertical (a march down from above the
 highest particle, then safeguarded Newton), so the hand-written vector–Jacobian product is
 exact: by the implicit-function theorem ∂h/∂θ = −(∂φ/∂θ)/(∂φ/∂z) at the root. A cell no soil
-reaches reads the floor and passes no gradient. docs/skills.md says why this definition and
-what it measured against the particle-tops estimator it replaced.
+reaches reads the floor and passes no gradient.
+
+One sampling of a coarse soil still reads a millimetre of noise from cell to cell (where the
+lattice's jitter put the top particles), so the level set's heights are then filtered by
+`EdgePreservingSmoothing`: neighbours whose heights differ by less than ``relief_m`` (the noise)
+are averaged over ``smoothing_m``, a step well above it (a pit's wall) is kept sharp. Its VJP is
+exact too and composes with the root's. docs/skills.md says why this definition and what it
+measured against the particle-tops estimator it replaced.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ import numpy as np
 
 from celebi.errors import ConfigError
 from celebi.perception.grid import HeightMapGrid
+from celebi.perception.smoothing import RELIEF_M, SMOOTHING_M, EdgePreservingSmoothing
 
 #: the kernel's reach in units of its width: the quadratic B-spline is zero beyond |u| = 1.5
 KERNEL_REACH = 1.5
@@ -73,6 +80,8 @@ class SoilSurface:
     volume each particle stands for (default spacing³). ``bounds_m``: the container's walls
     ``(x_min, x_max, y_min, y_max)`` the soil is mirrored at (default: the grid's rectangle);
     ``floor_m``: the floor it is mirrored at, and what a cell without soil reads.
+    ``smoothing_m``, ``relief_m``: the edge-preserving smoothing of the level set's heights
+    (`EdgePreservingSmoothing`; ``smoothing_m`` = 0: the bare level set).
     """
 
     grid: HeightMapGrid
@@ -82,6 +91,8 @@ class SoilSurface:
     bounds_m: tuple[float, float, float, float] | None = None
     floor_m: float = 0.0
     level: float = 0.5
+    smoothing_m: float = SMOOTHING_M
+    relief_m: float = RELIEF_M
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.level) and 0.0 < self.level < 1.0):
@@ -103,17 +114,20 @@ class SoilSurface:
             raise ConfigError(f"SoilSurface.bounds_m must be (x_min, x_max, y_min, y_max) with min < max, "
                               f"got {self.bounds_m}")
         object.__setattr__(self, "bounds_m", b)
+        object.__setattr__(self, "_smoothing", EdgePreservingSmoothing(self.grid.cell_size, self.smoothing_m,
+                                                                       self.relief_m))
 
     @classmethod
-    def of_scene(cls, scene, grid: HeightMapGrid | None = None, kernel_spacings: float = 1.0) -> SoilSurface:
+    def of_scene(cls, scene, grid: HeightMapGrid | None = None, **settings) -> SoilSurface:
         """The surface of a simulator scene's soil (its lattice spacing and particle volume, mirrored at
-        its container's walls) on ``grid`` (default: the 5 mm grid over its container)."""
+        its container's walls) on ``grid`` (default: the 5 mm grid over its container); ``settings``:
+        the other fields (``kernel_spacings``, ``smoothing_m``, ...)."""
         from celebi.perception.grid import default_grid
 
         size = scene.container.size
         return cls(grid if grid is not None else default_grid(tuple(size[:2])), scene.lattice_spacing,
-                   kernel_spacings=kernel_spacings, particle_volume_m3=scene.particle_volume,
-                   bounds_m=(0.0, float(size[0]), 0.0, float(size[1])))
+                   particle_volume_m3=scene.particle_volume,
+                   bounds_m=(0.0, float(size[0]), 0.0, float(size[1])), **settings)
 
     @property
     def kernel_width_m(self) -> float:
@@ -206,7 +220,7 @@ class SoilSurface:
     def heights(self, x) -> np.ndarray:
         """Surface height (m) per cell, shape ``grid.shape``, of the soil of particles ``x`` (N, 3)."""
         x = self._check(x)
-        return self._roots(self._pairs(x))[0].reshape(self.grid.shape)
+        return self._smoothing.smooth(self._roots(self._pairs(x))[0].reshape(self.grid.shape))
 
     def soil_cells(self, x) -> np.ndarray:
         """Boolean map of the cells the soil covers (the others read ``floor_m``)."""
@@ -228,10 +242,12 @@ class SoilSurface:
         dphi_dp = np.stack([pairs.da_dx * b, pairs.da_dy * b, -pairs.a * db / h], axis=1) * pairs.flip
         n = x.shape[0]
 
+        smoothed, smoothing_vjp = self._smoothing.smooth_and_vjp(z.reshape(self.grid.shape))
+
         def vjp(grad_h) -> np.ndarray:
-            g = self.grid.check(grad_h, "grad_h").reshape(-1) * inv
+            g = smoothing_vjp(self.grid.check(grad_h, "grad_h")).reshape(-1) * inv
             w = g[pairs.cell][:, None] * dphi_dp
             return np.stack([np.bincount(pairs.source, weights=w[:, a], minlength=n) for a in range(3)],
                             axis=1)
 
-        return z.reshape(self.grid.shape), vjp
+        return smoothed, vjp

@@ -31,6 +31,7 @@ from celebi.features import (
     levelling_features,
 )
 from celebi.perception import HeightMapGrid, SoilSurface, l1_loss
+from celebi.perception.smoothing import RELIEF_M, SMOOTHING_M
 from celebi.skills import Skill, default_skill_config, load_skill_config, make_skill
 
 DATA_DIR = Path(__file__).parent / "data"
@@ -58,11 +59,14 @@ class HeightMapSpec(ConfigModel):
     """How the task reads soil from particles: the settings of `SoilSurface` (see there).
 
     ``spacing_m``: the particle spacing the surface's kernel is scaled to (None: the task scene's
-    lattice spacing); ``kernel_spacings``: the kernel's width in spacings.
+    lattice spacing); ``kernel_spacings``: the kernel's width in spacings; ``smoothing_m`` and
+    ``relief_m``: the edge-preserving smoothing of its heights (0: none).
     """
 
     spacing_m: Annotated[float, Field(gt=0.0)] | None = None
     kernel_spacings: Annotated[float, Field(gt=0.0, le=4.0)] = 1.0
+    smoothing_m: Annotated[float, Field(ge=0.0, le=0.05)] = SMOOTHING_M
+    relief_m: Annotated[float, Field(gt=0.0, le=0.05)] = RELIEF_M
 
 
 class TaskSpec(ConfigModel):
@@ -172,7 +176,7 @@ class Task:
         size = self.cell.container.size
         return SoilSurface(
             self.grid, hm.spacing_m if hm.spacing_m is not None else scene.lattice_spacing,
-            kernel_spacings=hm.kernel_spacings,
+            kernel_spacings=hm.kernel_spacings, smoothing_m=hm.smoothing_m, relief_m=hm.relief_m,
             particle_volume_m3=(self.spec.particle_volume_m3 if self.spec.particle_volume_m3 is not None
                                 else scene.particle_volume),
             bounds_m=(0.0, float(size[0]), 0.0, float(size[1])))

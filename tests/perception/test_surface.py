@@ -8,7 +8,7 @@ import pytest
 
 from celebi.errors import ConfigError
 from celebi.perception import HeightMapGrid, SoilSurface, default_grid
-from celebi.perception.definitions import DEFINITIONS, flat_soil, measure, pit_soil, spacing_m
+from celebi.perception.definitions import YARDSTICK, flat_soil, measure, pit_soil, spacing_m
 from celebi.perception.floor import mean_floor, pairwise_distance
 from celebi.perception.particle_tops import ParticleTopsHeightMap
 
@@ -47,14 +47,16 @@ def test_a_jittered_flat_soil_reads_its_height_without_bias(ppc):
     assert abs(np.mean(maps) - DEPTH) < 0.1e-3  # the tops estimator reads +0.5 to +1.2 mm here
 
 
-def test_two_samplings_of_a_flat_soil_are_closer_than_with_particle_tops_at_the_loops_scale():
-    """At 1 particle per cell (the loop's model and world), the surface is the steadier yardstick."""
+@pytest.mark.parametrize("ppc", [1, 4, 8])
+def test_two_samplings_of_a_flat_soil_are_closer_than_with_particle_tops(ppc):
+    """The issue's bar: no further apart than with the estimator it replaced, at the loop's scale and
+    above (measured: 1.11, 0.43, 0.27 mm against 1.49, 0.54, 0.36)."""
     surface, tops = [], []
     for seed in range(3):
-        x, volume = _soil(1, seed)
-        surface.append(_surface(1, volume).heights(x))
-        tops.append(_tops(1).heights(x))
-    assert pairwise_distance(surface) < pairwise_distance(tops)   # measured: 1.40 against 1.47 mm
+        x, volume = _soil(ppc, seed)
+        surface.append(_surface(ppc, volume).heights(x))
+        tops.append(_tops(ppc).heights(x))
+    assert pairwise_distance(surface) < 0.85 * pairwise_distance(tops)
 
 
 @pytest.mark.parametrize("ppc", [1, 4, 8])
@@ -76,17 +78,62 @@ def test_a_pit_two_spacings_wide_reads_back_within_1mm_of_its_depth(ppc):
     assert abs(np.mean(maps, axis=0).min() - bottom) < 1e-3
 
 
-def test_at_4_per_cell_every_definition_quieter_than_the_yardstick_fills_the_pit_in():
-    """The trade-off the yardstick was chosen on (`celebi perception definitions`): a wider kernel, a
-    lower level or the max of centres reads a flat soil more steadily, and each of them fills a pit two
-    spacings wide by more than the 1 mm the yardstick keeps it within."""
+def test_at_4_per_cell_the_yardstick_is_the_quietest_that_keeps_the_pit():
+    """The trade-off the yardstick was chosen on (`celebi perception definitions`): every bare level set
+    and the max of centres read a flat soil less steadily than the smoothed surface, and every definition
+    that reads it more steadily (a larger relief) fills a pit two spacings wide in by more."""
     got = measure(4, samplings=3, pit_samplings=8)["definitions"]
-    yardstick = got["surface (h 1, level ½): the yardstick"]
+    yardstick = got[YARDSTICK]
     assert abs(yardstick["pit_error_m"]) < 1e-3 and abs(yardstick["flat_bias_m"]) < 0.1e-3
     quieter = [label for label, d in got.items() if d["flat_noise_m"] < yardstick["flat_noise_m"]]
-    assert set(quieter) == set(DEFINITIONS) - {"surface (h 1, level ½): the yardstick"}
+    assert quieter and all(label.startswith("surface, smoothed") for label in quieter), quieter
     for label in quieter:
-        assert got[label]["pit_error_m"] > 1e-3, label
+        assert got[label]["pit_error_m"] > yardstick["pit_error_m"] + 0.1e-3, label
+
+
+def _tilted_soil_with_a_pit(ppc: int, seed: int, tilt_rad: float):
+    """A known shape built from particles: the simulator's sampling of a flat slab, turned by
+    ``tilt_rad`` about the y axis (an inclined plane of uniform density), then a 20 mm square pit 25 mm
+    deep taken out at x = 0.16 m; cropped to the container. Returns positions, volume, the plane's
+    height at every cell centre and the cells inside the pit."""
+    from celebi.sim.sampling import sample_box
+
+    (length, width, _), s = container_m_and_depth(), spacing_m(ppc)
+    x, volume = sample_box((-0.03, 0.0, -0.03), (length + 0.03, width, 0.05), s, 0.5, seed)
+    pivot, (c, n) = np.array([length / 2, 0.0, 0.01]), (np.cos(tilt_rad), np.sin(tilt_rad))
+    x = (x - pivot) @ np.array([[c, 0.0, -n], [0.0, 1.0, 0.0], [n, 0.0, c]]).T + pivot
+    plane = lambda px: 0.01 + 0.04 / c + np.tan(tilt_rad) * (px - length / 2)   # noqa: E731
+    pit = ((np.abs(x[:, 0] - 0.16) < 0.01) & (np.abs(x[:, 1] - width / 2) < 0.01)
+           & (x[:, 2] > plane(0.16) - 0.025))
+    keep = (x[:, 0] >= 0.0) & (x[:, 0] <= length) & (x[:, 2] >= 0.0) & ~pit
+    xs, ys = GRID.cell_centres()
+    inside = (np.abs(xs[:, None] - 0.16) < 0.006) & (np.abs(ys[None, :] - width / 2) < 0.006)
+    return x[keep], volume, np.broadcast_to(plane(xs)[:, None], GRID.shape), inside
+
+
+def container_m_and_depth():
+    from celebi.perception.definitions import container_m
+
+    return container_m()
+
+
+def test_a_ramp_with_a_pit_reads_back_the_same_at_two_resolutions():
+    """The same shape at 4 and 8 particles per cell, each the mean of four samplings: the plane within
+    0.3 mm of its true height away from the pit, the two resolutions within 0.4 mm of each other there
+    and within 1.5 mm inside the pit (measured: 0.21 / 0.16 mm, 0.27 mm, ≤ 0.95 mm)."""
+    read = {}
+    for ppc in (4, 8):
+        maps = []
+        for seed in range(4):
+            x, volume, plane, inside = _tilted_soil_with_a_pit(ppc, seed, np.deg2rad(6.0))
+            maps.append(_surface(ppc, volume).heights(x))
+        read[ppc] = np.mean(maps, axis=0)
+        xs, ys = GRID.cell_centres()
+        away = ~((np.abs(xs[:, None] - 0.16) < 0.02) & (np.abs(ys[None, :] - 0.06) < 0.02))
+        assert np.abs(read[ppc] - plane)[away].mean() < 0.3e-3, ppc
+        assert np.all(read[ppc][inside] < plane[inside] - 0.02), "the pit is read"
+    between = np.abs(read[4] - read[8])
+    assert between[away].mean() < 0.4e-3 and between[inside].max() < 1.5e-3
 
 
 def test_the_level_is_a_volume_fraction():
