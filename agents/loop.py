@@ -61,7 +61,7 @@ class ModelConfig(ConfigModel):
     scene_overrides: dict[str, dict] = Field(default_factory=dict)
     # the predictions are the mean of this many samplings of the measured soil (the optimiser's
     # rollouts use the first): the prediction's floor falls as 1/√K (celebi.perception.floor)
-    samplings: Annotated[int, Field(ge=1, le=64)] = 4
+    samplings: Annotated[int, Field(ge=1, le=64)] = 8
 
 
 class LoopIdentifyConfig(ConfigModel):
