@@ -37,9 +37,9 @@ if TYPE_CHECKING:
 
 class SoilModel:
     """A simulator of ``scene`` with the scene's particle count, restarted from measurements: the
-    optimiser's rollouts and the soil fits run on it; the predictions over K samplings and the causal
-    map's interventions run on a batch simulator of the same scene (`batch_sim`: its K soils in the
-    same launches), kept at the soil the first one holds."""
+    optimiser's rollouts run on it; the predictions over K samplings, the causal map's interventions
+    and a soil fit over K > 1 samplings run on a batch simulator of the same scene (`batch_sim`: its
+    K soils in the same launches), kept at the soil the first one holds."""
 
     def __init__(self, scene, hardware: HardwareConfig, *, arch: str = "auto", precision: str = "f32",
                  deterministic: bool = False):
@@ -56,17 +56,17 @@ class SoilModel:
             load_model(hardware.cell.shovel.flange_T_tool), hardware.cell.container.base_T_container
         )
 
-    def batch_sim(self):
-        """The simulator that rolls out the samplings of the last restart together: ``self.sim`` for
-        one; else a batch simulator of the same scene (`celebi.tasks.default_batch_size` environments,
-        built once, forward kernels only as long as nothing asks it for a gradient), set to the soil
-        ``self.sim`` holds now — a refit changes that one's material and frictions, and a prediction
-        must be made on the fitted soil."""
+    def batch_sim(self, n_rollouts: int | None = None):
+        """The simulator that rolls out ``n_rollouts`` soils together (None: the samplings of the last
+        restart): ``self.sim`` for one; else a batch simulator of the same scene
+        (`celebi.tasks.default_batch_size` environments, built once, forward kernels only as long as
+        nothing asks it for a gradient), set to the soil ``self.sim`` holds now — a refit changes that
+        one's material and frictions, and a prediction must be made on the fitted soil."""
         from celebi.identify.parameters import apply_values, current_values
         from celebi.sim import Simulator
         from celebi.tasks.rollout import default_batch_size
 
-        size = default_batch_size(len(self.starts), self.n)
+        size = default_batch_size(len(self.starts) if n_rollouts is None else n_rollouts, self.n)
         if size == 1:
             return self.sim
         if self._batch is None or self._batch.n_envs != size:
@@ -78,6 +78,20 @@ class SoilModel:
         if changed:
             apply_values(self._batch, changed)
         return self._batch
+
+    def refit(self, executions, config):
+        """Fit the soil to ``executions`` (`celebi.identify.identify`, at the model's particle count)
+        over ``config.samplings`` reconstructions of each start — K > 1 on the batch simulator, each
+        execution's K soils forward and reversed in the same launches instead of K runs forward and K
+        again with the tape — and set ``self.sim`` to the fit (a failed fit leaves it as it was)."""
+        from celebi.identify import identify
+        from celebi.identify.parameters import apply_values
+
+        sim = self.batch_sim(config.samplings)
+        result = identify(executions, self.scene, config, sim=sim)
+        if sim is not self.sim:
+            apply_values(self.sim, {name: result.values[name] for name in config.parameters})
+        return result
 
     def restart_from(self, heights: np.ndarray, grid: HeightMapGrid, seed: int = 0, samplings: int = 1):
         """Rebuild the model's soil from a measured height map, ``samplings`` ways (the first, from
@@ -171,11 +185,8 @@ class LoopModel:
         return {name: float(held[name]) for name in names}
 
     def refit(self, executions, config):
-        """Fit the model's soil to ``executions`` (`celebi.identify.identify` on the model's own
-        simulator, whose particle count it keeps); the simulator holds the fit afterwards."""
-        from celebi.identify import identify
-
-        return identify(executions, self.model.scene, config, sim=self.model.sim)
+        """Fit the model's soil to ``executions`` (`SoilModel.refit`); its simulators hold the fit."""
+        return self.model.refit(executions, config)
 
 
 class ModelProcess(WorkerProcess):

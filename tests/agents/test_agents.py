@@ -642,9 +642,11 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
         method="rmsprop-0.1", excavate=PhaseConfig(iterations=1), level_rounds=0,
     )
     # the coarser model (1 particle per cell, half the packaged model's time, and one sampling of the
-    # measured soil: this test is about the loop's process and records, not its accuracy; the batch of
-    # samplings: tests/agents/test_loop_model.py, test_loop_learns.py), refitted after its one round too
-    config = config.replace(identify=config.identify.replace(iterations=2, after_last_round=True),
+    # measured soil, predicted and refitted: this test is about the loop's process and records, not its
+    # accuracy; the batch of samplings: tests/agents/test_loop_model.py, test_loop_learns.py), refitted
+    # after its one round too
+    identify = config.identify.replace(iterations=2, after_last_round=True, samplings=1)
+    config = config.replace(identify=identify,
                             model=config.model.replace(scene_overrides={"soil": {"particles_per_cell": 1}},
                                                        deterministic=True, samplings=1))
     tokens = ClientTokens(agent_cell)

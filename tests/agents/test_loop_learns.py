@@ -38,7 +38,8 @@ def test_the_loops_prediction_error_falls_once_it_has_refitted_the_soil(tiny_cel
     """Round 1 predicts with the scene's soil (φ 30°), round 2 with the soil refitted to round 1's
     execution. Without the refit this set-up's error falls by 0.14 mm (7.68 → 7.54 mm: round 2 digs the
     same Θ again), with it by 0.89 mm (→ 6.79 mm, φ 36°); the model's 1 particle per 2 cm cell is the
-    rest of the error. The refit is sized for the test: φ alone, one Adam step of half the range."""
+    rest of the error. The refit is sized for the test: φ alone, one Adam step of half the range, one
+    reconstruction of the start (the refit over K on the model's batch: tests/agents/test_loop_model.py)."""
     from agents.loop import ModelConfig, PhaseConfig, load_loop_config, run_loop
 
     model = ModelConfig(deterministic=True, samplings=4,
@@ -46,7 +47,7 @@ def test_the_loops_prediction_error_falls_once_it_has_refitted_the_soil(tiny_cel
     config = load_loop_config().replace(method="rmsprop-0.1", excavate=PhaseConfig(iterations=0),
                                         level_rounds=0, record=False, model=model)
     config = config.replace(identify=config.identify.replace(parameters=["friction_angle_deg"], iterations=2,
-                                                             learning_rate=0.5))
+                                                             learning_rate=0.5, samplings=1))
     said: list[str] = []
     report = run_loop(tiny_cell.settings, tiny_cell.prefix, "excavate-1", 2, config, out=tmp_path / "loop",
                       echo=said.append)

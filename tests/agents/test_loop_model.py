@@ -1,7 +1,8 @@
 """The loop's model predicts over its K samplings of the measured soil in one batch of environments
 (`SoilModel.batch_sim`), and that batch holds the soil the model's own simulator holds after a refit:
 each prediction equals the same K draws rolled out one at a time on the model's simulator (float64,
-one thread: to rounding), with the skill's ideal timing and with the robot's planned one."""
+one thread: to rounding), with the skill's ideal timing and with the robot's planned one; a refit over
+K samplings runs on that batch and fits what the K reconstructions give one at a time."""
 
 from __future__ import annotations
 
@@ -12,7 +13,9 @@ import pytest
 
 from agents.loop_model import SoilModel
 from celebi.config_io import read_toml
+from celebi.identify import IdentifyConfig, identify
 from celebi.identify.parameters import apply_values
+from celebi.identify.synthetic import Push, simulate_execution
 from celebi.sim import load_scene
 from celebi.sim.config import with_overrides
 from celebi.tasks import Task, expected_rollout
@@ -20,6 +23,8 @@ from hw.config import load_hardware_config
 
 pytestmark = pytest.mark.slow  # the tiny scene's forward kernels, at one and at four environments
 TINY = Path(__file__).parents[1] / "experiments" / "tiny" / "tiny.toml"  # the tests' tiny scene
+# a short push along the middle of the 24 × 12 cm box
+PUSH = Push(x_start_m=0.08, y_m=0.06, depth_m=0.012, length_m=0.03, speed_m_s=0.2, clearance_m=0.004)
 
 
 def assert_same_prediction(got, want) -> None:
@@ -63,6 +68,26 @@ def test_the_models_predictions_over_its_samplings_run_in_one_batch_on_the_fitte
             assert batch.friction_of(e)["tool"] == 0.6
         assert_same_prediction(refitted, alone())
         assert np.abs(refitted.heights - ideal.heights).max() > 1e-4  # a different soil digs differently
+
+        # a refit over the K samplings runs on the batch, and leaves both simulators holding its fit:
+        # the fit the same K reconstructions give one at a time on the model's simulator, to rounding
+        apply_values(model.sim, {"friction_angle_deg": 40.0})  # the "world": this soil, its own sampling
+        execution = simulate_execution(model.sim, PUSH, task.grid, name="push")
+        start = {"friction_angle_deg": 30.0}
+        config = IdentifyConfig(parameters=("friction_angle_deg",), iterations=2, learning_rate=0.5,
+                                samplings=3, profile_points=0)
+        apply_values(model.sim, start)
+        fit = model.refit([execution], config)
+        assert fit.values["friction_angle_deg"] != 30.0
+        for e in range(batch.n_envs):
+            assert batch.env_scene(e).material.friction_angle_deg == fit.values["friction_angle_deg"]
+        assert model.sim.scene.material.friction_angle_deg == fit.values["friction_angle_deg"]
+        apply_values(model.sim, start)
+        one_at_a_time = identify([execution], scene, config, sim=model.sim)
+        assert fit.values["friction_angle_deg"] == pytest.approx(one_at_a_time.values["friction_angle_deg"],
+                                                                  rel=1e-9)
+        assert fit.loss_fit_m == pytest.approx(one_at_a_time.loss_fit_m, rel=1e-7)
+        assert fit.floor_m == pytest.approx(one_at_a_time.floor_m, rel=1e-6)
     finally:
         if model._batch is not None:
             model._batch.close()
