@@ -80,8 +80,8 @@ class LoopIdentifyConfig(ConfigModel):
     # timing (~350 steps for an excavation, 33-44 s at 2 particles per cell on 2 loaded cores): a few a round
     iterations: Annotated[int, Field(ge=1, le=200)] = 3
     learning_rate: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
-    # the fit's reading is the mean of K maps (floor ÷ √K), all K in one batch of the model's environments:
-    # K = 1 read the demo's refit at a floor of 0.53-0.56 mm, over the 0.35 mm decision floor
+    # the fit's reading is the mean of K maps (floor ÷ √K), in batches of the model's environments: the
+    # demo's refit read at a floor of 0.53-0.56 mm with K = 1, 0.36 with 4, 0.26 with 8 (22 min a refit here)
     samplings: Annotated[int, Field(ge=1, le=16)] = 4
     profile_points: Annotated[int, Field(ge=0, le=21)] = 0
 
