@@ -81,7 +81,7 @@ class LoopIdentifyConfig(ConfigModel):
     iterations: Annotated[int, Field(ge=1, le=200)] = 3
     learning_rate: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
     # the fit's reading is the mean of K maps (floor ÷ √K), in batches of the model's environments: the
-    # demo's refit read at a floor of 0.53-0.56 mm with K = 1, 0.36 with 4, 0.26 with 8 (22 min a refit here)
+    # demo's refit read at a floor of 0.53-0.56 mm with K = 1, 0.35-0.36 with 4, 0.26 with 8 (22 min here)
     samplings: Annotated[int, Field(ge=1, le=16)] = 4
     profile_points: Annotated[int, Field(ge=0, le=21)] = 0
 
