@@ -82,8 +82,8 @@ class SoilModel:
     def refit(self, executions, config):
         """Fit the soil to ``executions`` (`celebi.identify.identify`, at the model's particle count)
         over ``config.samplings`` reconstructions of each start — K > 1 on the batch simulator, each
-        execution's K soils forward and reversed in the same launches instead of K runs forward and K
-        again with the tape — and set ``self.sim`` to the fit (a failed fit leaves it as it was)."""
+        execution's soils forward and reversed in the same launches, a batch at a time — and set
+        ``self.sim`` to the fit (K > 1: a fit that fails leaves ``self.sim`` as it was)."""
         from celebi.identify import identify
         from celebi.identify.parameters import apply_values
 

@@ -21,7 +21,7 @@ from celebi.sim.config import with_overrides
 from celebi.tasks import Task, expected_rollout
 from hw.config import load_hardware_config
 
-pytestmark = pytest.mark.slow  # the tiny scene's forward kernels, at one and at four environments
+pytestmark = pytest.mark.slow  # the tiny scene's kernels at one and four environments, reverse ones too
 TINY = Path(__file__).parents[1] / "experiments" / "tiny" / "tiny.toml"  # the tests' tiny scene
 # a short push along the middle of the 24 × 12 cm box
 PUSH = Push(x_start_m=0.08, y_m=0.06, depth_m=0.012, length_m=0.03, speed_m_s=0.2, clearance_m=0.004)
