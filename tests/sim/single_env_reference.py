@@ -2,8 +2,12 @@
 B = 1 can be checked to be exactly the simulator it was (float64, one thread: bit for bit).
 
 Recorded in the suite's float64 build (``TI_ADVANCED_OPTIMIZATION=0``, tests/conftest.py), at
-commit 268d90f. Regenerate (only when the physics is meant to change):
-``python -m tests.sim.single_env_reference``.
+commit 268d90f. Float64 results agree bit for bit on one kind of CPU only: Taichi's LLVM compiles for
+the host, and another CPU rounds differently (the gradients here differ by ~1e-10 relative between
+the two recorded so far). So the file holds one **variant** per kind of CPU, and a run must equal one
+of them bit for bit. On a new kind of CPU, with the physics unchanged, add its variant:
+``python -m tests.sim.single_env_reference --add``; when the physics is meant to change, record anew
+(no ``--add``: every variant replaced by this machine's).
 """
 
 from __future__ import annotations
@@ -82,7 +86,28 @@ def record() -> dict:
     return out
 
 
+def cpu_name() -> str:
+    """The host CPU's model name (what a variant was recorded on)."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def variants() -> list[dict]:
+    """The recorded variants, one per kind of CPU (module docstring)."""
+    return json.loads(DATA.read_text())["variants"]
+
+
 if __name__ == "__main__":
+    import sys
+
     os.environ.setdefault("TI_ADVANCED_OPTIMIZATION", "0")  # the suite's float64 build
-    DATA.write_text(json.dumps(record(), indent=1) + "\n")
+    kept = variants() if "--add" in sys.argv[1:] else []
+    DATA.write_text(json.dumps({"variants": [*kept, {"cpu": cpu_name(), **record()}]}, indent=1) + "\n")
     print(f"wrote {DATA}")

@@ -5,8 +5,6 @@ how long they run; a finished or failed environment idles while the others go on
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
@@ -16,21 +14,26 @@ from celebi.sim import batch_size
 from celebi.sim.sampling import sample_box
 
 from .conftest import make_sim
-from .single_env_reference import DATA, case_scene, dig_controls, loss_seed, run_case
+from .single_env_reference import case_scene, cpu_name, dig_controls, loss_seed, run_case, variants
 
 B = 3
 
 
 @pytest.mark.parametrize("sleep", [False, True], ids=["awake", "sleeping"])
 def test_one_environment_is_the_simulator_it_was(sleep):
-    """Final state and every gradient against the digests recorded before batches existed."""
+    """Final state and every gradient against the digests recorded before batches existed: bit for bit
+    those of one of the kinds of CPU recorded (tests/sim/single_env_reference.py)."""
     sim = make_sim(case_scene(sleep))
     try:
         got = run_case(sim, dig_controls())
     finally:
         sim.close()
-    want = json.loads(DATA.read_text())[f"sleep={sleep}"]
-    assert got == want
+    recorded = variants()
+    assert any(got == v[f"sleep={sleep}"] for v in recorded), (
+        f"not bit for bit any of the {len(recorded)} recorded variants "
+        f"(CPUs: {[v['cpu'] for v in recorded]}); "
+        f"this CPU: {cpu_name()!r} — if it is a new kind and the physics is unchanged, add it "
+        "(python -m tests.sim.single_env_reference --add)")
 
 
 def environment(e: int, scene) -> dict:
