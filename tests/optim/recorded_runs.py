@@ -5,9 +5,13 @@ seed 1, a budget of 3 gradient epochs (CMA-ES: the 12 forward rollouts it buys a
 float64 simulator (one CPU thread, compiled as the suite compiles float64:
 ``TI_ADVANCED_OPTIMIZATION=0``), the causal map estimated on the same simulator.
 
-Record again (only when a change of the results is intended, and say so in the commit):
-``.venv/bin/python -m tests.optim.recorded_runs [METHOD ...]`` (the methods named: only their
-entries are recorded again, the others kept).
+Float64 runs agree bit for bit on one kind of CPU only (Taichi's LLVM compiles for the host; another
+CPU rounds differently, and the granular flow carries the difference on), so the file holds one
+**variant** per kind of CPU (tests/sim/single_env_reference.py says the same of the simulator's), and
+the runs must equal one of them bit for bit. Record again (only when a change of the results is
+intended, and say so in the commit): ``.venv/bin/python -m tests.optim.recorded_runs [METHOD ...]``
+(every variant replaced by this machine's; the methods named: only their entries are recorded
+again, the others kept); on a new kind of CPU, with the results unchanged, ``... --add`` adds its variant.
 """
 
 from __future__ import annotations
@@ -52,19 +56,27 @@ def run_all(maps_dir: Path, methods=None) -> dict:
     return out
 
 
+def variants() -> list[dict]:
+    """The recorded variants ({cpu, runs}), one per kind of CPU (module docstring)."""
+    return json.loads(RECORDED.read_text())["variants"]
+
+
 if __name__ == "__main__":
     import os
+    import sys
     import tempfile
+
+    from tests.sim.single_env_reference import cpu_name
 
     os.environ.setdefault("TI_ADVANCED_OPTIMIZATION", "0")  # the suite's float64 build (tests/conftest.py)
 
-    import sys
-
-    methods = sys.argv[1:] or None
+    add = "--add" in sys.argv[1:]
+    methods = [a for a in sys.argv[1:] if a != "--add"] or None
     with tempfile.TemporaryDirectory() as d:
         now = run_all(Path(d), methods)
-    if methods:  # only these methods' entries change
-        kept = json.loads(RECORDED.read_text())
-        now = {t: kept[t] | now[t] for t in kept}
-    RECORDED.write_text(json.dumps(now, indent=1) + "\n")
+    if methods:  # only these methods' entries change (in this machine's variant)
+        mine = next(v for v in variants() if v["cpu"] == cpu_name())["runs"]
+        now = {t: mine[t] | now[t] for t in mine}
+    kept = variants() if add else []
+    RECORDED.write_text(json.dumps({"variants": [*kept, {"cpu": cpu_name(), "runs": now}]}, indent=1) + "\n")
     print(f"wrote {RECORDED}")
