@@ -70,12 +70,15 @@ class IdentifyConfig(ConfigModel):
     bounds replacing a parameter's default range; ``prior_sigma`` (normalised units) and
     ``prior_weight_m`` (m of loss at one σ; 0: no prior); ``iterations`` and ``learning_rate``
     (normalised units per step, Adam); ``samplings``: K reconstructions of each start soil whose mean
-    map is compared; ``seed``: of the reconstructions; ``noise_samplings``: further reconstructions of
-    each start read at the fit, whose spread of losses is the loss's sampling noise (what a
-    parameter's change must beat to be seen, `ParameterReport.half_width`; None: max(3, samplings);
-    at least ``samplings``, so that two K-reading means exist); ``profile_points`` along ±``profile_span``
-    normalised units around the fit (0: no profiles); ``n_particles``: the model's particle count
-    (None: what the scene's sampling puts under the first execution's start surface).
+    map is compared; ``gradient_samplings``: the steps' gradient from the first that many of them only
+    (None: all K; the loss, the choice of the best iterate and the floor read all K — steps from a
+    cheaper gradient, decisions on the K-mean); ``seed``: of the reconstructions; ``noise_samplings``:
+    further reconstructions of each start read at the fit, whose spread of losses is the loss's
+    sampling noise (what a parameter's change must beat to be seen, `ParameterReport.half_width`;
+    None: max(3, samplings); at least ``samplings``, so that two K-reading means exist);
+    ``profile_points`` along ±``profile_span`` normalised units around the fit (0: no profiles);
+    ``n_particles``: the model's particle count (None: what the scene's sampling puts under the first
+    execution's start surface).
     """
 
     parameters: tuple[str, ...] = DEFAULT_PARAMETERS
@@ -85,6 +88,7 @@ class IdentifyConfig(ConfigModel):
     iterations: int = Field(15, ge=1, le=500)
     learning_rate: float = Field(0.1, gt=0.0, le=1.0)
     samplings: int = Field(1, ge=1, le=16)
+    gradient_samplings: int | None = Field(None, ge=1, le=16)
     seed: int = Field(0, ge=0)
     noise_samplings: int | None = Field(None, ge=1, le=64)
     profile_points: int = Field(5, ge=0, le=21)
@@ -98,6 +102,9 @@ class IdentifyConfig(ConfigModel):
 
     @model_validator(mode="after")
     def _bounds(self) -> IdentifyConfig:
+        if self.gradient_samplings is not None and self.gradient_samplings > self.samplings:
+            raise ValueError(f"gradient_samplings ({self.gradient_samplings}) must be <= samplings "
+                             f"({self.samplings}): the gradient is taken over some of the K readings")
         if self.noise_samplings is not None and self.noise_samplings < self.samplings:
             raise ValueError(f"noise_samplings ({self.noise_samplings}) must be >= samplings "
                              f"({self.samplings}): "
@@ -200,7 +207,8 @@ class Identification:
     def evaluate(self, values: dict[str, float], with_grad: bool = False):
         """Every execution's `Evaluation` at ``values`` (the others as the model holds them)."""
         apply_values(self.sim, values)
-        return [m.evaluate(self.sim, with_grad=with_grad, names=self.names) for m in self.models]
+        return [m.evaluate(self.sim, with_grad=with_grad, names=self.names,
+                           gradient_draws=self.config.gradient_samplings) for m in self.models]
 
     def objective(self, z: np.ndarray,
                   with_grad: bool = True) -> tuple[float, float, list, np.ndarray | None]:

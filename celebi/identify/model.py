@@ -9,7 +9,9 @@ mean L1 (m) between the measured ``heights_after`` and the **mean** of the K sim
 out of the number the fit descends. Its gradient with respect to every soil parameter chains
 dL/dh̄ → dL/dx (the surface's VJP) → the simulator's reverse pass (`SimGradients.material`,
 `SimGradients.friction`); with K > 1 the draws are run forward first (dL/dh̄ needs the mean), then
-again on the tape and reversed, as `celebi.tasks.rollout.expected_rollout` does.
+again on the tape and reversed, as `celebi.tasks.rollout.expected_rollout` does — unless the
+gradient's draws (all K, or the first few: ``gradient_draws``) run in one launch, which then runs
+last, on its tape.
 """
 
 from __future__ import annotations
@@ -76,34 +78,46 @@ class ExecutionModel:
         self.pose0 = Pose.from_matrix(execution.tool_poses[0])
         self.controls = controls_from_poses(execution.tool_poses)
 
-    def _evaluate_batch(self, sim, with_grad: bool, names: tuple[str, ...], starts: list[np.ndarray]):
+    def _evaluate_batch(self, sim, with_grad: bool, names: tuple[str, ...], starts: list[np.ndarray],
+                        draws: int) -> Evaluation:
         """`evaluate` on a batch simulator: the starts ``n_envs`` at a time (a last, partial batch
-        holds the spare environments), each batch forward with its tape when one batch holds them all
-        (the mean map's dL/dh is known before any reverse pass), else forward first and again with the
-        tape."""
+        holds the spare environments). When the gradient's ``draws`` fit in the first batch, that
+        batch runs last and on its tape (the mean map's dL/dh is known before its reverse pass); else
+        every batch runs forward first and the gradient's again with the tape."""
         B = batch_size(sim)
-        one_pass = with_grad and len(starts) <= B
+        chunks = [range(i, min(i + B, len(starts))) for i in range(0, len(starts), B)]
+        one_pass = with_grad and draws <= B
 
         def run(chunk, requires_grad):
-            sim.reset(particles=list(chunk), tool_pose=self.pose0)
+            sim.reset(particles=[starts[k] for k in chunk], tool_pose=self.pose0)
             states = sim.run_batch([self.controls] * len(chunk), requires_grad=requires_grad)
             failed = [e for e in sim.env_errors[: len(chunk)] if e is not None]
             if failed:
                 raise SimulationError(f"execution {self.execution.name!r}: {failed[0]}")
             return [np.asarray(st.x, dtype=np.float64) for st in states]
 
-        xs = [x for i in range(0, len(starts), B) for x in run(starts[i : i + B], one_pass)]
-        read = [self.surface.heights_and_vjp(x) if one_pass else (self.surface.heights(x), None) for x in xs]
-        maps = np.stack([h for h, _ in read])
+        maps: list[np.ndarray | None] = [None] * len(starts)
+        taped_vjps = []
+        for chunk in (chunks[1:] + chunks[:1]) if one_pass else chunks:
+            taped = one_pass and chunk is chunks[0]
+            for k, x in zip(chunk, run(chunk, taped), strict=True):
+                if taped:
+                    maps[k], vjp = self.surface.heights_and_vjp(x)
+                    taped_vjps.append(vjp)
+                else:
+                    maps[k] = self.surface.heights(x)
+        maps = np.stack(maps)
         loss, dL_dh = l1_loss(maps.mean(axis=0), self.execution.heights_after)
         if not with_grad:
             return Evaluation(loss, maps)
         gradient = dict.fromkeys(names, 0.0)
-        for i in range(0, len(starts), B):
-            chunk = starts[i : i + B]
-            vjps = ([v for _, v in read[i : i + B]] if one_pass
+        for chunk in chunks:
+            wanted = [k for k in chunk if k < draws]
+            if not wanted:
+                break
+            vjps = (taped_vjps if one_pass
                     else [self.surface.heights_and_vjp(x)[1] for x in run(chunk, True)])
-            for grads in sim.backward_batch([vjp(dL_dh / len(starts)) for vjp in vjps]):
+            for grads in sim.backward_batch([vjps[i](dL_dh / draws) for i in range(len(wanted))]):
                 for name in names:
                     gradient[name] += gradient_of(grads, name)
         return Evaluation(loss, maps, gradient)
@@ -114,33 +128,40 @@ class ExecutionModel:
         return np.asarray(sim.run(self.controls, requires_grad=requires_grad).x, dtype=np.float64)
 
     def evaluate(self, sim, with_grad: bool = False, names: tuple[str, ...] = (),
-                 starts: list[np.ndarray] | None = None) -> Evaluation:
+                 starts: list[np.ndarray] | None = None, gradient_draws: int | None = None) -> Evaluation:
         """The loss of the mean simulated map against the measured one (and dL/d``names``). A batch
-        simulator that holds every start runs them together, with their tapes (`_evaluate_batch`)."""
+        simulator runs the starts ``n_envs`` together (`_evaluate_batch`).
+
+        ``gradient_draws``: the gradient from the first that many starts only (None: all) — the loss
+        reads every start, the gradient is the mean of those draws' dL/dθ at the mean map's dL/dh:
+        an estimate of the whole mean's gradient at the cost of fewer reverse passes, for a fit whose
+        decisions need a lower floor than its steps."""
         starts = self.starts if starts is None else starts
+        draws = len(starts) if gradient_draws is None else gradient_draws
+        if not 1 <= draws <= len(starts):
+            raise ConfigError(f"gradient_draws must lie in [1, {len(starts)}] (the starts read), got {draws}")
         if batch_size(sim) > 1:
-            return self._evaluate_batch(sim, with_grad, names, starts)
-        single = with_grad and len(starts) == 1
-        maps, vjps = [], []
-        for start in starts:
-            x = self.simulate(sim, start, requires_grad=single)
-            if single:
-                h, vjp = self.surface.heights_and_vjp(x)
-                vjps.append(vjp)
+            return self._evaluate_batch(sim, with_grad, names, starts, draws)
+        one_pass = with_grad and draws == 1  # the gradient's one draw runs last, on its tape
+        maps: list[np.ndarray | None] = [None] * len(starts)
+        taped_vjp = None
+        for k in [*range(1, len(starts)), 0] if one_pass else range(len(starts)):
+            x = self.simulate(sim, starts[k], requires_grad=one_pass and k == 0)
+            if one_pass and k == 0:
+                maps[k], taped_vjp = self.surface.heights_and_vjp(x)
             else:
-                h = self.surface.heights(x)
-            maps.append(h)
+                maps[k] = self.surface.heights(x)
         maps = np.stack(maps)
         loss, dL_dh = l1_loss(maps.mean(axis=0), self.execution.heights_after)
         if not with_grad:
             return Evaluation(loss, maps)
         gradient = dict.fromkeys(names, 0.0)
-        for start in starts:
-            if single:
-                vjp = vjps[0]
+        for k in range(draws):
+            if one_pass:
+                vjp = taped_vjp
             else:  # again, on the tape this time
-                _, vjp = self.surface.heights_and_vjp(self.simulate(sim, start, requires_grad=True))
-            grads = sim.backward(vjp(dL_dh / len(starts)))
+                _, vjp = self.surface.heights_and_vjp(self.simulate(sim, starts[k], requires_grad=True))
+            grads = sim.backward(vjp(dL_dh / draws))
             for name in names:
                 gradient[name] += gradient_of(grads, name)
         return Evaluation(loss, maps, gradient)

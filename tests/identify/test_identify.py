@@ -178,8 +178,10 @@ def test_the_soil_goes_into_the_calibration_file_only_when_the_fit_passes_its_ch
 
 @pytest.mark.parametrize("samplings", [2, 3], ids=["one-pass", "two-passes"])
 def test_an_executions_fit_on_a_batch_simulator_is_the_one_at_a_time(fitted, samplings):
-    """Reconstructions of the start soil with dL/dφ on a batch of 2: two in one taped pass, three
-    forward and again with the tape — as on one environment, to rounding."""
+    """Reconstructions of the start soil with dL/dφ on a batch of 2 — two in one taped pass, three
+    forward and again with the tape; of three, the gradient from the first two (that batch run last,
+    on its tape) or the first one — as on one environment, to rounding. A gradient from fewer draws is
+    another estimate of the same dL/dφ (the mean map's dL/dh through those draws alone)."""
     from celebi.identify.model import ExecutionModel
     from celebi.sim import Simulator
 
@@ -189,8 +191,40 @@ def test_an_executions_fit_on_a_batch_simulator_is_the_one_at_a_time(fitted, sam
         model = ExecutionModel(executions[0], scene, alone.n_particles, samplings=samplings)
         alone.set_material(phi)
         batch.set_material(phi)
-        want = model.evaluate(alone, with_grad=True, names=names)
-        got = model.evaluate(batch, with_grad=True, names=names)
-    assert got.loss == pytest.approx(want.loss, rel=1e-7)
-    np.testing.assert_allclose(got.maps, want.maps, rtol=0, atol=1e-9)
-    assert got.gradient[names[0]] == pytest.approx(want.gradient[names[0]], rel=1e-6)
+        every = None
+        for draws in (None,) if samplings == 2 else (None, 2, 1):
+            want = model.evaluate(alone, with_grad=True, names=names, gradient_draws=draws)
+            got = model.evaluate(batch, with_grad=True, names=names, gradient_draws=draws)
+            assert got.loss == pytest.approx(want.loss, rel=1e-7)
+            np.testing.assert_allclose(got.maps, want.maps, rtol=0, atol=1e-9)
+            assert got.gradient[names[0]] == pytest.approx(want.gradient[names[0]], rel=1e-6)
+            if draws is None:
+                every = want
+            else:
+                assert want.loss == every.loss and want.gradient[names[0]] != every.gradient[names[0]]
+                assert np.sign(want.gradient[names[0]]) == np.sign(every.gradient[names[0]])
+        with pytest.raises(ConfigError, match=rf"gradient_draws must lie in \[1, {samplings}\]"):
+            model.evaluate(alone, with_grad=True, names=names, gradient_draws=samplings + 1)
+
+
+def test_the_study_fits_a_known_world_back_on_a_model_batch_of_its_own(fitted):
+    """`run_study`'s chain on the small scene at K = 2: the world (one environment, the study's soil)
+    records the pushes, the model — a batch of 2 of its own, started at the scene's defaults — fits φ
+    to the first and predicts the held-out push better than before, and the true soil better still
+    or about as well (the floor of what the model's sampling leaves)."""
+    from celebi.identify.study import WORLD, run_study
+
+    config = IdentifyConfig(parameters=("friction_angle_deg",), iterations=4, learning_rate=0.15,
+                            samplings=2, profile_points=0)
+    numbers = run_study(config, several=1, runtime=RUNTIME, scene=SCENE, pushes=(FIT_PUSH, HELD_OUT_PUSH))
+    assert numbers["model_envs"] == 2 and numbers["n_particles"] == fitted[0].n_particles
+    assert numbers["world"] == {"friction_angle_deg": WORLD["friction_angle_deg"]}
+    assert numbers["model_start"] == {"friction_angle_deg": MODEL_PHI}
+    one, several = numbers["fits"]["one"], numbers["fits"]["several"]
+    assert one["values"] == several["values"]  # the same execution, the same seeds: the same fit
+    assert one["loss_fit_m"] < one["loss_start_m"] and one["floor_m"] < one["loss_fit_m"]
+    assert one["values"]["friction_angle_deg"] > MODEL_PHI + 2.0
+    h = numbers["held_out"]
+    assert h["after_fit_one_m"] < h["before_fit_m"] and h["floor_true_soil_m"] < h["before_fit_m"]
+    with pytest.raises(ConfigError, match=r"several must lie in \[1, 1\]"):
+        run_study(config, several=2, scene=SCENE, pushes=(FIT_PUSH, HELD_OUT_PUSH))
