@@ -20,7 +20,7 @@ import typer
 
 from celebi.cli import ArchOption, DeterministicOption, PrecisionOption, runtime_options
 from celebi.config_io import parse_list
-from celebi.errors import ConfigError, exit_codes
+from celebi.errors import exit_codes
 from celebi.report import new_run_folder
 
 identify_app = typer.Typer(help="Identify the soil from executions: fit, study.", no_args_is_help=True)
@@ -87,7 +87,9 @@ def study_command(
     json_path: Annotated[Path | None, typer.Option("--json", help="Also write the numbers here (e.g. "
                                                    "docs/data/identification_study.json).")] = None,
     iterations: Annotated[int, typer.Option(help="Gradient steps of each fit.")] = 15,
-    samplings: Annotated[int, typer.Option(help="Reconstructions of each start soil averaged (K).")] = 1,
+    samplings: Annotated[int, typer.Option(help="Reconstructions of each start soil averaged (K), in one "
+                                           "batch: 8 reads the study's fits at a floor of 0.28-0.34 mm "
+                                           "(1: 0.78-0.95 mm).")] = 8,
     several: Annotated[int, typer.Option(help="Executions of the several-execution fit (1-3).")] = 3,
     arch: ArchOption = "auto",
     precision: PrecisionOption = "f32",
@@ -95,13 +97,10 @@ def study_command(
 ) -> None:
     """Known soil in a simulated world, fitted back from one push and from several; a held-out push
     predicted before and after, beside the floor of the world's true soil (docs/identification.md)."""
-    from celebi.identify.study import PUSHES, run_study
+    from celebi.identify.study import run_study
 
-    if not 1 <= several <= len(PUSHES) - 1:
-        raise ConfigError(f"--several must lie in [1, {len(PUSHES) - 1}], got {several}")
     config = config_from_options(None, iterations, 0.1, samplings, 5, 0.02, 0)
     out = out if out is not None else new_run_folder("identify-study")
-    out.mkdir(parents=True, exist_ok=True)
     runtime = runtime_options(arch, precision, deterministic)
     numbers = run_study(config, several=several, out=out, runtime=runtime, progress=True)
     text = json.dumps(numbers, indent=2)
