@@ -28,7 +28,7 @@ from pathlib import Path
 from typing import Annotated
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from agents.execute import Scoring, execute_measured, measure, report_dir, result_dict, sigterm_ends_cleanly
 from agents.transport import messages as m
@@ -81,9 +81,18 @@ class LoopIdentifyConfig(ConfigModel):
     iterations: Annotated[int, Field(ge=1, le=200)] = 3
     learning_rate: Annotated[float, Field(gt=0.0, le=1.0)] = 0.15
     # the fit's reading is the mean of K maps (floor ÷ √K), in batches of the model's environments: the
-    # demo's refit read at a floor of 0.53-0.56 mm with K = 1, 0.35-0.36 with 4, 0.26 with 8 (22 min here)
-    samplings: Annotated[int, Field(ge=1, le=16)] = 4
+    # demo's refit read at a floor of 0.53-0.56 mm with K = 1, 0.35-0.36 with 4, 0.26 with 8; its steps'
+    # gradient from the first ``gradient_samplings`` of them (None: all K; 8 with all: 22 min here)
+    samplings: Annotated[int, Field(ge=1, le=16)] = 8
+    gradient_samplings: Annotated[int | None, Field(ge=1, le=16)] = 4
     profile_points: Annotated[int, Field(ge=0, le=21)] = 0
+
+    @model_validator(mode="after")
+    def _gradient_within_samplings(self) -> LoopIdentifyConfig:
+        if self.gradient_samplings is not None and self.gradient_samplings > self.samplings:
+            raise ValueError(f"identify.gradient_samplings = {self.gradient_samplings} must lie in "
+                             f"[1, identify.samplings = {self.samplings}]")
+        return self
 
     @field_validator("parameters")
     @classmethod
@@ -95,7 +104,8 @@ class LoopIdentifyConfig(ConfigModel):
 
         return IdentifyConfig(parameters=tuple(self.parameters), iterations=self.iterations,
                               learning_rate=self.learning_rate, samplings=self.samplings,
-                              noise_samplings=self.samplings, profile_points=self.profile_points,
+                              gradient_samplings=self.gradient_samplings, noise_samplings=self.samplings,
+                              profile_points=self.profile_points,
                               seed=seed)
 
 

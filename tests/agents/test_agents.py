@@ -645,7 +645,8 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
     # measured soil, predicted and refitted: this test is about the loop's process and records, not its
     # accuracy; the batch of samplings: tests/agents/test_loop_model.py, test_loop_learns.py), refitted
     # after its one round too
-    identify = config.identify.replace(iterations=2, after_last_round=True, samplings=1)
+    identify = config.identify.replace(iterations=2, after_last_round=True, samplings=1,
+                                       gradient_samplings=None)
     config = config.replace(identify=identify,
                             model=config.model.replace(scene_overrides={"soil": {"particles_per_cell": 1}},
                                                        deterministic=True, samplings=1))

@@ -47,7 +47,8 @@ def test_the_loops_prediction_error_falls_once_it_has_refitted_the_soil(tiny_cel
     config = load_loop_config().replace(method="rmsprop-0.1", excavate=PhaseConfig(iterations=0),
                                         level_rounds=0, record=False, model=model)
     config = config.replace(identify=config.identify.replace(parameters=["friction_angle_deg"], iterations=2,
-                                                             learning_rate=0.5, samplings=1))
+                                                             learning_rate=0.5, samplings=1,
+                                                             gradient_samplings=None))
     said: list[str] = []
     report = run_loop(tiny_cell.settings, tiny_cell.prefix, "excavate-1", 2, config, out=tmp_path / "loop",
                       echo=said.append)

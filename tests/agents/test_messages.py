@@ -181,3 +181,6 @@ def test_a_loop_toml_lists_only_what_differs_from_the_packaged_one(tmp_path):
     file.write_text("[model]\nsamplings = 0\n")
     with pytest.raises(ConfigError, match=r"model\.samplings.*(>= 1|greater than or equal to 1)"):
         load_loop_config(file)
+    file.write_text("[identify]\nsamplings = 2\n")  # the packaged gradient_samplings (4) is more than 2
+    with pytest.raises(ConfigError, match=r"gradient_samplings = 4 must lie in \[1, identify\.samplings = 2"):
+        load_loop_config(file)
