@@ -32,6 +32,7 @@ from agents.transport.zenoh_config import CAMERA_ENDPOINT, ROBOT_ENDPOINT, Zenoh
 from celebi.cli import ArchOption, DeterministicOption, PrecisionOption, runtime_options, version_option
 from celebi.config_io import parse_floats, parse_list
 from celebi.errors import ConfigError, exit_codes
+from celebi.identify.cli import SAMPLINGS, GradientSamplingsOption, SamplingsOption
 from celebi.report import RUNS_DIR
 
 app = typer.Typer(
@@ -493,7 +494,8 @@ def calibrate_soil(
         help="Parameters to fit, comma-separated (default: friction_angle_deg,tool_friction,wall_friction,"
              "floor_friction; also youngs_modulus, density).")] = None,
     iterations: Annotated[int, typer.Option(help="Gradient steps of the fit.")] = 15,
-    samplings: Annotated[int, typer.Option(help="Reconstructions of each start soil averaged (K).")] = 1,
+    samplings: SamplingsOption = SAMPLINGS,
+    gradient_samplings: GradientSamplingsOption = None,
     profile_points: Annotated[int, typer.Option(
         help="Points of each parameter's loss profile (>= 3: they decide what is determined).")] = 5,
     out: ReportOut = None,
@@ -509,7 +511,8 @@ def calibrate_soil(
     from agents.calibrate_soil import run_soil
     from celebi.identify.cli import config_from_options
 
-    config = config_from_options(parameters, iterations, 0.1, samplings, profile_points, 0.02, 0)
+    config = config_from_options(parameters, iterations, 0.1, samplings, profile_points, 0.02, 0,
+                                 gradient_samplings=gradient_samplings)
     runtime = runtime_options(arch, precision, deterministic)
     soil_before = None
     if before is not None:

@@ -25,16 +25,28 @@ from celebi.report import new_run_folder
 
 identify_app = typer.Typer(help="Identify the soil from executions: fit, study.", no_args_is_help=True)
 
+#: the command lines' K: a fit of executions read on 8 reconstructions of each start soil reads at a
+#: floor of 0.26-0.34 mm on the smoothed yardstick (docs/identification.md; 1 reading: 0.5-0.95 mm)
+SAMPLINGS = 8
+SamplingsOption = Annotated[int, typer.Option(
+    help="Reconstructions of each start soil averaged (K), in batches of environments: 8 reads the fit "
+         "at a floor of 0.26-0.34 mm (1: 0.5-0.95 mm).")]
+GradientSamplingsOption = Annotated[int | None, typer.Option(
+    help="The steps' gradient from the first this many of the K (default: all; the loss, the choice of "
+         "iterate and the floor read all K).")]
+
+
 def config_from_options(parameters: str | None, iterations: int, learning_rate: float, samplings: int,
-                        profile_points: int, prior_weight_mm: float, seed: int, particles: int | None = None):
+                        profile_points: int, prior_weight_mm: float, seed: int, particles: int | None = None,
+                        gradient_samplings: int | None = None):
     """An `IdentifyConfig` from command-line values (``parameters`` comma-separated); a `ConfigError`
     naming a bad one."""
     from celebi.config_io import validate_config
     from celebi.identify.fit import IdentifyConfig
 
     data = {"iterations": iterations, "learning_rate": learning_rate, "samplings": samplings,
-            "profile_points": profile_points, "prior_weight_m": prior_weight_mm * 1e-3, "seed": seed,
-            "n_particles": particles}
+            "gradient_samplings": gradient_samplings, "profile_points": profile_points,
+            "prior_weight_m": prior_weight_mm * 1e-3, "seed": seed, "n_particles": particles}
     if parameters:
         data["parameters"] = tuple(parse_list(parameters))
     return validate_config(IdentifyConfig, data, "identification settings")
@@ -52,7 +64,8 @@ def fit_command(
              "floor_friction; also youngs_modulus, density).")] = None,
     iterations: Annotated[int, typer.Option(help="Gradient steps.")] = 15,
     learning_rate: Annotated[float, typer.Option(help="Step size, normalised units (Adam).")] = 0.1,
-    samplings: Annotated[int, typer.Option(help="Reconstructions of each start soil averaged (K).")] = 1,
+    samplings: SamplingsOption = SAMPLINGS,
+    gradient_samplings: GradientSamplingsOption = None,
     profile_points: Annotated[int, typer.Option(
         help="Points of each parameter's loss profile (0: none).")] = 5,
     prior_weight_mm: Annotated[float, typer.Option(help="The prior's penalty at one σ (mm of loss).")] = 0.02,
@@ -72,7 +85,7 @@ def fit_command(
     from celebi.sim import load_scene
 
     config = config_from_options(parameters, iterations, learning_rate, samplings, profile_points,
-                                 prior_weight_mm, seed, particles)
+                                 prior_weight_mm, seed, particles, gradient_samplings)
     runtime = runtime_options(arch, precision, deterministic)
     loaded = [load_execution(p) for p in executions]
     fit_and_report(loaded, load_scene(scene), config, out if out is not None else new_run_folder("identify"),
@@ -87,9 +100,7 @@ def study_command(
     json_path: Annotated[Path | None, typer.Option("--json", help="Also write the numbers here (e.g. "
                                                    "docs/data/identification_study.json).")] = None,
     iterations: Annotated[int, typer.Option(help="Gradient steps of each fit.")] = 15,
-    samplings: Annotated[int, typer.Option(help="Reconstructions of each start soil averaged (K), in one "
-                                           "batch: 8 reads the study's fits at a floor of 0.28-0.34 mm "
-                                           "(1: 0.78-0.95 mm).")] = 8,
+    samplings: SamplingsOption = SAMPLINGS,
     several: Annotated[int, typer.Option(help="Executions of the several-execution fit (1-3).")] = 3,
     arch: ArchOption = "auto",
     precision: PrecisionOption = "f32",

@@ -176,9 +176,12 @@ class Identification:
         elif n is None:
             n = natural_count(self.executions[0], scene, config.seed)
         self.models = [ExecutionModel(e, scene, n, config.samplings, config.seed) for e in self.executions]
-        self.sim = sim if sim is not None else Simulator(scene, particles=self.models[0].starts[0],
-                                                         particle_volume=scene.particle_volume,
-                                                         **(runtime or {}))
+        if sim is None:  # K > 1: a batch of environments runs the K reconstructions together
+            from celebi.tasks.rollout import default_batch_size
+
+            sim = Simulator(scene, particles=self.models[0].starts[0], particle_volume=scene.particle_volume,
+                            n_envs=default_batch_size(config.samplings, n), **(runtime or {}))
+        self.sim = sim
         self.n_particles = n
         self.names = config.parameters
         self.ranges = {name: config.range_of(name) for name in self.names}
@@ -345,6 +348,7 @@ def identify(executions: Sequence[Execution], scene, config: IdentifyConfig | No
     """Fit ``config.parameters`` of ``scene``'s soil to ``executions`` (see the module docstring).
 
     ``sim``: a simulator of ``scene`` to use (its particle count is the model's; it is left holding
-    the fit), else one is built with ``runtime`` (`Simulator`'s arch, precision, deterministic)."""
+    the fit), else one is built with ``runtime`` (`Simulator`'s arch, precision, deterministic), a batch
+    of `celebi.tasks.rollout.default_batch_size` environments for K > 1."""
     fit = Identification(executions, scene, config or IdentifyConfig(), sim=sim, runtime=runtime)
     return fit.run(progress=progress, on_iteration=on_iteration)

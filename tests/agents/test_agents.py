@@ -284,7 +284,8 @@ def test_a_bare_skill_is_measured_against_the_surface_before_it_without_a_loss(a
                                               {"soil": {"particles_per_cell": 1}})))
     file = tmp_path / "calibrated.toml"
     args = ["calibrate", "soil", "--bags", str(bag), "--scene", str(scene), "--file", str(file),
-            "--parameters", "friction_angle_deg", "--profile-points", "3", "--deterministic"]
+            "--parameters", "friction_angle_deg", "--profile-points", "3", "--samplings", "1",
+            "--deterministic"]
     fitted = CliRunner().invoke(app, [*args, "--iterations", "3", "--out", str(tmp_path / "soil")])
     result = json.loads((tmp_path / "soil" / "result.json").read_text())
     phi = result["values"]["friction_angle_deg"]

@@ -82,8 +82,8 @@ def test_recovers_the_friction_angle_and_predicts_a_held_out_push_better(fitted,
 
 
 def test_the_command_fits_execution_files_and_writes_its_report(fitted, tmp_path):
-    """``celebi identify fit`` on files of the executions, in this process (the kernels of the
-    fixture's simulator, closed, serve the command's: no compiling)."""
+    """``celebi identify fit`` on files of the executions, in this process, its K = 2 on a batch of 2
+    (the batch layout is the one the batch test below uses: compiled once for the module)."""
     from typer.testing import CliRunner
 
     from celebi.cli import app
@@ -95,8 +95,8 @@ def test_the_command_fits_execution_files_and_writes_its_report(fitted, tmp_path
     out = tmp_path / "out"
     args = ["identify", "fit", *map(str, paths), "--scene", str(tmp_path / "scene.toml"),
             "--parameters", "friction_angle_deg", "--iterations", "2", "--profile-points", "0",
-            "--particles", str(sim.n_particles), "--arch", "cpu", "--precision", "f64", "--deterministic",
-            "--out", str(out)]
+            "--samplings", "2", "--particles", str(sim.n_particles), "--arch", "cpu", "--precision", "f64",
+            "--deterministic", "--out", str(out)]
     run = CliRunner().invoke(app, args)
     assert run.exit_code == 0, run.output
     assert "friction_angle_deg: 30 →" in run.output
