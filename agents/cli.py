@@ -29,10 +29,18 @@ import typer
 
 from agents.transport.keys import DEFAULT_PREFIX
 from agents.transport.zenoh_config import CAMERA_ENDPOINT, ROBOT_ENDPOINT, ZenohSettings
-from celebi.cli import ArchOption, DeterministicOption, PrecisionOption, runtime_options, version_option
+from celebi.cli import (
+    IDENTIFY_SAMPLINGS,
+    ArchOption,
+    DeterministicOption,
+    IdentifyGradientSamplingsOption,
+    IdentifySamplingsOption,
+    PrecisionOption,
+    runtime_options,
+    version_option,
+)
 from celebi.config_io import parse_floats, parse_list
 from celebi.errors import ConfigError, exit_codes
-from celebi.identify.cli import SAMPLINGS, GradientSamplingsOption, SamplingsOption
 from celebi.report import RUNS_DIR
 
 app = typer.Typer(
@@ -494,8 +502,8 @@ def calibrate_soil(
         help="Parameters to fit, comma-separated (default: friction_angle_deg,tool_friction,wall_friction,"
              "floor_friction; also youngs_modulus, density).")] = None,
     iterations: Annotated[int, typer.Option(help="Gradient steps of the fit.")] = 15,
-    samplings: SamplingsOption = SAMPLINGS,
-    gradient_samplings: GradientSamplingsOption = None,
+    samplings: IdentifySamplingsOption = IDENTIFY_SAMPLINGS,
+    gradient_samplings: IdentifyGradientSamplingsOption = None,
     profile_points: Annotated[int, typer.Option(
         help="Points of each parameter's loss profile (>= 3: they decide what is determined).")] = 5,
     out: ReportOut = None,

@@ -137,6 +137,16 @@ ArchOption = Annotated[str, typer.Option(help="Taichi architecture: auto, cpu or
 PrecisionOption = Annotated[str, typer.Option(help="f32 (default) or f64.")]
 DeterministicOption = Annotated[bool, typer.Option(help="One CPU thread: bit-reproducible, slower.")]
 
+#: soil identification's K on the command lines: a fit read on 8 reconstructions of each start soil
+#: reads at a floor of 0.26-0.34 mm on the smoothed yardstick (docs/identification.md; 1: 0.5-0.95 mm)
+IDENTIFY_SAMPLINGS = 8
+IdentifySamplingsOption = Annotated[int, typer.Option(
+    help="Reconstructions of each start soil averaged (K), in batches of environments: 8 reads the fit "
+         "at a floor of 0.26-0.34 mm (1: 0.5-0.95 mm).")]
+IdentifyGradientSamplingsOption = Annotated[int | None, typer.Option(
+    help="The steps' gradient from the first this many of the K (default: all; the loss, the choice of "
+         "iterate and the floor read all K).")]
+
 
 def runtime_options(arch: str, precision: str, deterministic: bool) -> dict:
     """The simulator's runtime keywords from the command line's options, checked."""

@@ -18,23 +18,20 @@ from typing import Annotated
 
 import typer
 
-from celebi.cli import ArchOption, DeterministicOption, PrecisionOption, runtime_options
+from celebi.cli import (
+    IDENTIFY_SAMPLINGS,
+    ArchOption,
+    DeterministicOption,
+    IdentifyGradientSamplingsOption,
+    IdentifySamplingsOption,
+    PrecisionOption,
+    runtime_options,
+)
 from celebi.config_io import parse_list
 from celebi.errors import exit_codes
 from celebi.report import new_run_folder
 
 identify_app = typer.Typer(help="Identify the soil from executions: fit, study.", no_args_is_help=True)
-
-#: the command lines' K: a fit of executions read on 8 reconstructions of each start soil reads at a
-#: floor of 0.26-0.34 mm on the smoothed yardstick (docs/identification.md; 1 reading: 0.5-0.95 mm)
-SAMPLINGS = 8
-SamplingsOption = Annotated[int, typer.Option(
-    help="Reconstructions of each start soil averaged (K), in batches of environments: 8 reads the fit "
-         "at a floor of 0.26-0.34 mm (1: 0.5-0.95 mm).")]
-GradientSamplingsOption = Annotated[int | None, typer.Option(
-    help="The steps' gradient from the first this many of the K (default: all; the loss, the choice of "
-         "iterate and the floor read all K).")]
-
 
 def config_from_options(parameters: str | None, iterations: int, learning_rate: float, samplings: int,
                         profile_points: int, prior_weight_mm: float, seed: int, particles: int | None = None,
@@ -64,8 +61,8 @@ def fit_command(
              "floor_friction; also youngs_modulus, density).")] = None,
     iterations: Annotated[int, typer.Option(help="Gradient steps.")] = 15,
     learning_rate: Annotated[float, typer.Option(help="Step size, normalised units (Adam).")] = 0.1,
-    samplings: SamplingsOption = SAMPLINGS,
-    gradient_samplings: GradientSamplingsOption = None,
+    samplings: IdentifySamplingsOption = IDENTIFY_SAMPLINGS,
+    gradient_samplings: IdentifyGradientSamplingsOption = None,
     profile_points: Annotated[int, typer.Option(
         help="Points of each parameter's loss profile (0: none).")] = 5,
     prior_weight_mm: Annotated[float, typer.Option(help="The prior's penalty at one σ (mm of loss).")] = 0.02,
@@ -100,7 +97,7 @@ def study_command(
     json_path: Annotated[Path | None, typer.Option("--json", help="Also write the numbers here (e.g. "
                                                    "docs/data/identification_study.json).")] = None,
     iterations: Annotated[int, typer.Option(help="Gradient steps of each fit.")] = 15,
-    samplings: SamplingsOption = SAMPLINGS,
+    samplings: IdentifySamplingsOption = IDENTIFY_SAMPLINGS,
     several: Annotated[int, typer.Option(help="Executions of the several-execution fit (1-3).")] = 3,
     arch: ArchOption = "auto",
     precision: PrecisionOption = "f32",
