@@ -66,7 +66,7 @@ if __name__ == "__main__":
     import sys
     import tempfile
 
-    from tests.sim.single_env_reference import cpu_name
+    from tests.host import cpu_name
 
     os.environ.setdefault("TI_ADVANCED_OPTIMIZATION", "0")  # the suite's float64 build (tests/conftest.py)
 
@@ -75,7 +75,10 @@ if __name__ == "__main__":
     with tempfile.TemporaryDirectory() as d:
         now = run_all(Path(d), methods)
     if methods:  # only these methods' entries change (in this machine's variant)
-        mine = next(v for v in variants() if v["cpu"] == cpu_name())["runs"]
+        mine = next((v["runs"] for v in variants() if v["cpu"] == cpu_name()), None)
+        if mine is None:
+            sys.exit(f"no recorded variant for this CPU ({cpu_name()!r}) to change some methods of: record "
+                     "every method first (python -m tests.optim.recorded_runs --add)")
         now = {t: mine[t] | now[t] for t in mine}
     kept = variants() if add else []
     RECORDED.write_text(json.dumps({"variants": [*kept, {"cpu": cpu_name(), "runs": now}]}, indent=1) + "\n")

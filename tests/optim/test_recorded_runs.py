@@ -12,7 +12,7 @@ from tests.optim.recorded_runs import TASKS, run_all, variants
 def test_every_method_repeats_its_recorded_run_bit_for_bit(tmp_path):
     """Bit for bit the runs of one of the kinds of CPU recorded (tests/optim/recorded_runs.py)."""
     from celebi.optim import METHODS
-    from tests.sim.single_env_reference import cpu_name
+    from tests.host import cpu_name
 
     recorded = variants()
     for v in recorded:

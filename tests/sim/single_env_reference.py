@@ -19,6 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
+from tests.host import cpu_name
+
 from .conftest import make_sim, tiny_scene
 
 DATA = Path(__file__).parent / "data" / "single_env_reference.json"
@@ -84,19 +86,6 @@ def record() -> dict:
         finally:
             sim.close()
     return out
-
-
-def cpu_name() -> str:
-    """The host CPU's model name (what a variant was recorded on)."""
-    import platform
-
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def variants() -> list[dict]:

@@ -12,9 +12,10 @@ from celebi.errors import ConfigError
 from celebi.geometry import Pose
 from celebi.sim import batch_size
 from celebi.sim.sampling import sample_box
+from tests.host import cpu_name
 
 from .conftest import make_sim
-from .single_env_reference import case_scene, cpu_name, dig_controls, loss_seed, run_case, variants
+from .single_env_reference import case_scene, dig_controls, loss_seed, run_case, variants
 
 B = 3
 
