@@ -25,6 +25,7 @@ with Gaussian noise — what hand-eye calibration detects the board in.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import time
 from dataclasses import dataclass, field
@@ -93,6 +94,7 @@ class SimDepthCamera(Camera):
         self._plate = Box("board_plate", (w / 2, h / 2, PLATE_THICKNESS_M / 2),
                           (w / 2 + b.margin_m, h / 2 + b.margin_m, PLATE_THICKNESS_M / 2))
         self._board_image: np.ndarray | None = None  # made on the first image capture
+        self._last_surface: tuple | None = None  # (key, heights) of the last render (`_surface`)
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -216,6 +218,24 @@ class SimDepthCamera(Camera):
                             borderMode=cv2.BORDER_CONSTANT, borderValue=255.0).reshape(-1)[:n]
         return np.where(face, texture, GREY["plate"])
 
+    def _surface(self, particles: np.ndarray, spacing_m: float, grid: HeightMapGrid) -> np.ndarray:
+        """The soil's heights on the camera's fine ``grid``: the model's definition of the surface
+        (`SoilSurface.of_scene`: the world's lattice spacing and particle volume, mirrored at the
+        container's walls). Kept for the last particles seen: a world at rest (the robot idle while
+        a model computes: most of a loop) is rendered by the preview every second, and the surface
+        is ~80 % of a render's time."""
+        key = (hashlib.blake2b(np.ascontiguousarray(particles).tobytes(), digest_size=16).digest(),
+               particles.shape, float(spacing_m), grid)
+        if self._last_surface is not None and self._last_surface[0] == key:
+            return self._last_surface[1]
+        size = self.config.hardware.cell.container.size
+        bounds = (0.0, float(size[0]), 0.0, float(size[1]))
+        surface = SoilSurface(grid, spacing_m, particle_volume_m3=spacing_m**3, bounds_m=bounds)
+        heights = surface.heights(particles)
+        heights.flags.writeable = False  # shared by the renders of the same particles
+        self._last_surface = (key, heights)
+        return heights
+
     def render(
         self,
         particles: np.ndarray,
@@ -228,11 +248,7 @@ class SimDepthCamera(Camera):
         s, hw = self.config.sim.camera, self.config.hardware
         size = hw.cell.container.size
         grid = HeightMapGrid.covering(size[:2], s.surface_cell_m)
-        # the model's definition of the soil's surface (`SoilSurface.of_scene`: the world's lattice
-        # spacing and particle volume, mirrored at the container's walls), on the camera's finer grid
-        bounds = (0.0, float(size[0]), 0.0, float(size[1]))
-        surface = SoilSurface(grid, spacing_m, particle_volume_m3=spacing_m**3, bounds_m=bounds)
-        surface = surface.heights(particles)
+        surface = self._surface(particles, spacing_m, grid)
         cTcam = self._container_T_camera()
         o, d = cTcam[:3, 3], self._rays @ cTcam[:3, :3].T
         if np.any(d[:, 2] >= 0):

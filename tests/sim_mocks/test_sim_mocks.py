@@ -240,3 +240,22 @@ def test_protective_stop_fault_decelerates_and_blocks_motion_until_unlocked(robo
         )
     finally:
         arm.close()
+
+
+def test_a_render_of_unchanged_soil_reuses_its_surface_and_a_changed_one_is_rendered_anew(monkeypatch):
+    """The preview renders a world at rest every second: the same particles give the same points
+    without the surface computed again; other particles give a fresh camera's points."""
+    import sim_mocks.sim_camera as sim_camera
+
+    made = []
+    heights = sim_camera.SoilSurface.heights
+    monkeypatch.setattr(sim_camera.SoilSurface, "heights", lambda self, x: made.append(1) or heights(self, x))
+    camera = SimDepthCamera(SimDepthCameraConfig(sim=_sim(depth_noise_m=0.0, missing_fraction=0.0)))
+    flat, higher = _lattice(0.045), _lattice(0.055)
+    first = camera.render(flat, 0.01, np.random.default_rng(0))
+    np.testing.assert_array_equal(camera.render(flat.copy(), 0.01, np.random.default_rng(0)), first)
+    assert len(made) == 1
+    moved = camera.render(higher, 0.01, np.random.default_rng(0))
+    fresh = SimDepthCamera(SimDepthCameraConfig(sim=_sim(depth_noise_m=0.0, missing_fraction=0.0)))
+    np.testing.assert_array_equal(moved, fresh.render(higher, 0.01, np.random.default_rng(0)))
+    assert len(made) == 3 and np.median(first[:, 2]) - np.median(moved[:, 2]) > 0.005  # 1 cm nearer
