@@ -2,7 +2,8 @@
 
     celebi identify fit runs/exec/push-0.npz runs/exec/push-1.npz --scene my_scene.toml \\
         --parameters friction_angle_deg,tool_friction --iterations 20 --out runs/identify-lab
-    celebi identify study --out runs/identify-study --json docs/data/identification_study.json
+    celebi identify study --out docs/data/identification_study --json docs/data/identification_study.json
+    celebi identify plots docs/data/identification_study/fit-*.json --out docs/figures/identification_study
 
 The execution format is `celebi.identify.execution`'s (``.npz``). ``fit`` writes ``result.json``
 (the `IdentificationResult`), ``iterations.csv`` (one row per iteration, also written as the fit
@@ -28,7 +29,7 @@ from celebi.cli import (
     runtime_options,
 )
 from celebi.config_io import parse_list
-from celebi.errors import exit_codes
+from celebi.errors import ConfigError, exit_codes
 from celebi.report import new_run_folder
 
 identify_app = typer.Typer(help="Identify the soil from executions: fit, study.", no_args_is_help=True)
@@ -89,13 +90,38 @@ def fit_command(
                    runtime=runtime, echo=typer.echo)
 
 
+@identify_app.command("plots")
+@exit_codes()
+def plots_command(
+    results: Annotated[list[Path], typer.Argument(help="Saved fits (result.json, or a study's fit-*.json).")],
+    out: Annotated[Path, typer.Option(help="Folder for the figures.")] = Path("."),
+) -> None:
+    """Redraw fits' figures from their saved results: ``<name>-profiles.png`` and ``<name>-history.png``
+    for each (e.g. the study's committed fits into docs/figures/identification_study)."""
+    from pydantic import ValidationError
+
+    from celebi.identify.plots import save_result_figures
+    from celebi.identify.result import IdentificationResult
+
+    for path in results:
+        if not path.is_file():
+            raise ConfigError(f"no such fit result: {path}")
+        try:
+            result = IdentificationResult.load_json(path)
+        except (ValidationError, ValueError) as e:
+            raise ConfigError(f"{path} is not a saved fit (IdentificationResult): {e}") from None
+        for written in save_result_figures(result, out, f"{path.stem}-"):
+            typer.echo(f"wrote {written}")
+
+
 @identify_app.command("study")
 @exit_codes()
 def study_command(
     out: Annotated[Path | None, typer.Option(
         help="Folder for executions and fits (default: runs/...).")] = None,
-    json_path: Annotated[Path | None, typer.Option("--json", help="Also write the numbers here (e.g. "
-                                                   "docs/data/identification_study.json).")] = None,
+    json_path: Annotated[Path | None, typer.Option("--json", help="Write the numbers here (e.g. "
+                                                   "docs/data/identification_study.json; default: "
+                                                   "OUT/study.json).")] = None,
     iterations: Annotated[int, typer.Option(help="Gradient steps of each fit.")] = 15,
     samplings: IdentifySamplingsOption = IDENTIFY_SAMPLINGS,
     several: Annotated[int, typer.Option(help="Executions of the several-execution fit (1-3).")] = 3,
@@ -111,11 +137,9 @@ def study_command(
     out = out if out is not None else new_run_folder("identify-study")
     runtime = runtime_options(arch, precision, deterministic)
     numbers = run_study(config, several=several, out=out, runtime=runtime, progress=True)
-    text = json.dumps(numbers, indent=2)
-    (out / "study.json").write_text(text)
-    if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(text + "\n")
+    json_path = json_path if json_path is not None else out / "study.json"
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(numbers, indent=2) + "\n")
     for label, fit in numbers["fits"].items():
         errs = ", ".join(f"{n} {e:+.3g}" for n, e in fit["errors"].items())
         typer.echo(f"fit on {label} ({len(fit['executions'])}): errors {errs}")

@@ -95,5 +95,16 @@ def save_history_png(path: str | Path, result: IdentificationResult) -> Path:
     return _save(fig, path)
 
 
+def save_result_figures(result: IdentificationResult, folder: str | Path, stem: str = "") -> list[Path]:
+    """A fit's figures from its result alone: ``<stem>profiles.png`` (when it has loss profiles) and
+    ``<stem>history.png`` in ``folder`` — what `celebi identify fit` writes, and what `celebi identify
+    plots` redraws from a saved ``result.json``."""
+    folder = Path(folder)
+    paths = [save_history_png(folder / f"{stem}history.png", result)]
+    if any(r.profile for r in result.reports.values()):
+        paths.insert(0, save_profiles_png(folder / f"{stem}profiles.png", result))
+    return paths
+
+
 def _save(fig, path, tight: bool = True) -> Path:
     return save_figure(fig, path, dpi=110, tight=tight)

@@ -22,7 +22,7 @@ from celebi.identify.result import IdentificationResult
 def fit_and_report(executions: Sequence[Execution], scene, config: IdentifyConfig, out: Path, *,
                    runtime: dict | None = None, echo: Callable[[str], None] = print) -> IdentificationResult:
     """Fit ``config.parameters`` of ``scene``'s soil to ``executions``, writing the report into ``out``."""
-    from celebi.identify.plots import save_history_png, save_maps_png, save_profiles_png
+    from celebi.identify.plots import save_maps_png, save_result_figures
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -38,8 +38,7 @@ def fit_and_report(executions: Sequence[Execution], scene, config: IdentifyConfi
     result.save_json(out / "result.json")
     result.save_csv(out / "iterations.csv")
     save_maps_png(out / "maps.png", list(executions), fit.maps_start, fit.maps_fit, result)
-    save_profiles_png(out / "profiles.png", result)
-    save_history_png(out / "history.png", result)
+    save_result_figures(result, out)
     for name in result.parameters:
         rep = result.reports[name]
         width = "not determined" if rep.half_width is None else f"±{rep.half_width:.3g} {rep.unit}"

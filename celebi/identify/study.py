@@ -119,11 +119,15 @@ def run_study(config: IdentifyConfig, *, several: int = 3, out: Path | None = No
 
 def _fit(model, scene, chosen: list[Execution], config: IdentifyConfig, model_start: dict, truth: dict,
          out: Path | None, label: str, progress: bool) -> dict:
-    """One fit of the study from the model's start soil: its numbers, its result saved under ``out``."""
+    """One fit of the study from the model's start soil: its numbers; its result and figures saved
+    under ``out`` (``fit-<label>.json``, ``fit-<label>-profiles.png``, ``fit-<label>-history.png``)."""
+    from celebi.identify.plots import save_result_figures
+
     apply_values(model, model_start)
     result = Identification(chosen, scene, config, sim=model).run(progress=progress)
     if out is not None:
         result.save_json(out / f"fit-{label}.json")
+        save_result_figures(result, out, f"fit-{label}-")
     return {
         "executions": [e.name for e in chosen],
         "values": result.values,

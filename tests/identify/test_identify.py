@@ -100,11 +100,21 @@ def test_the_command_fits_execution_files_and_writes_its_report(fitted, tmp_path
     run = CliRunner().invoke(app, args)
     assert run.exit_code == 0, run.output
     assert "friction_angle_deg: 30 →" in run.output
-    written = ("result.json", "iterations.csv", "iterations.jsonl", "maps.png", "profiles.png", "history.png")
+    written = ("result.json", "iterations.csv", "iterations.jsonl", "maps.png", "history.png")
     for name in written:
         assert (out / name).is_file(), name
+    assert not (out / "profiles.png").exists()  # --profile-points 0: no profiles to draw
     assert len((out / "iterations.jsonl").read_text().splitlines()) == 2
     assert json.loads((out / "result.json").read_text())["parameters"] == ["friction_angle_deg"]
+    # a saved fit's figures are redrawn from its result alone (the study's committed fits, say)
+    fitted[3].save_json(tmp_path / "fixture-fit.json")  # the fixture's fit has loss profiles
+    redrawn = CliRunner().invoke(app, ["identify", "plots", str(out / "result.json"),
+                                       str(tmp_path / "fixture-fit.json"), "--out", str(tmp_path / "figs")])
+    assert redrawn.exit_code == 0, redrawn.output
+    names = sorted(p.name for p in (tmp_path / "figs").iterdir())
+    assert names == ["fixture-fit-history.png", "fixture-fit-profiles.png", "result-history.png"]
+    bad = CliRunner().invoke(app, ["identify", "plots", str(out / "iterations.csv")])
+    assert bad.exit_code == 2 and "is not a saved fit" in bad.output
 
 
 def _toml(data: dict) -> str:
