@@ -94,7 +94,7 @@ class SimDepthCamera(Camera):
         self._plate = Box("board_plate", (w / 2, h / 2, PLATE_THICKNESS_M / 2),
                           (w / 2 + b.margin_m, h / 2 + b.margin_m, PLATE_THICKNESS_M / 2))
         self._board_image: np.ndarray | None = None  # made on the first image capture
-        self._last_surface: tuple | None = None  # (key, heights) of the last render (`_surface`)
+        self._last_depths: tuple | None = None  # (key, (depth, inside)) of the last render (`_depths`)
 
     @property
     def intrinsics(self) -> CameraIntrinsics:
@@ -218,24 +218,6 @@ class SimDepthCamera(Camera):
                             borderMode=cv2.BORDER_CONSTANT, borderValue=255.0).reshape(-1)[:n]
         return np.where(face, texture, GREY["plate"])
 
-    def _surface(self, particles: np.ndarray, spacing_m: float, grid: HeightMapGrid) -> np.ndarray:
-        """The soil's heights on the camera's fine ``grid``: the model's definition of the surface
-        (`SoilSurface.of_scene`: the world's lattice spacing and particle volume, mirrored at the
-        container's walls). Kept for the last particles seen: a world at rest (the robot idle while
-        a model computes: most of a loop) is rendered by the preview every second, and the surface
-        is ~80 % of a render's time."""
-        key = (hashlib.blake2b(np.ascontiguousarray(particles).tobytes(), digest_size=16).digest(),
-               particles.shape, float(spacing_m), grid)
-        if self._last_surface is not None and self._last_surface[0] == key:
-            return self._last_surface[1]
-        size = self.config.hardware.cell.container.size
-        bounds = (0.0, float(size[0]), 0.0, float(size[1]))
-        surface = SoilSurface(grid, spacing_m, particle_volume_m3=spacing_m**3, bounds_m=bounds)
-        heights = surface.heights(particles)
-        heights.flags.writeable = False  # shared by the renders of the same particles
-        self._last_surface = (key, heights)
-        return heights
-
     def render(
         self,
         particles: np.ndarray,
@@ -244,12 +226,38 @@ class SimDepthCamera(Camera):
         container_T_tool: np.ndarray | None = None,
     ) -> np.ndarray:
         """Points (M, 3) in the camera frame where the pixels' rays first meet the soil surface or,
-        with ``container_T_tool``, the shovel."""
+        with ``container_T_tool``, the shovel; each capture's own noise and missing pixels on top."""
+        s = self.config.sim.camera
+        depth, inside = self._depths(particles, spacing_m, container_T_tool)
+        keep = inside & (rng.random(len(depth)) >= s.missing_fraction)
+        depth = (
+            depth[keep] + rng.normal(0.0, s.depth_noise_m, int(keep.sum()))
+            if s.depth_noise_m
+            else depth[keep]
+        )
+        return (self._rays[keep] * depth[:, None]).astype(np.float32)
+
+    def _depths(self, particles: np.ndarray, spacing_m: float,
+                container_T_tool: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """Each pixel's noiseless depth and whether its ray meets anything, kept for the last scene
+        seen: the preview renders a world at rest (the robot idle while a model computes: most of a
+        loop) every second, and these are all of a render's time but its noise."""
+        cTcam = self._container_T_camera()
+        tool = None if container_T_tool is None else np.asarray(container_T_tool, dtype=float)
+        digest = hashlib.blake2b(digest_size=16)
+        for part in (np.ascontiguousarray(particles), cTcam, tool if tool is not None else np.empty(0)):
+            digest.update(np.ascontiguousarray(part).tobytes())
+        key = (digest.digest(), np.shape(particles), float(spacing_m), tool is None)
+        if self._last_depths is not None and self._last_depths[0] == key:
+            return self._last_depths[1]
         s, hw = self.config.sim.camera, self.config.hardware
         size = hw.cell.container.size
         grid = HeightMapGrid.covering(size[:2], s.surface_cell_m)
-        surface = self._surface(particles, spacing_m, grid)
-        cTcam = self._container_T_camera()
+        # the model's definition of the soil's surface (`SoilSurface.of_scene`: the world's lattice
+        # spacing and particle volume, mirrored at the container's walls), on the camera's finer grid
+        bounds = (0.0, float(size[0]), 0.0, float(size[1]))
+        surface = SoilSurface(grid, spacing_m, particle_volume_m3=spacing_m**3, bounds_m=bounds)
+        surface = surface.heights(particles)
         o, d = cTcam[:3, 3], self._rays @ cTcam[:3, :3].T
         if np.any(d[:, 2] >= 0):
             raise ValueError(
@@ -264,18 +272,15 @@ class SimDepthCamera(Camera):
                 inside, surface[np.clip(ix, 0, grid.shape[0] - 1), np.clip(iy, 0, grid.shape[1] - 1)], z
             )
         solids = [ray_box_depths(o, d, np.eye(4), self._walls())]
-        if container_T_tool is not None:
-            solids.append(ray_box_depths(o, d, np.asarray(container_T_tool), hw.cell.shovel.boxes()))
+        if tool is not None:
+            solids.append(ray_box_depths(o, d, tool, hw.cell.shovel.boxes()))
         for hit in solids:
             in_front = hit < np.where(inside, depth, np.inf)
             depth, inside = np.where(in_front, hit, depth), inside | in_front
-        keep = inside & (rng.random(len(d)) >= s.missing_fraction)
-        depth = (
-            depth[keep] + rng.normal(0.0, s.depth_noise_m, int(keep.sum()))
-            if s.depth_noise_m
-            else depth[keep]
-        )
-        return (self._rays[keep] * depth[:, None]).astype(np.float32)
+        for array in (depth, inside):
+            array.flags.writeable = False  # shared by the renders of the same scene
+        self._last_depths = (key, (depth, inside))
+        return depth, inside
 
 
 def ray_box_depths(origin: np.ndarray, directions: np.ndarray, frame_T_tool: np.ndarray, boxes) -> np.ndarray:

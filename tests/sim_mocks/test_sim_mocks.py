@@ -242,9 +242,10 @@ def test_protective_stop_fault_decelerates_and_blocks_motion_until_unlocked(robo
         arm.close()
 
 
-def test_a_render_of_unchanged_soil_reuses_its_surface_and_a_changed_one_is_rendered_anew(monkeypatch):
-    """The preview renders a world at rest every second: the same particles give the same points
-    without the surface computed again; other particles give a fresh camera's points."""
+def test_a_render_of_an_unchanged_scene_is_reused_and_a_changed_one_is_rendered_anew(monkeypatch):
+    """The preview renders a world at rest every second: the same particles and tool pose give the
+    same points without the surface computed again; other particles, or the shovel moved into view,
+    give a fresh camera's points."""
     import sim_mocks.sim_camera as sim_camera
 
     made = []
@@ -259,3 +260,7 @@ def test_a_render_of_unchanged_soil_reuses_its_surface_and_a_changed_one_is_rend
     fresh = SimDepthCamera(SimDepthCameraConfig(sim=_sim(depth_noise_m=0.0, missing_fraction=0.0)))
     np.testing.assert_array_equal(moved, fresh.render(higher, 0.01, np.random.default_rng(0)))
     assert len(made) == 3 and np.median(first[:, 2]) - np.median(moved[:, 2]) > 0.005  # 1 cm nearer
+    over = Pose((0.12, 0.06, 0.08)).matrix()  # the shovel upright, its tip 3 cm above the soil
+    shovel = camera.render(higher, 0.01, np.random.default_rng(0), over)
+    np.testing.assert_array_equal(shovel, fresh.render(higher, 0.01, np.random.default_rng(0), over))
+    assert len(made) == 5 and np.min(shovel[:, 2]) < np.min(moved[:, 2]) - 0.02  # the shovel is nearer
