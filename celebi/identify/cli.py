@@ -94,7 +94,8 @@ def fit_command(
 @exit_codes()
 def plots_command(
     results: Annotated[list[Path], typer.Argument(help="Saved fits (result.json, or a study's fit-*.json).")],
-    out: Annotated[Path, typer.Option(help="Folder for the figures.")] = Path("."),
+    out: Annotated[Path | None, typer.Option(
+        help="Folder for the figures (default: a new runs/identify-plots-<time>).")] = None,
 ) -> None:
     """Redraw fits' figures from their saved results: ``<name>-profiles.png`` and ``<name>-history.png``
     for each (e.g. the study's committed fits into docs/figures/identification_study)."""
@@ -103,6 +104,7 @@ def plots_command(
     from celebi.identify.plots import save_result_figures
     from celebi.identify.result import IdentificationResult
 
+    out = out if out is not None else new_run_folder("identify-plots")
     for path in results:
         if not path.is_file():
             raise ConfigError(f"no such fit result: {path}")
