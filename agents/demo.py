@@ -27,7 +27,7 @@ PREFIX = "celebi/demo"
 
 # causal guidance, as the packaged loop: the excavation map on the loop's model (30 rollouts) is cached
 # after the first demo, the levelling map (24, from the measured result) is made each time — both on the
-# model's batch simulator (1,341 s for a demo with it cached: docs/benchmarks.md, "The demo")
+# model's batch simulator (1,257 s for a demo with it cached: docs/benchmarks.md, "The demo")
 DEMO_METHOD = "causal"
 
 
