@@ -245,7 +245,7 @@ class SimDepthCamera(Camera):
         cTcam = self._container_T_camera()
         tool = None if container_T_tool is None else np.asarray(container_T_tool, dtype=float)
         digest = hashlib.blake2b(digest_size=16)
-        for part in (np.ascontiguousarray(particles), cTcam, tool if tool is not None else np.empty(0)):
+        for part in (particles, cTcam, tool if tool is not None else np.empty(0)):
             digest.update(np.ascontiguousarray(part).tobytes())
         key = (digest.digest(), np.shape(particles), float(spacing_m), tool is None)
         if self._last_depths is not None and self._last_depths[0] == key:

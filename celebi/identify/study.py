@@ -46,10 +46,11 @@ PUSHES = (
 )
 
 
-def study_scene():
+def study_scene(data: dict | None = None):
+    """The scene of ``data`` (a scene dict; default `STUDY_SCENE`)."""
     from celebi.sim import scene_from_dict
 
-    return scene_from_dict(STUDY_SCENE)
+    return scene_from_dict(STUDY_SCENE if data is None else data)
 
 
 def make_executions(world, grid, out: Path | None = None, pushes: Sequence[Push] = PUSHES) -> list[Execution]:
@@ -76,7 +77,7 @@ def run_study(config: IdentifyConfig, *, several: int = 3, out: Path | None = No
     executions are written under ``out`` if given. ``scene`` (a scene dict, default `STUDY_SCENE`)
     and ``pushes`` (the last one held out) replace the study's own, e.g. for a smaller test."""
     from celebi.perception.grid import default_grid
-    from celebi.sim import Simulator, scene_from_dict
+    from celebi.sim import Simulator
     from celebi.tasks.rollout import default_batch_size
 
     if not 1 <= several <= len(pushes) - 1:
@@ -84,7 +85,7 @@ def run_study(config: IdentifyConfig, *, several: int = 3, out: Path | None = No
                           f"got {several}")
     t0 = time.perf_counter()
     scene_dict = STUDY_SCENE if scene is None else scene
-    scene_ = scene_from_dict(scene_dict)
+    scene_ = study_scene(scene_dict)
     grid = default_grid(scene_.container.size[:2])
     runtime = runtime or {}
     world = Simulator(scene_, **runtime)
