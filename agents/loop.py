@@ -40,7 +40,7 @@ from celebi.config_io import ConfigModel, load_config_over_defaults
 from celebi.errors import ConfigError
 from celebi.identify.fit import check_parameter_names
 from celebi.identify.parameters import DEFAULT_PARAMETERS
-from celebi.perception.floor import format_floor
+from celebi.perception.floor import DECISION_FLOOR_M, format_floor
 from celebi.sim.runtime import Arch
 from celebi.tasks.task import GridSpec, Task, TaskSpec
 
@@ -60,8 +60,19 @@ class ModelConfig(ConfigModel):
     deterministic: bool = False  # one CPU thread: bit-identical rollouts and fits (tests)
     scene_overrides: dict[str, dict] = Field(default_factory=dict)
     # the predictions are the mean of this many samplings of the measured soil (the optimiser's
-    # rollouts use the first): the prediction's floor falls as 1/√K (celebi.perception.floor)
+    # rollouts use the first): the prediction's floor falls as 1/√K (celebi.perception.floor) ...
     samplings: Annotated[int, Field(ge=1, le=64)] = 8
+    # ... and while it is above max_floor_mm, of further samplings, a batch of the model's environments
+    # at a time, up to max_samplings (= samplings: K fixed) — celebi.tasks.reading.rollout_to_floor
+    max_samplings: Annotated[int, Field(ge=1, le=64)] = 16
+    max_floor_mm: Annotated[float, Field(gt=0.0, le=10.0)] = DECISION_FLOOR_M * 1e3
+
+    @model_validator(mode="after")
+    def _max_samplings_from_samplings(self) -> ModelConfig:
+        if self.max_samplings < self.samplings:
+            raise ValueError(f"model.max_samplings = {self.max_samplings} must lie in "
+                             f"[model.samplings = {self.samplings}, 64]: a prediction only adds samplings")
+        return self
 
 
 class LoopIdentifyConfig(ConfigModel):
@@ -161,6 +172,8 @@ class RoundRecord:
     prediction_error_planned_m: float
     prediction_floor_ideal_m: float | None
     prediction_floor_planned_m: float | None
+    prediction_samplings_ideal: int  # the samplings each prediction read to reach its floor
+    prediction_samplings_planned: int
     measured_features: dict
     target_features: dict
     execution: dict
@@ -347,6 +360,8 @@ def run_loop(
                     prediction_error_planned_m=err_planned,
                     prediction_floor_ideal_m=ideal.floor_m,
                     prediction_floor_planned_m=planned.floor_m,
+                    prediction_samplings_ideal=ideal.samplings,
+                    prediction_samplings_planned=planned.samplings,
                     measured_features=m.features_dict(metrics.features),
                     target_features=m.features_dict(metrics.target_features),
                     execution=result_dict(ack, result),
@@ -378,8 +393,9 @@ def run_loop(
                     f"{rec.predicted_loss_ideal * 1e3:.2f} mm (ideal timing) / "
                     f"{rec.predicted_loss_planned * 1e3:.2f} mm (planned); prediction error "
                     f"{rec.prediction_error_ideal_m * 1e3:.2f} / "
-                    f"{rec.prediction_error_planned_m * 1e3:.2f} mm (predictions: mean of "
-                    f"{config.model.samplings} samplings of the model's soil, {format_floor(ideal.floor_m)})"
+                    f"{rec.prediction_error_planned_m * 1e3:.2f} mm (predictions: means of "
+                    f"{ideal.samplings} / {planned.samplings} samplings of the model's soil, "
+                    f"{format_floor(ideal.floor_m)} / {format_floor(planned.floor_m)})"
                 )
                 save_loss_plot(report / "loss.png", records)
                 (report / "loop.json").write_text(

@@ -27,6 +27,7 @@ import numpy as np
 
 from agents.devices.worker import WorkerProcess
 from celebi.perception import HeightMapGrid
+from celebi.perception.floor import DECISION_FLOOR_M
 from celebi.tasks.rollout import RolloutResult
 from celebi.tasks.task import Task
 from hw.config import HardwareConfig
@@ -51,6 +52,8 @@ class SoilModel:
         self.sim = Simulator(scene, **self.runtime)
         self.n = self.sim.n_particles
         self.starts = [self.sim.particles()]
+        self.samplings = 1  # the start soils of the last restart a prediction reads first
+        self._measured: tuple[np.ndarray, HeightMapGrid, int] | None = None
         self._batch = None
         self.kin = CellKinematics(
             load_model(hardware.cell.shovel.flange_T_tool), hardware.cell.container.base_T_container
@@ -66,7 +69,7 @@ class SoilModel:
         from celebi.sim import Simulator
         from celebi.tasks.rollout import default_batch_size
 
-        size = default_batch_size(len(self.starts) if n_rollouts is None else n_rollouts, self.n)
+        size = default_batch_size(self.samplings if n_rollouts is None else n_rollouts, self.n)
         if size == 1:
             return self.sim
         if self._batch is None or self._batch.n_envs != size:
@@ -95,12 +98,28 @@ class SoilModel:
 
     def restart_from(self, heights: np.ndarray, grid: HeightMapGrid, seed: int = 0, samplings: int = 1):
         """Rebuild the model's soil from a measured height map, ``samplings`` ways (the first, from
-        ``seed``, is the one the optimiser rolls out; predictions read all); returns the first."""
+        ``seed``, is the one the optimiser rolls out; predictions read all, and more if their floor asks
+        for them: `start_soil`); returns the first."""
+        self._measured = (np.asarray(heights, dtype=float), grid, seed)
+        self.starts, self.samplings = [], samplings
+        for k in range(samplings):
+            self.start_soil(k)
+        return self.starts[0]
+
+    def start_soil(self, k: int) -> np.ndarray:
+        """The ``k``-th reconstruction of the last measured map (seed ``seed + 1000 k``: the same soils
+        whichever reading asks for them first), made when first asked for."""
         from celebi.perception.reconstruct import reconstruct_fixed_count
 
-        self.starts = [reconstruct_fixed_count(heights, grid, self.scene, self.n, seed + 1000 * k)
-                       for k in range(samplings)]
-        return self.starts[0]
+        if self._measured is None:
+            if k == 0:
+                return self.starts[0]
+            raise ValueError("the model has not been restarted from a measurement: it has one start soil")
+        heights, grid, seed = self._measured
+        while len(self.starts) <= k:
+            self.starts.append(reconstruct_fixed_count(heights, grid, self.scene, self.n,
+                                                       seed + 1000 * len(self.starts)))
+        return self.starts[k]
 
     def planned_poses(self, task: Task, theta) -> np.ndarray:
         """The tool's container-frame poses along the robot's planned trajectory of Θ, one per
@@ -112,13 +131,18 @@ class SoilModel:
         samples = traj.q[resample_indices(len(traj), traj.dt_s, self.scene.time.dt)]
         return np.stack([self.kin.container_T_tool(q) for q in samples])
 
-    def predict(self, task: Task, theta, planned: bool = False) -> RolloutResult:
+    def predict(self, task: Task, theta, planned: bool = False, *, max_floor_m: float = DECISION_FLOOR_M,
+                max_samplings: int | None = None) -> RolloutResult:
         """The mean predicted height map over the samplings of the last restart (ideal or planned
-        timing), its loss and its floor."""
-        from celebi.tasks.rollout import expected_rollout
+        timing), its loss and its floor; while that floor is above ``max_floor_m``, over further
+        reconstructions of the same measurement, a batch at a time, up to ``max_samplings`` in all
+        (None: the restart's samplings only) — `celebi.tasks.reading.rollout_to_floor`."""
+        from celebi.tasks.reading import rollout_to_floor
 
         poses = self.planned_poses(task, theta) if planned else None
-        return expected_rollout(task, theta, sim=self.batch_sim(), starts=self.starts, tool_poses=poses)
+        return rollout_to_floor(task, theta, self.batch_sim(), self.start_soil, samplings=self.samplings,
+                                max_samplings=self.samplings if max_samplings is None else max_samplings,
+                                max_floor_m=max_floor_m, tool_poses=poses)
 
 
 class LoopModel:
@@ -171,8 +195,12 @@ class LoopModel:
         return opt.recommendation(), [r.loss_m for r in records], list(reasons)
 
     def predict(self, theta: np.ndarray) -> tuple[RolloutResult, RolloutResult]:
-        """The phase's skill at Θ with the ideal and with the planned timing."""
-        return self.model.predict(self.task, theta), self.model.predict(self.task, theta, planned=True)
+        """The phase's skill at Θ with the ideal and with the planned timing, each read until its floor
+        is at most ``[model] max_floor_mm`` (or ``max_samplings`` are read)."""
+        m = self.config.model
+        kw = {"max_floor_m": m.max_floor_mm * 1e-3, "max_samplings": m.max_samplings}
+        return (self.model.predict(self.task, theta, **kw),
+                self.model.predict(self.task, theta, planned=True, **kw))
 
     def planned_poses(self, theta: np.ndarray) -> np.ndarray:
         return self.model.planned_poses(self.task, theta)

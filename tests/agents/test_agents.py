@@ -643,14 +643,15 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
         method="rmsprop-0.1", excavate=PhaseConfig(iterations=1), level_rounds=0,
     )
     # the coarser model (1 particle per cell, half the packaged model's time, and one sampling of the
-    # measured soil, predicted and refitted: this test is about the loop's process and records, not its
-    # accuracy; the batch of samplings: tests/agents/test_loop_model.py, test_loop_learns.py), refitted
-    # after its one round too
+    # measured soil, predicted — however high its floor — and refitted: this test is about the loop's
+    # process and records, not its accuracy; the batch of samplings and a reading grown to its floor:
+    # tests/agents/test_loop_model.py, test_loop_learns.py), refitted after its one round too
     identify = config.identify.replace(iterations=2, after_last_round=True, samplings=1,
                                        gradient_samplings=None)
     config = config.replace(identify=identify,
                             model=config.model.replace(scene_overrides={"soil": {"particles_per_cell": 1}},
-                                                       deterministic=True, samplings=1))
+                                                       deterministic=True, samplings=1,
+                                                       max_samplings=1))
     tokens = ClientTokens(agent_cell)
     try:
         settings = ZenohSettings(connect=(*agent_cell.settings.connect, tokens.endpoint))
@@ -676,8 +677,10 @@ def test_the_loop_runs_one_round_and_restarts_the_model_from_the_measurement(age
         "prediction_error_ideal_m",
         "prediction_error_planned_m",
         "prediction_floor_ideal_m",
+        "prediction_floor_planned_m",
     ):
         assert 0.0 < rnd[key] < 0.01, f"{key} = {rnd[key]}"
+    assert rnd["prediction_samplings_ideal"] == rnd["prediction_samplings_planned"] == 1  # K fixed at 1
     assert summary["model_particles"] > 1000 and len(rnd["optimised_losses"]) == 1
     measured = np.load(report / "round-1-excavate" / "measured.npy")
     initial = np.load(report / "measured_initial.npy")

@@ -42,7 +42,7 @@ def test_the_loops_prediction_error_falls_once_it_has_refitted_the_soil(tiny_cel
     reconstruction of the start (the refit over K on the model's batch: tests/agents/test_loop_model.py)."""
     from agents.loop import ModelConfig, PhaseConfig, load_loop_config, run_loop
 
-    model = ModelConfig(deterministic=True, samplings=4,
+    model = ModelConfig(deterministic=True, samplings=4, max_samplings=4,
                         scene_overrides={**TINY, "soil": {**TINY["soil"], "particles_per_cell": 1}})
     config = load_loop_config().replace(method="rmsprop-0.1", excavate=PhaseConfig(iterations=0),
                                         level_rounds=0, record=False, model=model)

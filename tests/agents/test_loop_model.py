@@ -50,8 +50,8 @@ def test_the_models_predictions_over_its_samplings_run_in_one_batch_on_the_fitte
         theta = np.array([0.3, -0.2, 0.1, 0.0, 0.2])
         poses = model.planned_poses(task, theta)
 
-        def alone(**kw):
-            return expected_rollout(task, theta, sim=model.sim, starts=model.starts, **kw)
+        def alone(k: int = 3, **kw):
+            return expected_rollout(task, theta, sim=model.sim, starts=model.starts[:k], **kw)
 
         ideal, planned = model.predict(task, theta), model.predict(task, theta, planned=True)
         assert_same_prediction(ideal, alone())
@@ -88,6 +88,21 @@ def test_the_models_predictions_over_its_samplings_run_in_one_batch_on_the_fitte
                                                                   rel=1e-9)
         assert fit.loss_fit_m == pytest.approx(one_at_a_time.loss_fit_m, rel=1e-7)
         assert fit.floor_m == pytest.approx(one_at_a_time.floor_m, rel=1e-6)
+
+        # read to a floor: while the mean map's floor is above the line, further reconstructions of the
+        # same measurement, a batch (4) at a time, up to max_samplings — the prediction those start soils
+        # give one at a time; a line the reading meets stops it there, and nothing more is rebuilt
+        first = model.predict(task, theta)
+        grown = model.predict(task, theta, max_floor_m=1e-9, max_samplings=7)
+        assert grown.samplings == 7 and len(model.starts) == 7
+        assert_same_prediction(grown, alone(7))
+        assert grown.floor_m < first.floor_m  # the floor falls with K
+        assert model.batch_sim() is batch  # still sized for the restart's 3 samplings
+        planned_grown = model.predict(task, theta, planned=True, max_floor_m=1e-9, max_samplings=5)
+        assert_same_prediction(planned_grown, alone(5, tool_poses=poses))
+        assert model.predict(task, theta, max_floor_m=grown.floor_m, max_samplings=11).samplings == 7
+        assert model.predict(task, theta, max_floor_m=first.floor_m, max_samplings=11).samplings == 3
+        assert len(model.starts) == 7
     finally:
         if model._batch is not None:
             model._batch.close()

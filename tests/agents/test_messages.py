@@ -184,3 +184,11 @@ def test_a_loop_toml_lists_only_what_differs_from_the_packaged_one(tmp_path):
     file.write_text("[identify]\nsamplings = 2\n")  # the packaged gradient_samplings (4) is more than 2
     with pytest.raises(ConfigError, match=r"gradient_samplings = 4 must lie in \[1, identify\.samplings = 2"):
         load_loop_config(file)
+    file.write_text("[model]\nsamplings = 20\n")  # more than the packaged max_samplings (16)
+    with pytest.raises(ConfigError, match=r"max_samplings = 16 must lie in \[model\.samplings = 20, 64\]"):
+        load_loop_config(file)
+    file.write_text("[model]\nmax_floor_mm = 0\n")
+    with pytest.raises(ConfigError, match=r"model\.max_floor_mm.*greater than 0"):
+        load_loop_config(file)
+    file.write_text("[model]\nsamplings = 4\nmax_samplings = 4\n")  # K fixed: no reading grows
+    assert load_loop_config(file).model.max_samplings == 4

@@ -166,3 +166,21 @@ def test_runs_of_several_seeds_in_lockstep_are_the_runs_alone(task, sims, method
             if w.grad is not None:
                 np.testing.assert_allclose(g.grad, w.grad, rtol=1e-6, atol=1e-9 * np.abs(w.grad).max())
             assert g.cost_fre == w.cost_fre
+
+
+def test_a_reading_to_a_floor_names_what_it_cannot_read(task, sims):
+    """`rollout_to_floor`'s bad requests name their field and its range before anything rolls out."""
+    from celebi.errors import ConfigError
+    from celebi.tasks.reading import rollout_to_floor
+
+    theta, start = np.zeros(task.skill.n_params), (lambda k: task.initial_particles)
+    for kw, message in (
+        ({"samplings": 4, "max_samplings": 3, "max_floor_m": 3.5e-4}, r"max_samplings = 3 must lie in \["),
+        ({"samplings": 0, "max_samplings": 3, "max_floor_m": 3.5e-4}, r"samplings = 0 must be at"),
+        ({"samplings": 2, "max_samplings": 3, "max_floor_m": 0.0}, r"max_floor_m = 0.0 must be"),
+    ):
+        with pytest.raises(ConfigError, match=message):
+            rollout_to_floor(task, theta, sims[4], start, **kw)
+    with pytest.raises(ConfigError, match=r"tool_poses must have shape"):
+        rollout_to_floor(task, theta, sims[4], start, samplings=2, max_samplings=2, max_floor_m=3.5e-4,
+                         tool_poses=np.eye(4))
