@@ -82,6 +82,13 @@ class SoilModel:
             apply_values(self._batch, changed)
         return self._batch
 
+    def close(self) -> None:
+        """Free both simulators' fields."""
+        if self._batch is not None:
+            self._batch.close()
+            self._batch = None
+        self.sim.close()
+
     def refit(self, executions, config):
         """Fit the soil to ``executions`` (`celebi.identify.identify`, at the model's particle count)
         over ``config.samplings`` reconstructions of each start — K > 1 on the batch simulator, each
