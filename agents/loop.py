@@ -229,6 +229,29 @@ def round_execution(model, task: Task, theta: np.ndarray, before: np.ndarray, af
                      meta={"request_id": request_id, "path": "planned"})
 
 
+def loop_hardware(config: LoopConfig, cell: str | Path | None = None):
+    """The hardware the loop's model and robot path use: ``config``'s hardware config, with ``cell``
+    (a cell TOML or packaged name; default ``config.cell``) as its cell when one is given."""
+    from hw.config import load_hardware_config
+
+    hardware = load_hardware_config(config.hardware_config)
+    cell = config.cell if cell is None else cell
+    if cell is not None:
+        from celebi.cell import load_cell
+
+        hardware = hardware.replace(cell=load_cell(cell))
+    return hardware
+
+
+def model_scene(task: Task, hardware, config: LoopConfig):
+    """The loop model's scene: the task's, with the cell's identified soil, then the loop's own
+    ``[model] scene_overrides``."""
+    from celebi.sim import load_scene
+    from celebi.sim.config import with_cell_soil
+
+    return with_cell_soil(load_scene(task.scene_path()), hardware.cell, config.model.scene_overrides)
+
+
 def _prediction_error(pred: np.ndarray, measured: np.ndarray) -> float:
     return float(np.mean(np.abs(pred - measured)))
 
@@ -247,22 +270,14 @@ def run_loop(
     """The `celebi-agent loop` command; returns the report folder."""
     from agents.loop_model import ModelProcess
     from agents.loop_plots import save_loss_plot, save_round_plot
-    from celebi.sim import load_scene
-    from celebi.sim.config import with_cell_soil
-    from hw.config import load_hardware_config
 
     task = Task.load(task_name)
     if task.kind != "excavate":
         raise ConfigError(f"the loop starts from an excavation task; {task.name} is a {task.kind} task")
     report = report_dir(out, f"loop-{task.name}")
     report.mkdir(parents=True, exist_ok=True)
-    hardware = load_hardware_config(config.hardware_config)
-    if config.cell is not None:
-        from celebi.cell import load_cell
-
-        hardware = hardware.replace(cell=load_cell(config.cell))
-    # the model: the task's scene with the cell's identified soil, then the loop's own overrides
-    scene = with_cell_soil(load_scene(task.scene_path()), hardware.cell, config.model.scene_overrides)
+    hardware = loop_hardware(config)
+    scene = model_scene(task, hardware, config)
     records: list[RoundRecord] = []
     # the model builds in its own process while the client finds the agents and measures
     model = ModelProcess(config, scene, hardware).start(wait=False)

@@ -38,14 +38,11 @@ def round_dir(report: Path, index: int) -> Path:
 
 
 def main() -> None:
-    from agents.loop import level_task_from, load_loop_config
+    from agents.loop import level_task_from, load_loop_config, loop_hardware, model_scene
     from agents.loop_model import SoilModel
     from celebi.identify.parameters import apply_values
     from celebi.perception.floor import format_floor
-    from celebi.sim import load_scene
-    from celebi.sim.config import with_cell_soil
     from celebi.tasks import Task
-    from hw.config import load_hardware_config
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("report", nargs="?", type=Path, default=DEFAULT)
@@ -60,13 +57,10 @@ def main() -> None:
     measured = np.load(before)
 
     config = load_loop_config()
-    hardware = load_hardware_config(config.hardware_config)
-    if (report / "calibrated-cell.toml").is_file():
-        from celebi.cell import load_cell
-
-        hardware = hardware.replace(cell=load_cell(report / "calibrated-cell.toml"))
+    demo_cell = report / "calibrated-cell.toml"
+    hardware = loop_hardware(config, demo_cell if demo_cell.is_file() else None)
     task = Task.load(args.task)
-    scene = with_cell_soil(load_scene(task.scene_path()), hardware.cell, config.model.scene_overrides)
+    scene = model_scene(task, hardware, config)
     model = SoilModel(scene, hardware)
     try:
         phase_task = task

@@ -21,13 +21,10 @@ import numpy as np
 
 
 def main() -> None:
-    from agents.loop import load_loop_config
+    from agents.loop import load_loop_config, loop_hardware, model_scene
     from agents.loop_model import SoilModel
     from agents.recorded_executions import executions_from_bag
-    from celebi.sim import load_scene
-    from celebi.sim.config import with_cell_soil
     from celebi.tasks import Task
-    from hw.config import load_hardware_config
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("report", type=Path)
@@ -41,13 +38,10 @@ def main() -> None:
     identify = config.identify
     if args.gradient_samplings is not None:
         identify = identify.replace(gradient_samplings=args.gradient_samplings)
-    hardware = load_hardware_config(config.hardware_config)
-    if (report / "calibrated-cell.toml").is_file():
-        from celebi.cell import load_cell
-
-        hardware = hardware.replace(cell=load_cell(report / "calibrated-cell.toml"))
+    demo_cell = report / "calibrated-cell.toml"
+    hardware = loop_hardware(config, demo_cell if demo_cell.is_file() else None)
     task = Task.load(args.task)
-    scene = with_cell_soil(load_scene(task.scene_path()), hardware.cell, config.model.scene_overrides)
+    scene = model_scene(task, hardware, config)
     [bag] = sorted(report.glob("round-1-*/bag"))
     before = np.load(report / "measured_initial.npy")
     executions = executions_from_bag(bag, task.grid, scene.time.dt, heights_before=before)
