@@ -67,6 +67,10 @@ class ModelConfig(ConfigModel):
     max_samplings: Annotated[int, Field(ge=1, le=64)] = 16
     max_floor_mm: Annotated[float, Field(gt=0.0, le=10.0)] = DECISION_FLOOR_M * 1e3
 
+    def floor_reading(self) -> dict:
+        """`SoilModel.predict`'s reading to the floor: ``max_floor_m``, ``max_samplings``."""
+        return {"max_floor_m": self.max_floor_mm * 1e-3, "max_samplings": self.max_samplings}
+
     @model_validator(mode="after")
     def _max_samplings_from_samplings(self) -> ModelConfig:
         if self.max_samplings < self.samplings:

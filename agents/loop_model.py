@@ -59,6 +59,12 @@ class SoilModel:
             load_model(hardware.cell.shovel.flange_T_tool), hardware.cell.container.base_T_container
         )
 
+    @classmethod
+    def of_loop(cls, config: LoopConfig, scene, hardware: HardwareConfig) -> SoilModel:
+        """The model a loop of ``config`` runs (its ``[model]`` runtime) on ``scene``."""
+        m = config.model
+        return cls(scene, hardware, arch=m.arch, precision=m.precision, deterministic=m.deterministic)
+
     def batch_sim(self, n_rollouts: int | None = None):
         """The simulator that rolls out ``n_rollouts`` soils together (None: the samplings of the last
         restart): ``self.sim`` for one; else a batch simulator of the same scene
@@ -157,9 +163,7 @@ class LoopModel:
 
     def __init__(self, config: LoopConfig, scene, hardware: HardwareConfig):
         self.config = config
-        m = config.model
-        self.model = SoilModel(scene, hardware, arch=m.arch, precision=m.precision,
-                               deterministic=m.deterministic)
+        self.model = SoilModel.of_loop(config, scene, hardware)
         self.task: Task | None = None
         self.guide = None
 
@@ -204,8 +208,7 @@ class LoopModel:
     def predict(self, theta: np.ndarray) -> tuple[RolloutResult, RolloutResult]:
         """The phase's skill at Θ with the ideal and with the planned timing, each read until its floor
         is at most ``[model] max_floor_mm`` (or ``max_samplings`` are read)."""
-        m = self.config.model
-        kw = {"max_floor_m": m.max_floor_mm * 1e-3, "max_samplings": m.max_samplings}
+        kw = self.config.model.floor_reading()
         return (self.model.predict(self.task, theta, **kw),
                 self.model.predict(self.task, theta, planned=True, **kw))
 

@@ -61,7 +61,7 @@ def main() -> None:
     hardware = loop_hardware(config, demo_cell if demo_cell.is_file() else None)
     task = Task.load(args.task)
     scene = model_scene(task, hardware, config)
-    model = SoilModel(scene, hardware)
+    model = SoilModel.of_loop(config, scene, hardware)
     try:
         phase_task = task
         if record["phase"] == "level":  # the levelling task the loop built from this measurement
@@ -84,8 +84,7 @@ def main() -> None:
             t0 = time.perf_counter()
             fixed = model.predict(phase_task, theta, planned=planned)
             t1 = time.perf_counter()
-            grown = model.predict(phase_task, theta, planned=planned, max_floor_m=m.max_floor_mm * 1e-3,
-                                  max_samplings=m.max_samplings)
+            grown = model.predict(phase_task, theta, planned=planned, **m.floor_reading())
             t2 = time.perf_counter()
             rows[timing] = {
                 "fixed": {"samplings": fixed.samplings, "floor_m": fixed.floor_m, "loss_m": fixed.loss,

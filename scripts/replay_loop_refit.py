@@ -45,7 +45,7 @@ def main() -> None:
     [bag] = sorted(report.glob("round-1-*/bag"))
     before = np.load(report / "measured_initial.npy")
     executions = executions_from_bag(bag, task.grid, scene.time.dt, heights_before=before)
-    model = SoilModel(scene, hardware, arch=config.model.arch, precision=config.model.precision)
+    model = SoilModel.of_loop(config, scene, hardware)
     try:
         t0 = time.perf_counter()
         fit = model.refit(executions[:1], identify.identify_config(seed=1))

@@ -58,8 +58,8 @@ def rollout_to_floor(task: Task, theta, sim, start: Callable[[int], np.ndarray],
     plan, controls, first, maps, _ = read_draws(task, theta, sim, None, starts=starts, tool_poses=tool_poses)
     while len(maps) < max_samplings and _above(reading_floor(maps, sim.scene), max_floor_m):
         more = range(len(maps), min(len(maps) + step, max_samplings))
-        plan, controls, _, extra, _ = read_draws(task, theta, sim, None, starts=[start(k) for k in more],
-                                                 tool_poses=tool_poses)
+        _, _, _, extra, _ = read_draws(task, theta, sim, None, starts=[start(k) for k in more],
+                                       tool_poses=tool_poses)
         maps = np.concatenate([maps, extra])
     loss, _ = task.loss(maps.mean(axis=0))
     return _result(task, plan, controls, first, maps, loss, None, t0, sim,
